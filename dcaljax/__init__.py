@@ -1,0 +1,13 @@
+"""dcaljax: differentiable JAX simulator of the T3KR parallel robot doing pick-and-throw."""
+import os as _os
+
+import jax as _jax
+
+if _os.environ.get("DCALJAX_X64", "1") != "0":  # float64 by default; DCALJAX_X64=0 keeps JAX's f32 default
+    _jax.config.update("jax_enable_x64", True)
+
+from .robot import T3KR  # noqa: E402
+from .kinematics import (inverse_kinematics, forward_kinematics, jacobian, jdot_qdot, ik_jacobian,  # noqa: E402
+                         ik_derivatives, reachable)
+from .dynamics import (forward_dynamics, inverse_dynamics, total_energy, mass_matrix, regressor,  # noqa: E402
+                       cartesian_forward_dynamics, cartesian_energy, cartesian_regressor)

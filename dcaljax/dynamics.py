@@ -1,0 +1,126 @@
+"""T3KR dynamics, eq. (7)-(11): M(q) qdd + C(q, qd) qd + G(q) = tau.
+
+M(q) = I_arm + J^T M_ip J, C qd = J^T M_ip Jdot qd, G(q) = g M_r cos q + J^T M_ip G with
+M_ip = diag(m_tp, m_tp, m_tp, i_ip) and G = [0, 0, g, 0]. m_tp is the platform mass
+including the payload (kg). The joint-space functions take q and solve the forward
+model by Newton; the `cartesian_*` twins take the pose X and use the closed-form IK only
+(the simulator integrates the platform pose, see docs/MODEL.md).
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .kinematics import forward_kinematics, ik_derivatives, ik_jacobian, jacobian, jdot_qdot
+from .robot import T3KR
+
+
+def _M_ip(robot: T3KR, m_tp, dtype):
+    m = jnp.asarray(m_tp, dtype)
+    return jnp.stack([m, m, m, jnp.asarray(robot.i_ip, dtype) + 0 * m])
+
+
+def _gravity_vec(robot: T3KR, dtype):
+    return jnp.zeros(4, dtype).at[2].set(robot.g)
+
+
+def _I_arm(robot: T3KR, I_arm, dtype):
+    return jnp.broadcast_to(jnp.asarray(robot.I_arm if I_arm is None else I_arm, dtype), (4,))
+
+
+def _dtype(x):
+    x = jnp.asarray(x)
+    return x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.result_type(float)
+
+
+# ----------------------------------------------------------------------------- joint space
+
+def mass_matrix(robot: T3KR, q, m_tp, I_arm=None):
+    """M(q) = I_arm + J^T M_ip J (4x4, kg m^2)."""
+    dt = _dtype(q)
+    J = jacobian(robot, q)
+    return jnp.diag(_I_arm(robot, I_arm, dt)) + J.T @ (_M_ip(robot, m_tp, dt)[:, None] * J)
+
+
+def coriolis_term(robot: T3KR, q, qd, m_tp):
+    """C(q, qd) qd = J^T M_ip Jdot qd (4,)."""
+    dt = _dtype(q)
+    return jacobian(robot, q).T @ (_M_ip(robot, m_tp, dt) * jdot_qdot(robot, q, qd))
+
+
+def gravity_term(robot: T3KR, q, m_tp):
+    """G(q) = g M_r cos q + J^T M_ip G (4,)."""
+    dt = _dtype(q)
+    return (robot.g * robot.m_req * jnp.cos(q)
+            + jacobian(robot, q).T @ (_M_ip(robot, m_tp, dt) * _gravity_vec(robot, dt)))
+
+
+def forward_dynamics(robot: T3KR, q, qd, tau, m_tp, I_arm=None):
+    """qdd = M(q)^-1 (tau - C qd - G), eq. (9). Shapes (4,); m_tp scalar (kg)."""
+    rhs = tau - coriolis_term(robot, q, qd, m_tp) - gravity_term(robot, q, m_tp)
+    return jnp.linalg.solve(mass_matrix(robot, q, m_tp, I_arm), rhs)
+
+
+def inverse_dynamics(robot: T3KR, q, qd, qdd, m_tp, I_arm=None):
+    """tau = M(q) qdd + C qd + G, eq. (9)."""
+    return (mass_matrix(robot, q, m_tp, I_arm) @ qdd + coriolis_term(robot, q, qd, m_tp)
+            + gravity_term(robot, q, m_tp))
+
+
+def regressor(robot: T3KR, q, qd, qdd):
+    """Partial regressor W_u = J^T (Xdd + G) of eq. (11) for Phi_u = m_tp (4,).
+
+    Only the translational rows of Xdd + G carry m_tp; the psi row belongs to the known
+    inertia i_ip (it vanishes in the paper's task, where psi = 0).
+    """
+    dt = _dtype(q)
+    J = jacobian(robot, q)
+    Xdd = J @ qdd + jdot_qdot(robot, q, qd)
+    return J.T @ ((Xdd + _gravity_vec(robot, dt)).at[3].set(0.0))
+
+
+def total_energy(robot: T3KR, q, qd, m_tp, I_arm=None):
+    """Kinetic + potential energy (J): 1/2 qd^T I_arm qd + 1/2 Xd^T M_ip Xd + g m_req sum sin q + m_tp g z."""
+    dt = _dtype(q)
+    X = forward_kinematics(robot, q)
+    Xd = jacobian(robot, q) @ qd
+    T = 0.5 * jnp.sum(_I_arm(robot, I_arm, dt) * qd**2) + 0.5 * jnp.sum(_M_ip(robot, m_tp, dt) * Xd**2)
+    return T + robot.g * (robot.m_req * jnp.sum(jnp.sin(q)) + m_tp * X[2])
+
+
+# ------------------------------------------------------------------------- Cartesian state
+
+def friction(qd, viscous, coulomb, v_c=1e-2):
+    """Unmodelled joint friction Gamma_d = f_v qd + f_c tanh(qd / v_c) of eq. (1) (N m)."""
+    return viscous * qd + coulomb * jnp.tanh(qd / v_c)
+
+
+def cartesian_forward_dynamics(robot: T3KR, X, Xd, tau, m_tp, I_arm=None, viscous=0.0, coulomb=0.0):
+    """Platform acceleration Xdd under joint torques tau, from the pose and its velocity.
+
+    Eq. (1)/(9) multiplied by K^T = J^-T with qd = K Xd, qdd = K Xdd + Kdot Xd:
+    (K^T I_arm K + M_ip) Xdd = K^T (tau - Gamma_d - I_arm Kdot Xd - g M_r cos q) - M_ip G,
+    Gamma_d = `friction(qd, viscous, coulomb)` (zero by default, as in the paper).
+    """
+    dt = _dtype(X)
+    I = _I_arm(robot, I_arm, dt)
+    q, qd, kdx = ik_derivatives(robot, X, Xd)
+    tau = tau - friction(qd, viscous, coulomb)
+    K = ik_jacobian(robot, X)
+    Mip = _M_ip(robot, m_tp, dt)
+    Lam = K.T @ (I[:, None] * K) + jnp.diag(Mip)
+    f = K.T @ (tau - I * kdx - robot.g * robot.m_req * jnp.cos(q)) - Mip * _gravity_vec(robot, dt)
+    return jnp.linalg.solve(Lam, f)
+
+
+def cartesian_energy(robot: T3KR, X, Xd, m_tp, I_arm=None):
+    """total_energy expressed on the platform state (X, Xd)."""
+    dt = _dtype(X)
+    q, qd, _ = ik_derivatives(robot, X, Xd)
+    T = 0.5 * jnp.sum(_I_arm(robot, I_arm, dt) * qd**2) + 0.5 * jnp.sum(_M_ip(robot, m_tp, dt) * Xd**2)
+    return T + robot.g * (robot.m_req * jnp.sum(jnp.sin(q)) + m_tp * X[2])
+
+
+def cartesian_regressor(robot: T3KR, X, Xdd):
+    """W_u = J^T (Xdd + G) from the pose (J^T = K^-T); psi row excluded as in `regressor`."""
+    dt = _dtype(X)
+    return jnp.linalg.solve(ik_jacobian(robot, X).T, (Xdd + _gravity_vec(robot, dt)).at[3].set(0.0))

@@ -1,0 +1,162 @@
+"""T3KR kinematics: closed-form inverse geometric model, Newton forward model, Jacobians.
+
+X = [x, y, z, psi] is the platform pose (m, rad), q = [q1..q4] the rear-arm angles
+(rad, from the horizontal, positive upward). Chain i sits at alpha_i = alpha0 + i pi/2
+on a base circle of radius R, its elbow is E_i = A_i + L (cos q_i rho_i + sin q_i e_z).
+The nacelle (Quattro-like) is two lateral bars joined by a central link of length m
+rotated by psi; chain i attaches at C_i = p + s_i (m/2)(cos psi, sin psi, 0) + v_i with
+s = (+1, -1, -1, +1) and v_i chosen so that C_i = p + r rho_i at psi = 0 (docs/MODEL.md).
+
+Conventions: J is the 4x4 Jacobian of Xdot = J qdot; K = dq/dX = J^-1 is the Jacobian of
+the closed-form inverse model, which is what the simulator integrates with (no Newton
+iteration inside the time loop).
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .robot import T3KR
+
+_S = np.array([1.0, -1.0, -1.0, 1.0])  # bar of each chain: +1 bar B, -1 bar A
+
+
+def _is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def _chain_frame(robot: T3KR, dtype):
+    alpha = robot.alpha0 + jnp.arange(4, dtype=dtype) * (jnp.pi / 2)
+    rho = jnp.stack([jnp.cos(alpha), jnp.sin(alpha), jnp.zeros_like(alpha)], -1)  # (4, 3)
+    return rho, robot.R * rho
+
+
+def _ik_coefficients(robot: T3KR, X):
+    """Per-chain a cos q + b sin q = c of ||C_i - E_i|| = l; returns (a, b, c, n=hypot(a, b))."""
+    X = jnp.asarray(X)
+    dtype = X.dtype if jnp.issubdtype(X.dtype, jnp.floating) else jnp.result_type(float)
+    rho, A = _chain_frame(robot, dtype)
+    half_m = robot.r * jnp.cos(robot.alpha0)  # m/2
+    v = robot.r * rho - half_m * jnp.asarray(_S, dtype)[:, None] * jnp.array([1.0, 0.0, 0.0], dtype)
+    p, psi = X[..., None, :3], X[..., 3:4]
+    bar = jnp.stack([jnp.cos(psi), jnp.sin(psi), jnp.zeros_like(psi)], -1)  # (..., 1, 3)
+    C = p + jnp.asarray(_S, dtype)[:, None] * half_m * bar + v  # (..., 4, 3)
+    d = C - A
+    a = jnp.sum(d * rho, -1)
+    b = d[..., 2]
+    c = (jnp.sum(d * d, -1) + robot.L**2 - robot.l**2) / (2 * robot.L)
+    return a, b, c, jnp.sqrt(a * a + b * b)
+
+
+def inverse_kinematics(robot: T3KR, X):
+    """Closed-form inverse geometric model q = IK(X), elbow-out branch.
+
+    X: (..., 4) pose [x, y, z, psi] (m, rad) -> q: (..., 4) rad. A pose that a chain
+    cannot reach raises ValueError outside jit; under jit its q is NaN.
+    """
+    a, b, c, n = _ik_coefficients(robot, X)
+    ratio = c / n
+    if _is_concrete(ratio):
+        bad = np.argwhere(~(np.abs(np.asarray(ratio)) <= 1.0))
+        if bad.size:
+            idx = tuple(bad[0])
+            pose = np.asarray(X)[idx[:-1]]
+            raise ValueError(
+                f"pose X={pose.tolist()} is outside the workspace: chain {idx[-1] + 1} cannot reach it "
+                f"(|c/n| = {abs(float(np.asarray(ratio)[idx])):.4f} > 1)")
+    return jnp.arctan2(b, a) + jnp.arccos(ratio)
+
+
+def reachable(robot: T3KR, X, margin=0.0):
+    """True where every chain reaches X with |c/n| <= 1 - margin (jittable)."""
+    a, b, c, n = _ik_coefficients(robot, X)
+    return jnp.all(jnp.abs(c / n) <= 1.0 - margin, -1)
+
+
+def ik_jacobian(robot: T3KR, X):
+    """K = dq/dX (4x4) at pose X (4,): the inverse of J."""
+    return jax.jacfwd(lambda x: inverse_kinematics(robot, x))(X)
+
+
+def ik_derivatives(robot: T3KR, X, Xd, Xdd=None):
+    """Joint motion from Cartesian motion by Taylor-mode autodiff of the closed form.
+
+    Returns (q, qd, qdd) with qd = K Xd and qdd = K Xdd + Kdot Xd (Xdd = 0 if omitted,
+    which gives the velocity-product term Kdot Xd alone).
+    """
+    f = lambda x: inverse_kinematics(robot, x)
+    Xdd = jnp.zeros_like(Xd) if Xdd is None else Xdd
+    (q, qd), (_, qdd) = jax.jvp(lambda x: jax.jvp(f, (x,), (Xd,)), (X,), (Xd,))
+    return q, qd, qdd + jax.jvp(f, (X,), (Xdd,))[1]
+
+
+def home_pose(robot: T3KR, dtype=None):
+    """Initial guess of the forward model: platform centred, arms horizontal (q = 0)."""
+    dtype = dtype or jnp.result_type(float)
+    z = -jnp.sqrt(robot.l**2 - (robot.R + robot.L - robot.r) ** 2)
+    return jnp.array([0.0, 0.0, 0.0, 0.0], dtype).at[2].set(z)
+
+
+def _newton_fk(robot: T3KR, q):
+    tol = 50 * jnp.finfo(q.dtype).eps
+
+    def body(state):
+        X, _, k = state
+        res = inverse_kinematics(robot, X) - q
+        dX = jnp.linalg.solve(ik_jacobian(robot, X), res)
+        return X - dX, jnp.max(jnp.abs(res)), k + 1
+
+    def cond(state):
+        _, err, k = state
+        return (err > tol) & (k < 60)  # NaN err (unreachable q) stops the loop too
+
+    X0 = home_pose(robot, q.dtype)
+    X, _, _ = jax.lax.while_loop(cond, body, (X0, jnp.asarray(jnp.inf, q.dtype), 0))
+    # One more Newton step from the converged point (quadratic convergence -> machine precision).
+    return X - jnp.linalg.solve(ik_jacobian(robot, X), inverse_kinematics(robot, X) - q)
+
+
+@jax.custom_jvp
+def _fk(robot: T3KR, q):
+    return _newton_fk(robot, q)
+
+
+@_fk.defjvp
+def _fk_jvp(primals, tangents):
+    # Implicit function theorem on IK(X, robot) = q: dX = K^-1 (dq - dIK/drobot . drobot).
+    robot, q = primals
+    drobot, dq = tangents
+    X = _fk(robot, q)
+    _, dh = jax.jvp(lambda rb: inverse_kinematics(rb, X), (robot,), (drobot,))
+    return X, jnp.linalg.solve(ik_jacobian(robot, X), dq - dh)
+
+
+def forward_kinematics(robot: T3KR, q):
+    """Forward geometric model X = FK(q) for q (4,), by Newton iterations on the closed-form IK.
+
+    Differentiable by the implicit function theorem (custom_jvp), not through the
+    iterations. Joint angles with no assembly give NaN under jit, ValueError outside.
+    """
+    q = jnp.asarray(q, jnp.result_type(q, float))
+    X = _fk(robot, q)
+    if _is_concrete(X):
+        Xn = np.asarray(X)
+        if not (np.all(np.isfinite(Xn)) and np.allclose(np.asarray(inverse_kinematics(robot, X)), np.asarray(q),
+                                                        atol=1e-6)):
+            raise ValueError(f"joint angles q={np.asarray(q).tolist()} have no assembly (forward model failed)")
+    return X
+
+
+def jacobian(robot: T3KR, q):
+    """J(q) (4x4) with Xdot = J qdot, for q (4,)."""
+    return jnp.linalg.inv(ik_jacobian(robot, forward_kinematics(robot, q)))
+
+
+def jdot_qdot(robot: T3KR, q, qd):
+    """The velocity-product term Jdot qdot (4,), so that Xddot = J qddot + Jdot qdot."""
+    X = forward_kinematics(robot, q)
+    K = ik_jacobian(robot, X)
+    Xd = jnp.linalg.solve(K, qd)
+    _, _, Kdot_Xd = ik_derivatives(robot, X, Xd)
+    return -jnp.linalg.solve(K, Kdot_Xd)
