@@ -1,0 +1,66 @@
+"""Shared fixtures: the default T3KR and random poses / states in its workspace."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import dcaljax as dj
+
+# Workspace of the default robot: (x, y) in a disk, z and psi in intervals (m, rad).
+WS_RADIUS, WS_Z, WS_PSI = 0.35, (-1.0, -0.65), 0.3
+M_TP = 7.28  # platform mass without payload, m_n + 4 m_f / 2 (kg)
+
+
+def sample_poses(n, seed=0, dtype=jnp.float64):
+    """n poses X = [x, y, z, psi] uniform in the workspace (uniform over the disk in x, y)."""
+    k = jax.random.split(jax.random.key(seed), 4)
+    r = WS_RADIUS * jnp.sqrt(jax.random.uniform(k[0], (n,), dtype))
+    th = 2 * jnp.pi * jax.random.uniform(k[1], (n,), dtype)
+    z = jax.random.uniform(k[2], (n,), dtype, *WS_Z)
+    psi = jax.random.uniform(k[3], (n,), dtype, -WS_PSI, WS_PSI)
+    return jnp.stack([r * jnp.cos(th), r * jnp.sin(th), z, psi], -1)
+
+
+def sample_states(robot, n, seed=0):
+    """n joint states (q, qd, a) with q = IK(workspace pose), qd ~ N(0, 1) rad/s, a ~ N(0, 1)."""
+    q = dj.inverse_kinematics(robot, sample_poses(n, seed))
+    k1, k2 = jax.random.split(jax.random.key(seed + 1000))
+    return q, jax.random.normal(k1, q.shape), jax.random.normal(k2, q.shape)
+
+
+def in_workspace(X, tol=1e-9):
+    """Boolean per pose: inside the workspace (disk in x, y; intervals in z, psi)."""
+    X = np.asarray(X)
+    return ((np.hypot(X[..., 0], X[..., 1]) <= WS_RADIUS + tol) & (X[..., 2] >= WS_Z[0] - tol)
+            & (X[..., 2] <= WS_Z[1] + tol) & (np.abs(X[..., 3]) <= WS_PSI + tol))
+
+
+@pytest.fixture(scope="session")
+def robot():
+    return dj.T3KR()
+
+
+@pytest.fixture(scope="session")
+def m_tp():
+    return M_TP
+
+
+@pytest.fixture(scope="session")
+def fk_batch(robot):
+    """jit(vmap(FK)) of the default robot, shared by the tests so it compiles once per batch size."""
+    return jax.jit(jax.vmap(lambda q: dj.forward_kinematics(robot, q)))
+
+
+@pytest.fixture(scope="session")
+def random_poses():
+    return sample_poses
+
+
+@pytest.fixture(scope="session")
+def random_states():
+    return sample_states
+
+
+@pytest.fixture(scope="session")
+def workspace():
+    return in_workspace
