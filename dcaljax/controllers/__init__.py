@@ -1,0 +1,72 @@
+"""Control laws: DCAL (eq. 12), RDCAL-AG (eq. 13), adaptive RISE (eq. 14), DCAL + sliding (Fig. 11)."""
+from __future__ import annotations
+
+
+import jax
+import numpy as np
+
+from . import arise, dcal, dcal_sliding, rdcal_ag
+from .base import Controller, Meas, Model, Ref, sgn
+
+_LAWS = {"dcal": dcal, "arise": arise, "rdcal_ag": rdcal_ag, "dcal_sliding": dcal_sliding}
+NAMES = tuple(_LAWS)
+
+EPS_SIGN = 0.05  # width of the smooth sign tanh(x/eps), in the units of e_v (rad/s); docs/MODEL.md
+
+# Table 2 of the paper (SI units: N m/rad, N m s/rad, 1/s, kg/(N m s)...). beta of the
+# Fig. 11 ablation is RDCAL-AG's, since the paper does not print it.
+_TABLE2 = {
+    "dcal": {"Lambda_p": 1135.0, "Lambda_v": 22.7, "lam": 100.0, "sigma": 4.5e6, "K": 200.0},
+    "arise": {"alpha1": 150.0, "alpha2": 0.3, "Ks": 22.0, "beta": 2.5, "K": 180.0, "eps": EPS_SIGN},
+    "rdcal_ag": {"Lambda_pm": 1135.0, "Lambda_p_bar": 4e7, "Lambda_vm": 22.7, "Lambda_v_bar": 105.0,
+                 "lam": 100.0, "sigma": 4.5e6, "K": 300.0, "beta": 2.5, "eps": EPS_SIGN},
+    "dcal_sliding": {"Lambda_p": 1135.0, "Lambda_v": 22.7, "lam": 100.0, "sigma": 4.5e6, "K": 200.0,
+                     "beta": 2.5, "eps": EPS_SIGN},
+}
+
+
+def check_name(name: str) -> str:
+    if name not in _LAWS:
+        raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(NAMES)}")
+    return name
+
+
+def gain_names(name: str) -> tuple[str, ...]:
+    return _LAWS[check_name(name)].GAINS
+
+
+def paper_gains(name: str) -> dict:
+    """Table 2's gains of law `name` ("dcal", "arise", "rdcal_ag", "dcal_sliding") as a dict pytree."""
+    return dict(_TABLE2[check_name(name)])
+
+
+def validate_gains(name: str, gains) -> dict:
+    """Check that `gains` has exactly the law's keys, each finite and non-negative (when concrete)."""
+    names = gain_names(name)
+    if not isinstance(gains, dict):
+        raise ValueError(f"gains for {name} must be a dict of {names}, got {type(gains).__name__}")
+    missing = [k for k in names if k not in gains]
+    extra = [k for k in gains if k not in names]
+    if missing:
+        raise ValueError(f"gains for {name} miss {', '.join(missing)}")
+    if extra:
+        raise ValueError(f"gains for {name} have unknown key(s) {', '.join(extra)} (expected {', '.join(names)})")
+    for k in names:
+        v = gains[k]
+        if isinstance(v, jax.core.Tracer):
+            continue
+        a = np.asarray(v, float)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"gain {k} of {name} is not finite: {v!r}")
+        if np.any(a < 0) or (k == "eps" and np.any(a <= 0)):
+            raise ValueError(f"gain {k} of {name} must be {'positive' if k == 'eps' else 'non-negative'}, got {v!r}")
+    return gains
+
+
+def get(name: str, exact_sign: bool = False) -> Controller:
+    """The (init, step, log) triple of law `name`; `exact_sign` uses sgn instead of tanh(x/eps)."""
+    return _LAWS[check_name(name)].make(exact_sign)
+
+
+__all__ = ["Controller", "Meas", "Model", "Ref", "sgn", "NAMES", "paper_gains", "validate_gains", "get",
+           "gain_names", "check_name"]
