@@ -99,4 +99,94 @@ def _a_max_of(task: Task):
     return float(np.max(np.linalg.norm(np.asarray(task.Xdd)[:, :3], axis=1)))
 
 
-__all__ = ["plot_task", "release_states"]
+def _masked(out, a):
+    """Samples of `a` (N, ...) within the task's mask, and their times."""
+    m = np.asarray(out.mask) > 0
+    return np.asarray(out.t)[m], np.asarray(a)[m]
+
+
+def _finite_runs(runs: dict, title: str):
+    """Runs that did not diverge, and the title naming those left out (they would swamp the axes)."""
+    bad = [k for k, o in runs.items() if bool(np.asarray(o.diverged))]
+    keep = {k: o for k, o in runs.items() if k not in bad}
+    return keep, title + (f" ({', '.join(bad)}: diverged, not drawn)" if bad else "")
+
+
+def _save(fig, path):
+    fig.savefig(path, dpi=130)
+    return path
+
+
+def plot_cartesian_errors(runs: dict, path, title: str):
+    """Figs. 3, 7, 11: e_x, e_y, e_z (mm) of each labelled Rollout against time."""
+    runs, title = _finite_runs(runs, title)
+    fig = Figure(figsize=(9, 7), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    for label, out in runs.items():
+        t, e = _masked(out, 1e3 * (np.asarray(out.X) - np.asarray(out.X_d))[:, :3])
+        for i, ax in enumerate(axes):
+            ax.plot(t, e[:, i], lw=0.7, label=label)
+    for ax, c in zip(axes, "xyz"):
+        ax.set_ylabel(f"e_{c} (mm)")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time (s)")
+    axes[0].legend(fontsize=8, ncol=len(runs))
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_mass(runs: dict, path, title: str):
+    """Figs. 4, 8: estimated platform mass m_hat(t) of each law beside the true m_tp(t)."""
+    runs, title = _finite_runs(runs, title)
+    fig = Figure(figsize=(9, 4), layout="constrained")
+    ax = fig.subplots()
+    for out in list(runs.values())[:1]:
+        ax.plot(*_masked(out, out.m_tp), "k--", lw=1.2, label="true m_tp")
+    for label, out in runs.items():
+        t, mh = _masked(out, out.m_hat)
+        ax.plot(t, mh, lw=0.8, label=label)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("mass (kg)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_gains(out, path, title: str):
+    """Figs. 5, 9: the adaptive gains Lambda_p(t), Lambda_v(t) of RDCAL-AG, per joint."""
+    fig = Figure(figsize=(9, 6), layout="constrained")
+    axes = fig.subplots(2, 1, sharex=True)
+    for ax, name in zip(axes, ("Lambda_p", "Lambda_v")):
+        t, v = _masked(out, getattr(out, name))
+        for i in range(v.shape[1]):
+            ax.plot(t, v[:, i], lw=0.7, label=f"joint {i + 1}")
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, ncol=4)
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_torques(runs: dict, path, title: str, limit: float):
+    """Figs. 6, 10: motor-side torques tau_i / N (N m) per joint and law, with the limit."""
+    runs, title = _finite_runs(runs, title)
+    fig = Figure(figsize=(10, 8), layout="constrained")
+    axes = fig.subplots(4, 1, sharex=True)
+    for label, out in runs.items():
+        t, tau = _masked(out, np.asarray(out.tau) / float(out.gear_ratio))
+        for i, ax in enumerate(axes):
+            ax.plot(t, tau[:, i], lw=0.6, label=label)
+    for i, ax in enumerate(axes):
+        for s in (-1, 1):
+            ax.axhline(s * limit, color="k", ls=":", lw=0.8)
+        ax.set_ylabel(f"tau_{i + 1} (N m)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, ncol=len(runs))
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle(title + f" (limit {limit} N m dotted)")
+    return _save(fig, path)
+
+
+__all__ = ["plot_task", "release_states", "plot_cartesian_errors", "plot_mass", "plot_gains", "plot_torques"]
