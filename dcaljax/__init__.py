@@ -17,3 +17,5 @@ from .controllers import paper_gains, validate_gains  # noqa: E402
 from .simulation import Rollout, Summary, simulate  # noqa: E402
 from .metrics import (rmse_cartesian, rmse_joint, peak_torque, saturation_fraction, landing_error,  # noqa: E402
                       landing_points)
+from .gainsio import load_gains, save_gains  # noqa: E402
+from .montecarlo import sample_scenarios, monte_carlo  # noqa: E402
