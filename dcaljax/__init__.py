@@ -18,4 +18,11 @@ from .simulation import Rollout, Summary, simulate  # noqa: E402
 from .metrics import (rmse_cartesian, rmse_joint, peak_torque, saturation_fraction, landing_error,  # noqa: E402
                       landing_points)
 from .gainsio import load_gains, save_gains  # noqa: E402
-from .montecarlo import sample_scenarios, monte_carlo  # noqa: E402
+
+
+def __getattr__(name):
+    # Imported lazily, so that `python -m dcaljax.montecarlo` does not find it already imported.
+    if name in ("sample_scenarios", "monte_carlo"):
+        from . import montecarlo
+        return getattr(montecarlo, name)
+    raise AttributeError(f"module 'dcaljax' has no attribute {name!r}")
