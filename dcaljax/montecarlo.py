@@ -275,6 +275,24 @@ def summarize(runs: dict) -> dict:
     }
 
 
+def rank_correlations(sc: Scenario, runs: dict) -> dict:
+    """Spearman rank correlation of each law's RMSE_Tc with each sampled factor (per-run means
+    of the vector factors; abs for tau_dist), over the runs that did not diverge: which
+    condition the law is sensitive to. {law: {factor: rho or None}}."""
+    rank = lambda v: np.argsort(np.argsort(v)).astype(float)
+    f = {"a_max": np.asarray(sc.a_max), "payload": np.mean(np.asarray(sc.payloads), 1),
+         "I_arm_error": np.asarray(sc.I_arm_error), "noise_std": np.asarray(sc.noise_std),
+         "viscous": np.mean(np.asarray(sc.viscous), 1), "coulomb": np.mean(np.asarray(sc.coulomb), 1),
+         "abs_tau_dist": np.mean(np.abs(np.asarray(sc.tau_dist)), 1)}
+    out = {}
+    for name, r in runs.items():
+        ok = ~np.asarray(r["diverged"], bool)
+        y = np.asarray(r["rmse_cartesian"])[ok]
+        out[name] = {k: (float(np.corrcoef(rank(x[ok]), rank(y))[0, 1]) if ok.sum() > 2 and np.ptp(x[ok]) > 0
+                         else None) for k, x in f.items()}
+    return out
+
+
 # ------------------------------------------------------------------------------- the CLI
 
 class _Parser(argparse.ArgumentParser):
@@ -411,7 +429,7 @@ def main(argv=None) -> int:
                        ranges={k: list(v) for k, v in check_ranges(**ranges).items()}, saturate=a.saturate,
                        n_steps=a.n_steps, chunk=res.chunk, devices=res.devices, jax=jax.__version__,
                        platform=jax.devices()[0].platform, tau_max_Nm=float(T3KR().tau_max)),
-        "summary": res.summary, "timing": res.timing,
+        "summary": res.summary, "timing": res.timing, "rank_correlation_rmse_tc": rank_correlations(sc, res.runs),
     }
     with open(os.path.join(a.out, "results.json"), "w") as f:
         json.dump(results, f, indent=1)

@@ -160,3 +160,13 @@ def test_cli_bad_input_exits_2(tmp_path):
         assert p.returncode == 2, (args, p.stderr)
         assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, (args, p.stderr)
     assert not (tmp_path / "o").exists()
+
+
+def test_rank_correlations_find_the_driving_factor():
+    sc = mc.sample_scenarios(jax.random.key(3), 40)
+    a = np.asarray(sc.a_max)
+    runs = {"x": {"rmse_cartesian": a**2, "diverged": np.zeros(40, bool)},
+            "y": {"rmse_cartesian": -np.asarray(sc.I_arm_error), "diverged": np.arange(40) == 0}}
+    rho = mc.rank_correlations(sc, runs)
+    assert rho["x"]["a_max"] == pytest.approx(1.0) and abs(rho["x"]["payload"]) < 0.5
+    assert rho["y"]["I_arm_error"] == pytest.approx(-1.0)
