@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .kinematics import forward_kinematics, ik_derivatives, ik_jacobian, jacobian, jdot_qdot
+from .kinematics import (Chains, ChainState, chain_constants, chain_jacobian, chain_rates, chain_state,
+                         forward_kinematics, ik_derivatives, ik_jacobian, jacobian, jdot_qdot)
 from .robot import T3KR
 
 
@@ -94,22 +95,89 @@ def friction(qd, viscous, coulomb, v_c=1e-2):
     return viscous * qd + coulomb * jnp.tanh(qd / v_c)
 
 
+def spd_solve(A, b):
+    """x = A^-1 b for a small symmetric positive definite A (..., n, n), b (..., n): an unrolled
+    LDL^T factorisation in element-wise operations (no pivoting, no call to a linear-algebra kernel)."""
+    n = A.shape[-1]
+    P = [[None] * n for _ in range(n)]  # P_ij = L_ij d_j (i > j)
+    inv_d = [None] * n
+    for j in range(n):
+        for i in range(j, n):
+            v = A[..., i, j]
+            for k in range(j):
+                v = v - P[i][k] * P[j][k] * inv_d[k]
+            P[i][j] = v
+        inv_d[j] = 1 / P[j][j]
+    y = []
+    for i in range(n):  # L y = b
+        v = b[..., i]
+        for k in range(i):
+            v = v - P[i][k] * inv_d[k] * y[k]
+        y.append(v)
+    x = [None] * n
+    for i in reversed(range(n)):  # D L^T x = y
+        v = y[i] * inv_d[i]
+        for k in range(i + 1, n):
+            v = v - P[k][i] * inv_d[i] * x[k]
+        x[i] = v
+    return jnp.stack(x, -1)
+
+
+def small_solve(A, b):
+    """x = A^-1 b for a small general A (..., n, n), b (..., n): Gaussian elimination with partial
+    pivoting (the pivots of LAPACK's getrf), unrolled in element-wise operations, so a batch of
+    systems is one vectorised pass instead of a batched kernel call with a pivoting loop."""
+    n = A.shape[-1]
+    M = jnp.concatenate([A, b[..., None]], -1)
+    rows = [M[..., i, :] for i in range(n)]
+    for j in range(n):
+        piv = jnp.argmax(jnp.stack([jnp.abs(rows[i][..., j]) for i in range(j, n)], -1), -1) + j
+        top = rows[j]
+        sel = lambda i: (piv == i)[..., None]
+        p = top
+        for i in range(j + 1, n):
+            p = jnp.where(sel(i), rows[i], p)
+        for i in range(j + 1, n):
+            rows[i] = jnp.where(sel(i), top, rows[i])
+        rows[j] = p
+        for i in range(j + 1, n):
+            rows[i] = rows[i] - (rows[i][..., j] / p[..., j])[..., None] * p
+    x = [None] * n
+    for i in reversed(range(n)):
+        v = rows[i][..., n]
+        for k in range(i + 1, n):
+            v = v - rows[i][..., k] * x[k]
+        x[i] = v / rows[i][..., i]
+    return jnp.stack(x, -1)
+
+
+def platform_acceleration(ch: Chains, cs: ChainState, Xd, tau, I, g_m_req, M_ip, G, viscous=0.0, coulomb=0.0):
+    """The body of `cartesian_forward_dynamics` on precomputed chain constants and IK terms
+    (I, g_m_req, M_ip, G (4,) each), for time loops that hoist the constant work."""
+    K = chain_jacobian(ch, cs)
+    qd, kdx = chain_rates(ch, cs, Xd)
+    r = tau - friction(qd, viscous, coulomb) - I * kdx - g_m_req * cs.cq
+    Lam = jnp.sum((I[..., :, None, None] * K[..., :, :, None]) * K[..., :, None, :], -3)
+    Lam = Lam + M_ip[..., :, None] * jnp.eye(4, dtype=Lam.dtype)
+    f = jnp.sum(K * r[..., :, None], -2) - M_ip * G
+    return spd_solve(Lam, f)
+
+
 def cartesian_forward_dynamics(robot: T3KR, X, Xd, tau, m_tp, I_arm=None, viscous=0.0, coulomb=0.0):
     """Platform acceleration Xdd under joint torques tau, from the pose and its velocity.
 
     Eq. (1)/(9) multiplied by K^T = J^-T with qd = K Xd, qdd = K Xdd + Kdot Xd:
     (K^T I_arm K + M_ip) Xdd = K^T (tau - Gamma_d - I_arm Kdot Xd - g M_r cos q) - M_ip G,
-    Gamma_d = `friction(qd, viscous, coulomb)` (zero by default, as in the paper).
+    Gamma_d = `friction(qd, viscous, coulomb)` (zero by default, as in the paper). The
+    symmetric positive definite 4x4 system is solved by `spd_solve`.
     """
     dt = _dtype(X)
+    X = jnp.asarray(X, dt)
+    ch = chain_constants(robot, dt)
     I = _I_arm(robot, I_arm, dt)
-    q, qd, kdx = ik_derivatives(robot, X, Xd)
-    tau = tau - friction(qd, viscous, coulomb)
-    K = ik_jacobian(robot, X)
-    Mip = _M_ip(robot, m_tp, dt)
-    Lam = K.T @ (I[:, None] * K) + jnp.diag(Mip)
-    f = K.T @ (tau - I * kdx - robot.g * robot.m_req * jnp.cos(q)) - Mip * _gravity_vec(robot, dt)
-    return jnp.linalg.solve(Lam, f)
+    return platform_acceleration(ch, chain_state(ch, X), jnp.asarray(Xd, dt), tau, I,
+                                 robot.g * robot.m_req * jnp.ones(4, dt), _M_ip(robot, m_tp, dt),
+                                 _gravity_vec(robot, dt), viscous, coulomb)
 
 
 def cartesian_energy(robot: T3KR, X, Xd, m_tp, I_arm=None):
@@ -123,4 +191,5 @@ def cartesian_energy(robot: T3KR, X, Xd, m_tp, I_arm=None):
 def cartesian_regressor(robot: T3KR, X, Xdd):
     """W_u = J^T (Xdd + G) from the pose (J^T = K^-T); psi row excluded as in `regressor`."""
     dt = _dtype(X)
-    return jnp.linalg.solve(ik_jacobian(robot, X).T, (Xdd + _gravity_vec(robot, dt)).at[3].set(0.0))
+    X = jnp.asarray(X, dt)
+    return small_solve(jnp.swapaxes(ik_jacobian(robot, X), -1, -2), (Xdd + _gravity_vec(robot, dt)).at[..., 3].set(0.0))

@@ -13,6 +13,8 @@ iteration inside the time loop).
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -24,6 +26,10 @@ _S = np.array([1.0, -1.0, -1.0, 1.0])  # bar of each chain: +1 bar B, -1 bar A
 
 def _is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
+
+
+def _float(X):
+    return X.dtype if jnp.issubdtype(X.dtype, jnp.floating) else jnp.result_type(float)
 
 
 def _chain_frame(robot: T3KR, dtype):
@@ -74,21 +80,111 @@ def reachable(robot: T3KR, X, margin=0.0):
     return jnp.all(jnp.abs(c / n) <= 1.0 - margin, -1)
 
 
+class Chains(NamedTuple):
+    """Constants of the four chains (arrays (4,) over i unless scalar), hoisted out of time loops.
+
+    ca, sa: cos, sin alpha_i; shm: s_i m/2; ox, oy: (r - R) cos, sin alpha_i; L; k = L^2 - l^2.
+    """
+    ca: jax.Array
+    sa: jax.Array
+    shm: jax.Array
+    ox: jax.Array
+    oy: jax.Array
+    L: jax.Array
+    k: jax.Array
+
+
+def chain_constants(robot: T3KR, dtype=None) -> Chains:
+    dtype = dtype or jnp.result_type(robot.L, float)
+    alpha = robot.alpha0 + jnp.arange(4, dtype=dtype) * (jnp.pi / 2)
+    ca, sa = jnp.cos(alpha), jnp.sin(alpha)
+    shm = jnp.asarray(_S, dtype) * (robot.r * jnp.cos(robot.alpha0))
+    c = lambda v: jnp.asarray(v, dtype)
+    return Chains(ca, sa, shm, (robot.r - robot.R) * ca, (robot.r - robot.R) * sa, c(robot.L),
+                  c(robot.L**2 - robot.l**2))
+
+
+class ChainState(NamedTuple):
+    """Per-chain closed-form IK terms at a pose (each (..., 4)): d = C_i - A_i (dx, dy; d_z = z),
+    a cos q + b sin q = c, s = sqrt(a^2 + b^2 - c^2) (= -dG/dq of G = a cos q + b sin q - c),
+    and cos q, sin q of the elbow-out root (no trigonometric call)."""
+    dx: jax.Array
+    dy: jax.Array
+    z: jax.Array
+    a: jax.Array
+    b: jax.Array
+    c: jax.Array
+    s: jax.Array
+    cq: jax.Array
+    sq: jax.Array
+    cp: jax.Array
+    sp: jax.Array
+
+
+def chain_state(ch: Chains, X) -> ChainState:
+    """Closed-form IK terms of pose X (..., 4); NaN (in s) where a chain cannot reach X."""
+    x, y, z, psi = (X[..., i, None] for i in range(4))
+    cp, sp = jnp.cos(psi), jnp.sin(psi)
+    dx = x + ch.shm * (cp - 1) + ch.ox
+    dy = y + ch.shm * sp + ch.oy
+    a = dx * ch.ca + dy * ch.sa
+    b = jnp.broadcast_to(z, a.shape)
+    c = (dx * dx + dy * dy + z * z + ch.k) / (2 * ch.L)
+    n2 = a * a + b * b
+    s = jnp.sqrt(n2 - c * c)
+    # q = atan2(b, a) + acos(c / n): cos q, sin q by the angle-sum formulas.
+    return ChainState(dx, dy, b, a, b, c, s, (a * c - b * s) / n2, (b * c + a * s) / n2, cp, sp)
+
+
+def chain_angles(cs: ChainState):
+    """q of the elbow-out branch, as `inverse_kinematics`."""
+    return jnp.arctan2(cs.b, cs.a) + jnp.arccos(cs.c / jnp.sqrt(cs.a * cs.a + cs.b * cs.b))
+
+
+def chain_jacobian(ch: Chains, cs: ChainState):
+    """K = dq/dX (..., 4, 4) by the implicit function theorem on G_i(q_i, X) = 0: K_i = G_X / s."""
+    a_psi = ch.shm * (cs.cp * ch.sa - cs.sp * ch.ca)
+    c_psi = ch.shm * (cs.cp * cs.dy - cs.sp * cs.dx) / ch.L
+    rows = [ch.ca * cs.cq - cs.dx / ch.L, ch.sa * cs.cq - cs.dy / ch.L, cs.sq - cs.z / ch.L, a_psi * cs.cq - c_psi]
+    return jnp.stack(rows, -1) / cs.s[..., None]
+
+
+def chain_rates(ch: Chains, cs: ChainState, Xd):
+    """(qd, Kdot Xd) for platform velocity Xd (..., 4): first and second time derivatives of
+    G_i(q_i(t), X(t)) = 0 with Xdd = 0 (G_qq = -c, b linear in X, a and c quadratic in psi only)."""
+    xd, yd, zd, wd = (Xd[..., i, None] for i in range(4))
+    ddx = xd - ch.shm * cs.sp * wd
+    ddy = yd + ch.shm * cs.cp * wd
+    a_t = ddx * ch.ca + ddy * ch.sa
+    c_t = (cs.dx * ddx + cs.dy * ddy + cs.z * zd) / ch.L
+    qd = (a_t * cs.cq + zd * cs.sq - c_t) / cs.s
+    w2 = ch.shm * wd * wd
+    a_tt = -w2 * (cs.cp * ch.ca + cs.sp * ch.sa)
+    c_tt = (ddx * ddx + ddy * ddy + zd * zd - w2 * (cs.cp * cs.dx + cs.sp * cs.dy)) / ch.L
+    kdx = (-cs.c * qd * qd + 2 * qd * (zd * cs.cq - a_t * cs.sq) + cs.cq * a_tt - c_tt) / cs.s
+    return qd, kdx
+
+
 def ik_jacobian(robot: T3KR, X):
-    """K = dq/dX (4x4) at pose X (4,): the inverse of J."""
-    return jax.jacfwd(lambda x: inverse_kinematics(robot, x))(X)
+    """K = dq/dX (4x4) at pose X (4,): the inverse of J (closed-form derivative of the IK)."""
+    X = jnp.asarray(X)
+    ch = chain_constants(robot, _float(X))
+    return chain_jacobian(ch, chain_state(ch, X))
 
 
 def ik_derivatives(robot: T3KR, X, Xd, Xdd=None):
-    """Joint motion from Cartesian motion by Taylor-mode autodiff of the closed form.
+    """Joint motion from Cartesian motion, by the closed-form derivatives of the IK.
 
     Returns (q, qd, qdd) with qd = K Xd and qdd = K Xdd + Kdot Xd (Xdd = 0 if omitted,
     which gives the velocity-product term Kdot Xd alone).
     """
-    f = lambda x: inverse_kinematics(robot, x)
-    Xdd = jnp.zeros_like(Xd) if Xdd is None else Xdd
-    (q, qd), (_, qdd) = jax.jvp(lambda x: jax.jvp(f, (x,), (Xd,)), (X,), (Xd,))
-    return q, qd, qdd + jax.jvp(f, (X,), (Xdd,))[1]
+    X = jnp.asarray(X)
+    ch = chain_constants(robot, _float(X))
+    cs = chain_state(ch, X)
+    qd, qdd = chain_rates(ch, cs, jnp.asarray(Xd))
+    if Xdd is not None:
+        qdd = qdd + jnp.einsum("...ij,...j->...i", chain_jacobian(ch, cs), Xdd)
+    return inverse_kinematics(robot, X), qd, qdd
 
 
 def home_pose(robot: T3KR, dtype=None):

@@ -15,8 +15,8 @@ import jax
 import jax.numpy as jnp
 
 from . import controllers as ctl
-from .dynamics import cartesian_forward_dynamics, cartesian_regressor
-from .kinematics import inverse_kinematics
+from .dynamics import _M_ip, cartesian_forward_dynamics, cartesian_regressor, platform_acceleration
+from .kinematics import chain_angles, chain_constants, chain_state, inverse_kinematics
 from .robot import T3KR
 from .scenarios import Scenario, validate
 from .trajectory import Task, default_horizon, pick_and_throw
@@ -71,15 +71,42 @@ class Rollout(NamedTuple):
     diverged: jax.Array
 
 
-def rk4_step(robot, X, Xd, tau, m_tp, dt, viscous=0.0, coulomb=0.0):
-    """One RK4 step of the platform state under constant (zero-order-hold) torque."""
-    f = lambda x, v: cartesian_forward_dynamics(robot, x, v, tau, m_tp, viscous=viscous, coulomb=coulomb)
-    a1 = f(X, Xd)
+def _rk4(f, X, Xd, dt, a1=None):
+    """RK4 on (X, Xdot) with Xddot = f(X, Xdot); a1 = f(X, Xd) when already known."""
+    a1 = f(X, Xd) if a1 is None else a1
     a2 = f(X + dt / 2 * Xd, Xd + dt / 2 * a1)
     a3 = f(X + dt / 2 * (Xd + dt / 2 * a1), Xd + dt / 2 * a2)
     a4 = f(X + dt * (Xd + dt / 2 * a2), Xd + dt * a3)
     X_new = X + dt * Xd + dt**2 / 6 * (a1 + a2 + a3)
     return X_new, Xd + dt / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+
+
+def rk4_step(robot, X, Xd, tau, m_tp, dt, viscous=0.0, coulomb=0.0):
+    """One RK4 step of the platform state under constant (zero-order-hold) torque."""
+    f = lambda x, v: cartesian_forward_dynamics(robot, x, v, tau, m_tp, viscous=viscous, coulomb=coulomb)
+    return _rk4(f, X, Xd, dt)
+
+
+CHUNK = 16  # time steps per inner loop, see `_chunked_scan`
+
+
+def _chunked_scan(body, carry, xs, n, unroll=1, chunk=CHUNK):
+    """lax.scan(body, carry, xs) over n steps as an outer scan over chunks of `chunk` steps.
+
+    Same results as one scan. Speed: XLA's CPU runtime runs a loop body's operations one after
+    the other in the calling thread only when each buffer they touch is small (<= 512 bytes);
+    a body that slices the whole (n, 4) input arrays is scheduled as a task graph instead, which
+    costs more than the arithmetic. The inner loop sees (chunk, ...) slices only.
+    """
+    m = n // chunk * chunk
+    tm = jax.tree_util.tree_map
+    inner = lambda c, x: jax.lax.scan(body, c, x, unroll=unroll)
+    carry, ys = jax.lax.scan(inner, carry, tm(lambda a: a[:m].reshape(m // chunk, chunk, *a.shape[1:]), xs))
+    ys = tm(lambda a: a.reshape(m, *a.shape[2:]), ys)
+    if m < n:
+        carry, ys_tail = jax.lax.scan(body, carry, tm(lambda a: a[m:], xs), unroll=unroll)
+        ys = tm(lambda a, b: jnp.concatenate([a, b]), ys, ys_tail)
+    return carry, ys
 
 
 def _cast(tree, dtype):
@@ -88,7 +115,8 @@ def _cast(tree, dtype):
 
 
 def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key, task: Task | None = None, *,
-             exact_sign: bool = False, record: bool = True, dtype=None, checkpoint: bool = False) -> Rollout:
+             exact_sign: bool = False, record: bool = True, dtype=None, checkpoint: bool = False,
+             unroll: int = 1) -> Rollout:
     """Closed-loop P&T run of law `controller` with `gains` under `scenario`.
 
     key: PRNG key of the sensor noise. task: the reference (default: the P&T task at
@@ -96,7 +124,8 @@ def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key,
     surrogate. record: keep the trajectories (False: only the Summary, for tuning and
     Monte Carlo). dtype: cast robot, gains, scenario (e.g. jnp.float32). checkpoint: wrap the
     scan body in jax.checkpoint, so reverse-mode gradients store only the carry per step.
-    Jittable (controller, exact_sign, record static) and vmappable over gains, scenarios,
+    unroll: time steps per iteration of the compiled loop (lax.scan's unroll; same results).
+    Jittable (controller, exact_sign, record, checkpoint, unroll static) and vmappable over gains, scenarios,
     keys and tasks. Bad names or gains raise ValueError (concrete values).
     """
     ctl.check_name(controller)
@@ -106,11 +135,14 @@ def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key,
         robot, gains, scenario = robot.astype(dtype), _cast(gains, dtype), _cast(scenario, dtype)
     if task is None:
         task = pick_and_throw(scenario.a_max, robot, n_steps=default_horizon())
-    return _simulate(robot, controller, gains, scenario, key, task, exact_sign, record, checkpoint)
+    if not (isinstance(unroll, int) and unroll >= 1):
+        raise ValueError(f"unroll must be a positive int, got {unroll!r}")
+    return _simulate(robot, controller, gains, scenario, key, task, exact_sign, record, checkpoint, unroll)
 
 
-@partial(jax.jit, static_argnums=(1, 6, 7, 8))
-def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sign, record, checkpoint=False):
+@partial(jax.jit, static_argnums=(1, 6, 7, 8, 9))
+def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sign, record, checkpoint=False,
+              unroll=1):
     law = ctl.get(controller, exact_sign)
     dtype = task.X.dtype
     dt = task.dt
@@ -128,6 +160,10 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
     lim = jnp.asarray(robot.tau_limit, dtype)
     alpha = sc.vel_tau / (sc.vel_tau + dt)
     rel_idx = task.release_index
+    # Plant constants, hoisted out of the time loop.
+    ch = chain_constants(robot, dtype)
+    I_true, g_m_req = robot.I_arm * one, robot.g * robot.m_req * one
+    grav = jnp.zeros(4, dtype).at[2].set(robot.g)
 
     X0, Xd0 = task.X[0], task.Xd[0]
     e0 = task.q[0] - (inverse_kinematics(robot, X0) + noise[0])
@@ -140,14 +176,18 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
         X, Xd, cstate, e_prev, de_f, tau_prev, s = carry
         ref, Xref, nk, mk, maskk, k = xs
         log = law.log(gains, cstate) if record else None  # state used at this step
-        q = inverse_kinematics(robot, X)
+        cs = chain_state(ch, X)
+        q = chain_angles(cs)
         qm = q + nk
         # de/dt by backward difference of the error signal e = q_d - q_m (optionally low-pass
         # filtered), as a digital PD differentiates it; meas.qd = qd_d - de/dt.
         de = alpha * de_f + (1 - alpha) * ((ref.q - qm) - e_prev) / dt
         tau, cstate = law.step(gains, cstate, ctl.Meas(qm, ref.qd - de), ref, model, dt)
         tau_app = jnp.where(sc.saturate > 0, jnp.clip(tau, -lim, lim), tau)
-        Xn, Xdn = rk4_step(robot, X, Xd, tau_app - sc.tau_dist, mk, dt, sc.viscous, sc.coulomb)
+        M_ip = _M_ip(robot, mk, dtype)
+        acc = lambda c, v, u: platform_acceleration(ch, c, v, u, I_true, g_m_req, M_ip, grav, sc.viscous, sc.coulomb)
+        u = tau_app - sc.tau_dist
+        Xn, Xdn = _rk4(lambda x, v: acc(chain_state(ch, x), v, u), X, Xd, dt, acc(cs, Xd, u))
 
         ex = X[:3] - Xref[:3]
         eq = q - ref.q
@@ -164,7 +204,8 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
         return (Xn, Xdn, cstate, ref.q - qm, de, tau, s), out
 
     xs = (refs, task.X, noise, m_tp, task.mask, jnp.arange(n))
-    (_, _, _, _, _, _, summ), ys = jax.lax.scan(jax.checkpoint(body) if checkpoint else body, carry0, xs)
+    (_, _, _, _, _, _, summ), ys = _chunked_scan(jax.checkpoint(body) if checkpoint else body, carry0, xs, n,
+                                                 unroll)
     traj = [None] * 12
     if record:
         q, X, Xd, tau, lg = ys

@@ -96,3 +96,19 @@ def test_fk_gradient_wrt_q_and_robot_matches_finite_differences(robot, random_st
     assert float(g_rb.L) == pytest.approx(float(fd(L=H)), rel=1e-6)
     assert float(g_rb.r) == pytest.approx(float(fd(r=H)), rel=1e-6)
     assert abs(g_rb.L) > 1e-3 and abs(g_rb.r) > 1e-3
+
+
+def test_closed_form_derivatives_match_autodiff_of_ik(robot, random_poses):
+    """ik_jacobian and ik_derivatives (implicit-function formulas) = jacfwd / nested jvp of the closed-form IK."""
+    X = random_poses(200, seed=7)
+    Xd, Xdd = (jax.random.normal(jax.random.key(s), X.shape) for s in (8, 9))
+    f = lambda x: dj.inverse_kinematics(robot, x)
+
+    def autodiff(x, xd, xdd):
+        (q, qd), (_, kdx) = jax.jvp(lambda y: jax.jvp(f, (y,), (xd,)), (x,), (xd,))
+        return jax.jacfwd(f)(x), q, qd, kdx + jax.jvp(f, (x,), (xdd,))[1]
+
+    ref = jax.jit(jax.vmap(autodiff))(X, Xd, Xdd)
+    got = (jax.vmap(lambda x: dj.ik_jacobian(robot, x))(X), *dj.ik_derivatives(robot, X, Xd, Xdd))
+    for a, b in zip(got, ref):
+        np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-12 * np.max(np.abs(b)))

@@ -169,3 +169,26 @@ def test_bad_input(robot, task1k, bad, match):
 def test_unknown_scenario():
     with pytest.raises(ValueError, match="S3"):
         dj.scenario("S3")
+
+
+def test_chunked_scan_equals_scan():
+    """The simulator's two-level time loop gives lax.scan's carry and outputs, for n below,
+    at and off a multiple of the chunk."""
+    from dcaljax.simulation import CHUNK, _chunked_scan
+    body = lambda c, x: (0.9 * c + jnp.sin(x[0]) * x[1], c * x[1])
+    for n in (CHUNK - 3, 2 * CHUNK, 5 * CHUNK + 7):
+        xs = (jnp.linspace(0.0, 3.0, n), jnp.cos(jnp.arange(n) * 0.1))
+        for unroll in (1, 3):
+            c1, y1 = _chunked_scan(body, jnp.ones(2), xs, n, unroll)
+            c2, y2 = jax.lax.scan(body, jnp.ones(2), xs)
+            np.testing.assert_array_equal(np.asarray(c1), np.asarray(c2))
+            np.testing.assert_array_equal(np.asarray(y1), np.asarray(y2))
+
+
+def test_unroll_keeps_the_rollout(robot, task1k):
+    g = dj.paper_gains("rdcal_ag")
+    a = dj.simulate(robot, "rdcal_ag", g, dj.scenario("S1"), jax.random.key(2), task1k)
+    b = dj.simulate(robot, "rdcal_ag", g, dj.scenario("S1"), jax.random.key(2), task1k, unroll=2)
+    np.testing.assert_allclose(np.asarray(b.tau), np.asarray(a.tau), rtol=1e-9, atol=1e-9)
+    with pytest.raises(ValueError, match="unroll"):
+        dj.simulate(robot, "rdcal_ag", g, dj.scenario("S1"), jax.random.key(2), task1k, unroll=0)
