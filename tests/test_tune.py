@@ -84,6 +84,19 @@ def test_nan_step_is_rejected_and_lr_reduced():
     assert abs(state["u"][1] - target[1]) < abs(0.0 - target[1])
 
 
+def test_loss_blowup_step_is_rejected():
+    """A finite cliff (loss x 1000 beyond u_0 = 1) is treated like a NaN: never applied."""
+    target = np.array([3.0, -1.0])
+
+    def vg(u):
+        d = np.asarray(u) - target
+        return float(d @ d) * (1e3 if u[0] > 1.0 else 1.0), 2 * d, {}
+
+    state = opt.run_loop(vg, opt.init_state(vg, np.zeros(2), lr=0.4, clip=10.0), 25, log=lambda m: None)
+    assert any(not r["accepted"] for r in state["history"])
+    assert all(r["loss"] < 20 for r in state["history"] if r["accepted"]) and state["u"][0] <= 1.0
+
+
 def _cli(*args):
     return opt.main([*args, "--n-steps", str(N_SHORT), "--eval-seeds", "1", "--no-plots"])
 

@@ -30,6 +30,7 @@ DEFAULTS = dict(controller="rdcal_ag", scenarios="S1,S2", steps=150, lr=0.3, see
                 checkpoint_every=5, n_steps=None, tune=None, box=None, init=None, init_gains=None, plots=True)
 SCENARIO_NAMES = ("S1", "S2")
 LR_CUT = 0.5            # a rejected step multiplies the learning rate by this
+BLOWUP = 10.0           # a step that multiplies the loss by more than this is rejected too
 MAX_REJECTS = 12        # consecutive rejected steps before the run stops
 ADAM_B2 = 0.99          # short second-moment memory: the early penalty gradients are large
 CHECKPOINT = "checkpoint.json"
@@ -111,7 +112,8 @@ def run_loop(vg, state: dict, steps: int, *, names=(), save=None, every: int = 5
     """Adam steps on u until state["step"] == steps; returns the new state (a JSON-able dict).
 
     vg(u) -> (loss, grad, terms). A step proposes u' = u - lr * adam(clip(grad)); a non-finite
-    loss or gradient at u' rejects it (u, optimiser state kept) and multiplies lr by LR_CUT.
+    loss or gradient at u', or a loss above BLOWUP times the current one, rejects it (u,
+    optimiser state kept) and multiplies lr by LR_CUT.
     save(state) is called every `every` steps and at the end (checkpoint). halt_after: stop
     after that step without saving, as a killed run would (tests of --resume).
     """
@@ -129,7 +131,7 @@ def run_loop(vg, state: dict, steps: int, *, names=(), save=None, every: int = 5
         loss, g_new, t = vg(u_new)
         loss, g_new = float(loss), np.asarray(g_new, float)
         state["step"] += 1
-        ok = _finite(loss, g_new, u_new)
+        ok = _finite(loss, g_new, u_new) and loss <= BLOWUP * state["loss"]
         gn = float(np.linalg.norm(g_new)) if _finite(g_new) else float("nan")
         if ok:
             u, g, opt = u_new, jnp.asarray(g_new), opt_new
@@ -153,7 +155,8 @@ def run_loop(vg, state: dict, steps: int, *, names=(), save=None, every: int = 5
             pk = f" | peak {terms['peak_motor']:.1f} N m" if "peak_motor" in terms else ""
             msg = f"loss {loss:.5g} | RMSE_Tc mm {rm}{pk} | |g| {gn:.3g} | lr {state['lr']:.3g}"
         else:
-            msg = f"REJECTED (non-finite loss/gradient), lr -> {state['lr']:.3g}"
+            why = "non-finite loss/gradient" if not _finite(loss, g_new) else f"loss {loss:.3g} > {BLOWUP:g} x current"
+            msg = f"REJECTED ({why}), lr -> {state['lr']:.3g}"
         log(f"{tag}step {state['step']}/{steps} {msg} | {state['elapsed_s']:.0f} s, "
             f"ETA {rate * (steps - state['step']):.0f} s")
         if save is not None and (state["step"] % every == 0 or state["step"] >= steps or state["stopped"]):
