@@ -146,7 +146,13 @@ def default_geometry(a_design=A_MIN_DESIGN, margin=1e-3, cruise=0.02) -> TaskGeo
     Each release point is placed where the acceleration phase at a_design*(1 - margin)
     ends, which makes a_design (4.2 G) the smallest a_max that can throw every object;
     the stop point leaves a cruise of `cruise` m and the deceleration at that a_max.
+    Concrete (numpy) values, also when called while a jit is tracing.
     """
+    with jax.ensure_compile_time_eval():
+        return _default_geometry(a_design, margin, cruise)
+
+
+def _default_geometry(a_design, margin, cruise):
     P0 = np.array([0.0, 0.0, -0.75])
     target = np.array([1.6, 0.0, -1.0])
     ys = np.array([-0.24, -0.08, 0.08, 0.24])
@@ -172,7 +178,13 @@ def default_geometry(a_design=A_MIN_DESIGN, margin=1e-3, cruise=0.02) -> TaskGeo
 
 def check_geometry(robot: T3KR, geo: TaskGeometry, a_max=None):
     """Raise ValueError for a waypoint outside the workspace, or (a_max given, concrete) a
-    throw whose release speed cannot be reached before its release point."""
+    throw whose release speed cannot be reached before its release point. Concrete inputs
+    are checked even while an enclosing jit is tracing."""
+    with jax.ensure_compile_time_eval():
+        _check_geometry(robot, geo, a_max)
+
+
+def _check_geometry(robot, geo, a_max):
     names = (["P0"] + [f"P{i + 1}" for i in range(8)] + [f"Pr{i + 1}" for i in range(8)]
              + [f"stop{i + 1}" for i in range(8)])
     pts = np.concatenate([geo.P0[None], geo.picks, geo.releases, geo.stops])
@@ -249,7 +261,8 @@ def task_duration(a_max, geo: TaskGeometry | None = None, v_move=V_MOVE):
 
 def default_horizon(geo: TaskGeometry | None = None, dt=DT, pad=0.05):
     """Static number of samples that fits the task at every a_max >= the design minimum."""
-    return int(np.ceil((float(task_duration(A_MIN_DESIGN * (1 - 2e-3), geo)) + pad) / dt))
+    with jax.ensure_compile_time_eval():
+        return int(np.ceil((float(task_duration(A_MIN_DESIGN * (1 - 2e-3), geo)) + pad) / dt))
 
 
 def pick_and_throw(a_max=A_MIN_DESIGN, robot: T3KR | None = None, n_steps: int | None = None,

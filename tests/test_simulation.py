@@ -192,3 +192,11 @@ def test_unroll_keeps_the_rollout(robot, task1k):
     np.testing.assert_allclose(np.asarray(b.tau), np.asarray(a.tau), rtol=1e-9, atol=1e-9)
     with pytest.raises(ValueError, match="unroll"):
         dj.simulate(robot, "rdcal_ag", g, dj.scenario("S1"), jax.random.key(2), task1k, unroll=0)
+
+
+def test_simulate_with_default_task_under_jit(robot):
+    """simulate(task=None) builds the P&T task itself; under an outer jit (robot, gains and
+    scenario closed over) it gives the eager result."""
+    sc, g = dj.scenario("S2"), dj.paper_gains("dcal")
+    run = lambda k: dj.simulate(robot, "dcal", g, sc, k, record=False).summary.se_cart
+    np.testing.assert_allclose(jax.jit(run)(jax.random.key(4)), run(jax.random.key(4)), rtol=1e-9)

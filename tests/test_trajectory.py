@@ -357,6 +357,9 @@ def test_vmap_over_a_max_equals_separate_calls(robot, tasks):
             np.testing.assert_allclose(getattr(batch, f)[b], getattr(single, f), rtol=1e-13, err_msg=f)
         np.testing.assert_allclose(batch.X[b][~m, :3], np.broadcast_to(GEO.P0, (int((~m).sum()), 3)), atol=1e-15)
     assert np.all(np.isnan(batch.X[3])) and np.all(np.isnan(batch.release_times[3]))
+    # the same under jit, with the robot closed over (its waypoint check runs at trace time)
+    jitted = jax.jit(jax.vmap(lambda x: dj.pick_and_throw(x, robot, n_steps=n)))(a)
+    np.testing.assert_allclose(jitted.X[:3], batch.X[:3], rtol=1e-12, atol=1e-12)
 
 
 # ----------------------------------------------------------------------------- bad input
