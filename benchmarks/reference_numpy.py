@@ -127,7 +127,7 @@ def simulate(robot, controller: str, gains: dict, scenario, task, noise, exact_s
     sc = {k: a(v) for k, v in scenario._asdict().items()}
     g = {k: float(v) for k, v in gains.items()}
     dt = float(task.dt)
-    Xr, Xddr, qr, qdr, qddr = a(task.X), a(task.Xdd), a(task.q), a(task.qd), a(task.qdd)
+    Xr, Xddr, qr, qddr = a(task.X), a(task.Xdd), a(task.q), a(task.qdd)  # qd_d cancels in de = qd_d - qd_m
     mask, obj, noise = a(task.mask), np.asarray(task.obj), a(noise)
     n = qr.shape[0]
     I_hat, gm = (1 + float(sc["I_arm_error"])) * geo.I_arm, geo.g * geo.m_req

@@ -33,7 +33,6 @@ PAPER = {"dcal": {"tc": (0.0981, 0.1252), "j": (0.0136, 0.0149)},
          "arise": {"tc": (0.0888, 0.0877), "j": (0.0090, 0.0101)},
          "rdcal_ag": {"tc": (0.0545, 0.0629), "j": (0.0073, 0.0074)}}
 SEED0 = 1000  # evaluation noise seeds SEED0, SEED0+1, ... (the tests use small seeds)
-TORQUE_LIMIT = 28.9
 
 
 def study_gains(laws, gains=None, k_scale=1.0):
@@ -119,14 +118,15 @@ def table3(res, scen_names) -> str:
     return "\n".join(lines)
 
 
-def torque_table(res, scen_names) -> str:
+def torque_table(res, scen_names, limit=T3KR.tau_max) -> str:
+    """Markdown table of peak motor torques (against the motor-side `limit`, N m) and landing errors."""
     lines = ["| law | " + " | ".join(f"peak motor torque {s} [N m]" for s in scen_names) + " | landing error "
              + " | ".join(scen_names) + " [mm] |", "|---|" + "---|" * (2 * len(scen_names))]
     for law in res:
         pk = [res[law][s]["peak_motor_torque_Nm"] for s in scen_names]
         ld = [res[law][s]["landing_error_mm"] for s in scen_names]
         lines.append(f"| {LABELS[law]} | " + " | ".join("diverged" if p is None else
-                                                          f"{p:.1f} ({'within' if p <= TORQUE_LIMIT else 'ABOVE'} 28.9)"
+                                                          f"{p:.1f} ({'within' if p <= limit else 'ABOVE'} {limit:g})"
                                                           for p in pk)
                      + " | " + " | ".join("—" if d is None else f"{d[0]:.1f}" for d in ld) + " |")
     return "\n".join(lines)
@@ -147,7 +147,7 @@ def draw_figures(robot, rollouts, scen_names, out_dir, laws):
             paths.append(plots.plot_gains(rollouts[("rdcal_ag", sn)], os.path.join(out_dir, f"fig{g}_gains_{sn}.png"),
                                           f"{sn}: adaptive gains of RDCAL-AG"))
         paths.append(plots.plot_torques(runs, os.path.join(out_dir, f"fig{t}_torques_{sn}.png"),
-                                        f"{sn}: motor torques", TORQUE_LIMIT))
+                                        f"{sn}: motor torques", float(robot.tau_max)))
     if "S2" in scen_names and {"dcal", "dcal_sliding", "rdcal_ag"} <= set(laws):
         runs = {LABELS[law]: rollouts[(law, "S2")] for law in ("dcal", "dcal_sliding", "rdcal_ag")}
         paths.append(plots.plot_cartesian_errors(runs, os.path.join(out_dir, "fig11_sliding_S2.png"),
@@ -207,7 +207,7 @@ def main(argv=None):
           f"(jax {jax.__version__}, {jnp.zeros(()).dtype})" + (f", K x {a.k_scale:g}" if a.k_scale != 1 else ""))
     gains = study_gains(laws, gains, a.k_scale)
     res, rollouts = run_study(robot, laws, scen, a.seeds, gains)
-    t3, tq = table3(res, scen), torque_table(res, scen)
+    t3, tq = table3(res, scen), torque_table(res, scen, float(robot.tau_max))
     print("\nTable 3 (ours: mean ± std over noise seeds; paper beside)\n" + t3 + "\n\n" + tq)
     path = a.json or os.path.join(a.out, "table3.json")
     with open(path + ".tmp", "w") as f:

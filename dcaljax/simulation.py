@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from . import controllers as ctl
-from .dynamics import _M_ip, cartesian_forward_dynamics, cartesian_regressor, platform_acceleration
+from .dynamics import _M_ip, cartesian_regressor, platform_acceleration
 from .kinematics import chain_angles, chain_constants, chain_state, inverse_kinematics
 from .robot import T3KR
 from .scenarios import Scenario, validate
@@ -79,12 +79,6 @@ def _rk4(f, X, Xd, dt, a1=None):
     a4 = f(X + dt * (Xd + dt / 2 * a2), Xd + dt * a3)
     X_new = X + dt * Xd + dt**2 / 6 * (a1 + a2 + a3)
     return X_new, Xd + dt / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
-
-
-def rk4_step(robot, X, Xd, tau, m_tp, dt, viscous=0.0, coulomb=0.0):
-    """One RK4 step of the platform state under constant (zero-order-hold) torque."""
-    f = lambda x, v: cartesian_forward_dynamics(robot, x, v, tau, m_tp, viscous=viscous, coulomb=coulomb)
-    return _rk4(f, X, Xd, dt)
 
 
 CHUNK = 16  # time steps per inner loop, see `_chunked_scan`

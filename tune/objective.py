@@ -16,7 +16,6 @@ the DiffTune approach) or reverse mode (jax.grad through the scan).
 """
 from __future__ import annotations
 
-import inspect
 from functools import partial
 from typing import NamedTuple, Sequence
 
@@ -63,10 +62,6 @@ def eval_keys(seed: int, n_seeds: int, n: int):
     """Held-out noise keys (n_seeds, n), disjoint stream from `training_keys`."""
     k = jax.random.fold_in(jax.random.key(seed), _EVAL_SALT)
     return jax.random.split(k, n_seeds * n).reshape(n_seeds, n)
-
-
-def _supports(kw: str) -> bool:
-    return kw in inspect.signature(dj.simulate).parameters
 
 
 class _Cfg(NamedTuple):
@@ -191,10 +186,10 @@ class Objective:
 
     def value_and_grad(self, mode: str = "forward", checkpoint: bool = True):
         """Jitted u -> (loss, grad (n,), terms). mode "forward": jacfwd over the n log-gains;
-        "reverse": jax.grad, with simulate(checkpoint=True) when simulate offers it."""
+        "reverse": jax.grad, through simulate(checkpoint=checkpoint)."""
         if mode not in GRAD_MODES:
             raise ValueError(f"unknown grad mode {mode!r}; choose one of {', '.join(GRAD_MODES)}")
-        kw = (("checkpoint", True),) if mode == "reverse" and checkpoint and _supports("checkpoint") else ()
+        kw = (("checkpoint", True),) if mode == "reverse" and checkpoint else ()
         return lambda u: _value_and_grad(self.cfg, self.data, self.keys, jnp.asarray(u), mode, kw)
 
     def batch_loss(self, U):

@@ -34,7 +34,6 @@ BLOWUP = 10.0           # a step that multiplies the loss by more than this is r
 MAX_REJECTS = 12        # consecutive rejected steps before the run stops
 ADAM_B2 = 0.99          # short second-moment memory: the early penalty gradients are large
 CHECKPOINT = "checkpoint.json"
-TAU_MAX_MOTOR = 28.9    # N m, motor-side limit (paper); the robot's own value is used in the code
 
 
 class UsageError(ValueError):
@@ -117,7 +116,6 @@ def run_loop(vg, state: dict, steps: int, *, names=(), save=None, every: int = 5
     save(state) is called every `every` steps and at the end (checkpoint). halt_after: stop
     after that step without saving, as a killed run would (tests of --resume).
     """
-    import jax
     import jax.numpy as jnp
     tx = _optimizer(state["clip"])
     u = jnp.asarray(state["u"], jnp.float64)
@@ -399,8 +397,6 @@ def _mc_scenarios(cfg):
 def tune_law(cfg, name, work, log=print, halt_after=None) -> dict | None:
     """Tune law `name` in folder `work` (resuming its checkpoint if any); returns the results
     of `finish` (evaluation) or None when halted early."""
-    import jax
-    from dcaljax.gainsio import save_gains
     from .objective import Objective, training_keys
     from .parameterization import from_params, make_space, to_floats, to_params
     space = make_space(name, base=cfg["init_gains"],
@@ -446,7 +442,6 @@ def tune_law(cfg, name, work, log=print, halt_after=None) -> dict | None:
         log(f"{tag}stopped early: {state['stopped']}")
     best = to_floats(from_params(space, np.asarray(state["best_u"])))
     start = to_floats(from_params(space, np.asarray(state["init_u"])))
-    save_gains(os.path.join(work, "gains.json"), name, best)
     from .report import finish
     return finish(cfg, name, space, obj, start, best, state, work, log=log)
 
