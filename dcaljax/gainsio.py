@@ -1,4 +1,5 @@
-"""Gains files: {"controller": name, "gains": {gain: value, ...}} (JSON), as `tune.optimize` writes them.
+"""Gains files: {"controller": name, "gains": {gain: value, ...}} (JSON), as `tune.optimize` writes them,
+and the atomic writes every output file of the command-line tools goes through.
 
     save_gains(path, "rdcal_ag", gains)
     controller, gains = load_gains(path)
@@ -9,21 +10,22 @@ import json
 import math
 import os
 import tempfile
+from contextlib import contextmanager
 
 from . import controllers as ctl
 
 
-def save_gains(path, controller: str, gains: dict, **extra) -> None:
-    """Write `gains` of law `controller` to `path` atomically (tmp file + os.replace).
-    `extra` items (JSON-serialisable) are stored beside them. ValueError on bad gains."""
-    ctl.validate_gains(controller, gains)
-    doc = {"controller": controller, "gains": {k: float(gains[k]) for k in ctl.gain_names(controller)}, **extra}
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".gains-", suffix=".tmp")
+@contextmanager
+def atomic_open(path, newline=None):
+    """A text file for writing that appears at `path` only when the block ends without error:
+    written to a temporary file in the same folder, fsynced, moved into place by os.replace
+    (removed on error). A reader never sees a half-written file."""
+    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), prefix=".tmp-")
     try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(doc, f, indent=2)
-            f.write("\n")
+        with os.fdopen(fd, "w", newline=newline) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -31,8 +33,23 @@ def save_gains(path, controller: str, gains: dict, **extra) -> None:
         raise
 
 
+def write_json(path, obj, indent=1) -> None:
+    """`obj` as a JSON file at `path`, written atomically (`atomic_open`)."""
+    with atomic_open(path) as f:
+        json.dump(obj, f, indent=indent)
+        f.write("\n")
+
+
+def save_gains(path, controller: str, gains: dict, **extra) -> None:
+    """Write `gains` of law `controller` to `path` atomically. `extra` items (JSON-serialisable)
+    are stored beside them. ValueError on bad gains."""
+    ctl.validate_gains(controller, gains)
+    doc = {"controller": controller, "gains": {k: float(gains[k]) for k in ctl.gain_names(controller)}, **extra}
+    write_json(path, doc, indent=2)
+
+
 def load_gains(path) -> tuple[str, dict]:
-    """(controller, gains) from a gains file; ValueError naming the problem when the file is
+    """(controller, gains) from a gains file; ValueError naming the file and the problem when it is
     unreadable, not JSON, lacks "controller"/"gains", names an unknown law, or holds missing,
     extra, non-numeric, non-finite or negative gains."""
     try:
@@ -47,7 +64,10 @@ def load_gains(path) -> tuple[str, dict]:
     name, gains = doc["controller"], doc["gains"]
     if not isinstance(name, str):
         raise ValueError(f"gains file {path}: controller must be a string, got {name!r}")
-    ctl.check_name(name)
+    try:
+        ctl.check_name(name)
+    except ValueError as e:
+        raise ValueError(f"gains file {path}: {e}") from None
     if not isinstance(gains, dict):
         raise ValueError(f"gains file {path}: gains must be an object, got {type(gains).__name__}")
     for k, v in gains.items():
@@ -56,5 +76,8 @@ def load_gains(path) -> tuple[str, dict]:
         if not math.isfinite(v):
             raise ValueError(f"gains file {path}: gain {k} is not finite: {v!r}")
     gains = {k: float(v) for k, v in gains.items()}
-    ctl.validate_gains(name, gains)
+    try:
+        ctl.validate_gains(name, gains)
+    except ValueError as e:
+        raise ValueError(f"gains file {path}: {e}") from None
     return name, gains

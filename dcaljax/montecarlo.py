@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 import os
 import sys
@@ -35,7 +34,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import controllers as ctl
-from .gainsio import load_gains
+from .gainsio import load_gains, write_json
 from .metrics import landing_error, peak_torque, rmse_cartesian, rmse_joint, saturation_fraction
 from .robot import G0, T3KR
 from .scenarios import Scenario
@@ -393,12 +392,7 @@ def main(argv=None) -> int:
             ctl.check_name(c)
         gains = {}
         for path in a.gains:
-            try:
-                c, g = load_gains(path)
-            except (OSError, json.JSONDecodeError) as e:
-                raise ValueError(f"cannot read gains file {path}: {e}") from None
-            except ValueError as e:
-                raise ValueError(f"gains file {path}: {e}") from None
+            c, g = load_gains(path)  # ValueError naming the file
             if c not in names:
                 raise ValueError(f"gains file {path} is for {c!r}, which is not in --controllers {','.join(names)}")
             if c in gains:
@@ -431,8 +425,7 @@ def main(argv=None) -> int:
                        platform=jax.devices()[0].platform, tau_max_Nm=float(T3KR().tau_max)),
         "summary": res.summary, "timing": res.timing, "rank_correlation_rmse_tc": rank_correlations(sc, res.runs),
     }
-    with open(os.path.join(a.out, "results.json"), "w") as f:
-        json.dump(results, f, indent=1)
+    write_json(os.path.join(a.out, "results.json"), results)
     cols = {"run": np.arange(a.n), **_scenario_columns(sc)}
     for c in names:
         cols.update(_metric_columns(c, res.runs[c]))

@@ -7,7 +7,6 @@ Diverged runs are reported as such, never averaged into a number.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -18,6 +17,7 @@ import numpy as np
 
 from . import controllers as ctl
 from . import plots
+from .gainsio import load_gains, write_json
 from .metrics import landing_error, peak_torque, rmse_cartesian, rmse_joint
 from .robot import T3KR
 from .scenarios import NAMES as SCENARIOS
@@ -188,11 +188,10 @@ def main(argv=None):
         _fail(f"--k-scale must be finite and positive, got {a.k_scale}")
     gains = {}
     for path in a.gains:
-        from .gainsio import load_gains
         try:
             name, g = load_gains(path)
-        except (OSError, ValueError) as e:
-            _fail(f"cannot read gains file {path}: {e}")
+        except ValueError as e:  # it names the file
+            _fail(str(e))
         gains[name] = g
     try:
         os.makedirs(a.out, exist_ok=True)
@@ -210,10 +209,8 @@ def main(argv=None):
     t3, tq = table3(res, scen), torque_table(res, scen, float(robot.tau_max))
     print("\nTable 3 (ours: mean ± std over noise seeds; paper beside)\n" + t3 + "\n\n" + tq)
     path = a.json or os.path.join(a.out, "table3.json")
-    with open(path + ".tmp", "w") as f:
-        json.dump({"results": res, "paper": PAPER, "seeds": a.seeds, "k_scale": a.k_scale, "gains": gains}, f,
-                  indent=2)
-    os.replace(path + ".tmp", path)
+    write_json(path, {"results": res, "paper": PAPER, "seeds": a.seeds, "k_scale": a.k_scale, "gains": gains},
+               indent=2)
     print(f"\nwrote {path}")
     if not a.no_figures:
         for fp in draw_figures(robot, rollouts, scen, a.out, laws):

@@ -25,6 +25,8 @@ import time
 
 import numpy as np
 
+from dcaljax.gainsio import atomic_open, write_json
+
 DEFAULTS = dict(controller="rdcal_ag", scenarios="S1,S2", steps=150, lr=0.3, seed=0, grad="forward",
                 monte_carlo=None, eval_seeds=8, w_tau=1e3, w_tv=0.1, tau_margin=0.02, clip=1.0,
                 checkpoint_every=5, n_steps=None, tune=None, box=None, init=None, init_gains=None, plots=True)
@@ -358,28 +360,16 @@ def config_for_resume(a) -> tuple[dict, str, bool]:
 
 # ------------------------------------------------------------------------------ files
 
-def write_json(path, obj):
-    """JSON file written atomically (tmp file in the same folder, fsync, os.replace)."""
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def write_history(path, history):
+    """history.csv (one row per step, the union of the rows' keys as columns), written atomically."""
     cols = []
     for row in history:
         cols += [k for k in row if k not in cols]
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w", newline="") as f:
+    with atomic_open(path, newline="") as f:
         w = csv.DictWriter(f, cols, restval="")
         w.writeheader()
         for row in history:
             w.writerow({k: (f"{v:.10g}" if isinstance(v, float) else v) for k, v in row.items()})
-    os.replace(tmp, path)
 
 
 # ------------------------------------------------------------------------- one law

@@ -120,7 +120,7 @@ def finish(cfg, name, space, obj, start, best, state, work, log=print) -> dict:
     import dcaljax as dj
     from dcaljax.gainsio import save_gains
     from .objective import Objective, eval_keys
-    from .optimize import write_json
+    from dcaljax.gainsio import write_json
     train_names = list(cfg["scenarios"]) if not cfg["monte_carlo"] else [f"{cfg['monte_carlo']} Monte Carlo scenarios"]
     ev = obj if tuple(obj.names) == EVAL and not cfg["monte_carlo"] else \
         Objective(space, EVAL, n_steps=cfg["n_steps"], seed=cfg["seed"])
