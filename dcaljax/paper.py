@@ -45,9 +45,9 @@ def study_gains(laws, gains=None, k_scale=1.0):
     return out
 
 
-def run_study(robot, laws, scen_names, n_seeds, gains, log=print):
+def run_study(robot, laws, scen_names, n_seeds, gains, log=print, record=True):
     """Simulate every (law, scenario) on n_seeds noise seeds with gains[law]; return (results,
-    rollouts of the first seed for the figures)."""
+    the recorded rollouts of the first seed for the figures, empty unless `record`)."""
     results, rollouts = {}, {}
     n = default_horizon()
     keys = jax.random.split(jax.random.key(SEED0), n_seeds)
@@ -68,7 +68,8 @@ def run_study(robot, laws, scen_names, n_seeds, gains, log=print):
                 "rmse_tc_mm": stat(tc), "rmse_j_deg": stat(tj), "diverged": int(div.sum()), "seeds": n_seeds,
                 "peak_motor_torque_Nm": float(np.max(pk[ok])) if ok.any() else None,
                 "landing_error_mm": stat(land.mean(1)) if ok.any() else None}
-            rollouts[(law, sn)] = simulate(robot, law, g, sc, keys[0], task)
+            if record:
+                rollouts[(law, sn)] = simulate(robot, law, g, sc, keys[0], task)
             log(f"  {sn} {law:13s} {time.time() - t0:6.1f} s  " + _fmt(results[law][sn], "rmse_tc_mm") + " mm")
     return results, rollouts
 
@@ -205,7 +206,7 @@ def main(argv=None):
     print(f"dcaljax paper reproduction: {', '.join(laws)} on {', '.join(scen)}, {a.seeds} noise seed(s) each "
           f"(jax {jax.__version__}, {jnp.zeros(()).dtype})" + (f", K x {a.k_scale:g}" if a.k_scale != 1 else ""))
     gains = study_gains(laws, gains, a.k_scale)
-    res, rollouts = run_study(robot, laws, scen, a.seeds, gains)
+    res, rollouts = run_study(robot, laws, scen, a.seeds, gains, record=not a.no_figures)
     t3, tq = table3(res, scen), torque_table(res, scen, float(robot.tau_max))
     print("\nTable 3 (ours: mean ± std over noise seeds; paper beside)\n" + t3 + "\n\n" + tq)
     path = a.json or os.path.join(a.out, "table3.json")
