@@ -33,6 +33,19 @@ def atomic_open(path, newline=None):
         raise
 
 
+def check_out_folder(path) -> None:
+    """ValueError unless `path` is a folder or can be created as one: it must not be a file,
+    and its nearest existing ancestor must be a writable folder. Creates nothing."""
+    a = os.path.abspath(path)
+    if os.path.exists(a) and not os.path.isdir(a):
+        raise ValueError(f"output folder {path} exists and is not a folder")
+    anc = a
+    while not os.path.exists(anc):
+        anc = os.path.dirname(anc)
+    if not os.path.isdir(anc) or not os.access(anc, os.W_OK | os.X_OK):
+        raise ValueError(f"output folder {path} is not writable ({anc} is not a writable folder)")
+
+
 def write_json(path, obj, indent=1) -> None:
     """`obj` as a JSON file at `path`, written atomically (`atomic_open`)."""
     with atomic_open(path) as f:

@@ -34,7 +34,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import controllers as ctl
-from .gainsio import load_gains, write_json
+from .gainsio import check_out_folder, load_gains, write_json
 from .metrics import landing_error, peak_torque, rmse_cartesian, rmse_joint, saturation_fraction
 from .robot import G0, T3KR
 from .scenarios import Scenario
@@ -400,6 +400,7 @@ def main(argv=None) -> int:
             gains[c] = g
         ranges = {k: tuple(getattr(a, k)) for k in RANGES if getattr(a, k) is not None}
         check_ranges(**ranges)
+        check_out_folder(a.out)
     except ValueError as e:
         sys.stderr.write(f"montecarlo: error: {e}\n")
         return 2

@@ -17,7 +17,7 @@ import numpy as np
 
 from . import controllers as ctl
 from . import plots
-from .gainsio import load_gains, write_json
+from .gainsio import check_out_folder, load_gains, write_json
 from .metrics import landing_error, peak_torque, rmse_cartesian, rmse_joint
 from .robot import T3KR
 from .scenarios import NAMES as SCENARIOS
@@ -195,12 +195,10 @@ def main(argv=None):
             _fail(str(e))
         gains[name] = g
     try:
-        os.makedirs(a.out, exist_ok=True)
-        probe = os.path.join(a.out, ".write-test")
-        open(probe, "w").close()
-        os.remove(probe)
-    except OSError as e:
-        _fail(f"cannot write to {a.out}: {e}")
+        check_out_folder(a.out)
+    except ValueError as e:
+        _fail(str(e))
+    os.makedirs(a.out, exist_ok=True)
 
     robot = T3KR()
     print(f"dcaljax paper reproduction: {', '.join(laws)} on {', '.join(scen)}, {a.seeds} noise seed(s) each "

@@ -160,6 +160,9 @@ def test_cli_bad_input_exits_2(tmp_path):
         assert p.returncode == 2, (args, p.stderr)
         assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, (args, p.stderr)
     assert not (tmp_path / "o").exists()
+    (tmp_path / "file").write_text("x")  # an --out below a file: refused before any run
+    p = _run(["-m", "dcaljax.montecarlo", "--n", "2", "--out", str(tmp_path / "file" / "sub")])
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "not writable" in p.stderr
 
 
 def test_rank_correlations_find_the_driving_factor():

@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from dcaljax.gainsio import atomic_open, write_json
+from dcaljax.gainsio import atomic_open, check_out_folder, write_json
 
 DEFAULTS = dict(controller="rdcal_ag", scenarios="S1,S2", steps=150, lr=0.3, seed=0, grad="forward",
                 monte_carlo=None, eval_seeds=8, w_tau=1e3, w_tv=0.1, tau_margin=0.02, clip=1.0,
@@ -233,15 +233,13 @@ def _finite_positive(name, v, strict=True):
 
 
 def _check_out(out: str):
-    """out must not exist (or --overwrite), and its nearest existing ancestor be a writable folder."""
+    """out a folder that can be written (`check_out_folder`), whose parent lets it be replaced."""
     a = os.path.abspath(out)
-    if os.path.exists(a) and not os.path.isdir(a):
-        raise UsageError(f"--out {out} exists and is not a folder")
-    anc = os.path.dirname(a)
-    while not os.path.exists(anc):
-        anc = os.path.dirname(anc)
-    if not os.path.isdir(anc) or not os.access(anc, os.W_OK | os.X_OK):
-        raise UsageError(f"--out {out} is not writable ({anc} is not a writable folder)")
+    try:
+        check_out_folder(os.path.dirname(a))
+        check_out_folder(a)
+    except ValueError as e:
+        raise UsageError(f"--out: {e}") from None
     if os.path.isdir(a) and not os.access(os.path.dirname(a), os.W_OK | os.X_OK):
         raise UsageError(f"--out {out} is not writable")
 
