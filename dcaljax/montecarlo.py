@@ -25,7 +25,7 @@ import math
 import os
 import sys
 import time
-from functools import lru_cache, partial
+from functools import partial
 from typing import Callable, NamedTuple
 
 import jax
@@ -57,16 +57,11 @@ _NON_NEGATIVE = ("payload", "noise_std", "viscous", "coulomb")
 METRICS = ("rmse_cartesian", "rmse_joint", "peak_torque", "saturation_fraction", "landing_error", "diverged")
 
 
-@lru_cache(maxsize=1)
-def _geometry():
-    return default_geometry()  # concrete (numpy) waypoints; built outside any trace
-
-
 def min_a_max_g() -> float:
     """Smallest a_max (in G) of the default task: below it (4.1958 G) the S-curve cannot reach
     a throw's release speed before its release point, so `pick_and_throw` raises ValueError
     (and gives NaN samples under jit)."""
-    geo = _geometry()
+    geo = default_geometry()
     return float(np.max(min_accel_for(geo.v_release, np.linalg.norm(geo.releases - geo.picks, axis=1)))) / G0
 
 
@@ -136,7 +131,7 @@ def _sample(key, n, ranges, saturate, vel_tau, m_hat0, dtype):
 
 def _run_metrics(robot, controller, gains, sc, i, key, n_steps, exact_sign):
     """One run: its task at sc.a_max, the closed loop, and the per-run metrics."""
-    task = pick_and_throw(sc.a_max, robot, n_steps=n_steps, geo=_geometry())
+    task = pick_and_throw(sc.a_max, robot, n_steps=n_steps)
     out = simulate(robot, controller, gains, sc, jax.random.fold_in(key, i), task, exact_sign=exact_sign,
                    record=False)
     rc, rj = rmse_cartesian(out), rmse_joint(out)
@@ -209,7 +204,7 @@ def monte_carlo(controllers, gains, scenarios: Scenario, key, chunk: int | None 
         raise ValueError("scenarios must be a batched Scenario with a leading axis of length >= 1")
     if n_steps is not None and (not isinstance(n_steps, (int, np.integer)) or n_steps <= 0):
         raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
-    n_steps = int(n_steps or default_horizon(_geometry()))
+    n_steps = int(n_steps or default_horizon())
     devices = list(devices or jax.devices())
     nd = len(devices)
     if chunk is not None and (not isinstance(chunk, (int, np.integer)) or chunk <= 0):

@@ -11,6 +11,7 @@ The jerk limit is j_max = a_max / T_JERK (the acceleration ramps in T_JERK secon
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import NamedTuple
 
 import jax
@@ -140,16 +141,22 @@ class TaskGeometry(NamedTuple):
 PAYLOADS = np.array([50, 100, 150, 200, 50, 100, 150, 200]) * 1e-3  # kg, objects 1..8 (paper S1/S2)
 
 
+@lru_cache(maxsize=8)
 def default_geometry(a_design=A_MIN_DESIGN, margin=1e-3, cruise=0.02) -> TaskGeometry:
     """The task of Fig. 2: two rows of four picks, each thrown to P_f at 35 deg elevation.
 
     Each release point is placed where the acceleration phase at a_design*(1 - margin)
     ends, which makes a_design (4.2 G) the smallest a_max that can throw every object;
     the stop point leaves a cruise of `cruise` m and the deceleration at that a_max.
-    Concrete (numpy) values, also when called while a jit is tracing.
+    Concrete (numpy) values, also when called while a jit is tracing; computed once per
+    argument set and shared, so its arrays are read-only.
     """
     with jax.ensure_compile_time_eval():
-        return _default_geometry(a_design, margin, cruise)
+        geo = _default_geometry(a_design, margin, cruise)
+    for v in geo:
+        if isinstance(v, np.ndarray):
+            v.setflags(write=False)
+    return geo
 
 
 def _default_geometry(a_design, margin, cruise):
@@ -260,7 +267,17 @@ def task_duration(a_max, geo: TaskGeometry | None = None, v_move=V_MOVE):
 
 
 def default_horizon(geo: TaskGeometry | None = None, dt=DT, pad=0.05):
-    """Static number of samples that fits the task at every a_max >= the design minimum."""
+    """Static number of samples that fits the task at every a_max >= the design minimum
+    (computed once per (dt, pad) for the default geometry: it takes ~1 s of eager work)."""
+    return _horizon(dt, pad) if geo is None else _horizon_of(geo, dt, pad)
+
+
+@lru_cache(maxsize=8)
+def _horizon(dt, pad):
+    return _horizon_of(None, dt, pad)
+
+
+def _horizon_of(geo, dt, pad):
     with jax.ensure_compile_time_eval():
         return int(np.ceil((float(task_duration(A_MIN_DESIGN * (1 - 2e-3), geo)) + pad) / dt))
 
