@@ -36,7 +36,7 @@ from .metrics import landing_error, peak_torque, rmse_cartesian, rmse_joint, sat
 from .robot import G0, T3KR
 from .scenarios import Scenario, validate
 from .simulation import simulate
-from .trajectory import default_geometry, default_horizon, min_accel_for, pick_and_throw
+from .trajectory import default_geometry, default_horizon, min_accel_for, task_plan
 
 # Default sampling ranges (lo, hi), each drawn uniformly and independently per run (and per
 # object / per joint for the vector fields). Units: kg, G (9.81 m/s^2), relative, rad,
@@ -133,11 +133,11 @@ def _sample(key, n, ranges, saturate, vel_tau, m_hat0, dtype):
 
 def _run_metrics(robot, controller, gains, sc, i, key, n_steps, exact_sign):
     """One run: its task at sc.a_max, the closed loop, and the per-run metrics."""
-    task = pick_and_throw(sc.a_max, robot, n_steps=n_steps)
+    task = task_plan(sc.a_max, robot, n_steps=n_steps)  # evaluated inside the loop: no per-run arrays
     out = simulate(robot, controller, gains, sc, jax.random.fold_in(key, i), task, exact_sign=exact_sign,
                    record=False)
     rc, rj = rmse_cartesian(out), rmse_joint(out)
-    released = (task.release_index >= 0) & (task.release_index < task.t.shape[0])  # a short horizon may cut throws
+    released = (task.release_index >= 0) & (task.release_index < n_steps)  # a short horizon may cut throws
     diverged = out.diverged | ~jnp.isfinite(rc) | ~jnp.isfinite(rj)
     return dict(rmse_cartesian=rc, rmse_joint=rj, peak_torque=peak_torque(out), saturation_fraction=
                 saturation_fraction(out), landing_error=jnp.where(released, landing_error(out), jnp.nan),

@@ -21,11 +21,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import controllers as ctl
-from .dynamics import _M_ip, cartesian_regressor, platform_acceleration, two_mass_acceleration
-from .kinematics import chain_angles, chain_constants, chain_rates, chain_state, inverse_kinematics
+from .dynamics import _M_ip, cartesian_regressor, platform_acceleration, small_solve, two_mass_acceleration
+from .kinematics import (chain_angles, chain_constants, chain_jacobian, chain_rates, chain_state,
+                         inverse_kinematics)
 from .robot import T3KR
 from .scenarios import DELAY_MAX, Scenario, validate
-from .trajectory import DT, Task, default_horizon, pick_and_throw
+from .trajectory import DT, Task, TaskPlan, carried_object, default_horizon, pick_and_throw, plan_at, sample_plan
 
 DIVERGENCE_RAD = 0.2  # a joint error above this (or a non-finite state) flags the run as diverged
 OMEGA_H = 0.5    # RK4 substeps are chosen so that omega_max h <= OMEGA_H at the two-mass joint mode
@@ -165,7 +166,9 @@ def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key,
     """Closed-loop P&T run of law `controller` with `gains` under `scenario`.
 
     key: PRNG key of the sensor noise. task: the reference (default: the P&T task at
-    scenario.a_max on the default horizon). exact_sign: sgn instead of its smooth
+    scenario.a_max on the default horizon), a `Task` or a `TaskPlan` (`task_plan`): with
+    record=False a plan is evaluated inside the time loop, so a batch of runs on their own
+    tasks stores no per-run reference arrays (Monte Carlo; same results to round-off). exact_sign: sgn instead of its smooth
     surrogate. record: keep the trajectories (False: only the Summary, for tuning and
     Monte Carlo). dtype: cast robot, gains, scenario (e.g. jnp.float32). checkpoint: wrap the
     scan body in jax.checkpoint, so reverse-mode gradients store only the carry per step.
@@ -184,6 +187,8 @@ def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key,
         robot, gains, scenario = robot.astype(dtype), _cast(gains, dtype), _cast(scenario, dtype)
     if task is None:
         task = pick_and_throw(scenario.a_max, robot, n_steps=default_horizon())
+    elif isinstance(task, TaskPlan) and record:
+        task = sample_plan(task)
     if not (isinstance(unroll, int) and unroll >= 1):
         raise ValueError(f"unroll must be a positive int, got {unroll!r}")
     if scenario.joint_stiffness is not None and not isinstance(robot.I_act, jax.core.Tracer) \
@@ -201,9 +206,10 @@ def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key,
 def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sign, record, checkpoint=False,
               unroll=1, n_sub=1):
     law = ctl.get(controller, exact_sign)
-    dtype = task.X.dtype
+    planned = isinstance(task, TaskPlan)  # reference computed inside the loop
+    dtype = task.dt.dtype
     dt = task.dt
-    n = task.t.shape[0]
+    n = task.n_steps if planned else task.t.shape[0]
     one = jnp.ones(4, dtype)
     # Hardware effects present in this scenario's structure (None fields: absent, static).
     rotor, flex = sc.I_act_motor_side is not None, sc.joint_stiffness is not None
@@ -215,14 +221,6 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
         if rotor:
             I_plant = jnp.where(sc.I_act_motor_side > 0, I_l + J_m, jnp.asarray(robot.I_arm, dtype))
     model = ctl.Model((1 + sc.I_arm_error) * I_plant * one, robot.g * robot.m_req * one, sc.m_hat0)
-    W = jax.vmap(lambda x, xdd: cartesian_regressor(robot, x, xdd))(task.X, task.Xdd)
-    # The torque is held over [t_k, t_k + dt]: its model terms use the reference averaged over
-    # the hold (trapezoid), which removes the half-sample lag of a zero-order hold.
-    mid = lambda a: 0.5 * (a + jnp.concatenate([a[1:], a[-1:]]))
-    ff = model.I_arm * task.qdd + model.g_m_req * jnp.cos(task.q)
-    refs = ctl.Ref(task.q, task.qd, task.qdd, mid(W), mid(ff))
-    noise = sc.noise_std * jax.random.normal(key, (n, 4), dtype)
-    m_tp = robot.m_ip0 + jnp.where(task.obj >= 0, sc.payloads[jnp.maximum(task.obj, 0)], 0.0)
     lim = jnp.asarray(robot.tau_limit, dtype)
     alpha = sc.vel_tau / (sc.vel_tau + dt)
     rel_idx = task.release_index
@@ -230,12 +228,44 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
     ch = chain_constants(robot, dtype)
     I_true, g_m_req = I_plant * one, robot.g * robot.m_req * one
     grav = jnp.zeros(4, dtype).at[2].set(robot.g)
+    mass = lambda obj: robot.m_ip0 + jnp.where(obj >= 0, sc.payloads[jnp.maximum(obj, 0)], 0.0)
+    ff_of = lambda q, qdd: model.I_arm * qdd + model.g_m_req * jnp.cos(q)
+    noise = sc.noise_std * jax.random.normal(key, (n, 4), dtype)
+    if planned:
+        ch_ref = chain_constants(task.robot, dtype)
 
-    X0, Xd0 = task.X[0], task.Xd[0]
+        def sample(k):
+            """Step k of the plan: (q, qd, qdd, W, ff) of the reference, X_d, platform mass, mask."""
+            t = k.astype(dtype) * dt
+            X, Xd, Xdd, carried = plan_at(task, t)
+            cs = chain_state(ch_ref, X)  # shared by the IK derivatives and W_u = J^T (Xdd + G) = K^-T (Xdd + G)
+            K = chain_jacobian(ch_ref, cs)
+            qd, kdx = chain_rates(ch_ref, cs, Xd)
+            q, qdd = chain_angles(cs), kdx + jnp.einsum("ij,j->i", K, Xdd)
+            W = small_solve(K.T, (Xdd + grav).at[3].set(0.0))
+            return (q, qd, qdd, W, ff_of(q, qdd)), X, mass(carried_object(carried)), (t < task.duration).astype(dtype)
+        # The torque is held over [t_k, t_k + dt]: its model terms use the reference averaged over
+        # the hold (trapezoid), which removes the half-sample lag of a zero-order hold.
+        def inputs(cur, k):
+            nxt = sample(jnp.minimum(k + 1, n - 1))
+            (q, qd, qdd, W, ff), Xref, mk, maskk = cur
+            return ctl.Ref(q, qd, qdd, 0.5 * (W + nxt[0][3]), 0.5 * (ff + nxt[0][4])), Xref, mk, maskk, nxt
+        cur0 = sample(jnp.zeros((), jnp.int32))
+        ref0, Xref0, m_tp0, _, _ = inputs(cur0, jnp.zeros((), jnp.int32))
+        X0 = Xref0
+        Xd0 = plan_at(task, jnp.zeros((), dtype))[1]
+    else:
+        W = jax.vmap(lambda x, xdd: cartesian_regressor(robot, x, xdd))(task.X, task.Xdd)
+        mid = lambda a: 0.5 * (a + jnp.concatenate([a[1:], a[-1:]]))  # the hold average, as above
+        refs = ctl.Ref(task.q, task.qd, task.qdd, mid(W), mid(ff_of(task.q, task.qdd)))
+        m_tp = mass(task.obj)
+        ref0, m_tp0 = jax.tree_util.tree_map(lambda a: a[0], refs), m_tp[0]
+        X0, Xd0 = task.X[0], task.Xd[0]
+
     z = jnp.zeros((), dtype)
     p0, div0 = {}, jnp.zeros((), bool)  # hardware plant states; runs the integrator cannot resolve
     if hw_plant:  # before t = 0 the robot stood still at X0 and the drive gave the holding torque
-        hold = _hold_torque(robot, X0, m_tp[0], dtype)
+        hold = _hold_torque(robot, X0, m_tp0, dtype)
         rest = hold + sc.tau_dist
     if flex:
         kk = jnp.asarray(sc.joint_stiffness, dtype)
@@ -296,15 +326,19 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
             p["theta"], p["thetad"] = P[4:], V[4:]
         return P[:4], V[:4], p, tau_j
 
-    e0 = task.q[0] - (inverse_kinematics(robot, X0) + noise[0]) if not (flex or quant) else \
-        task.q[0] - measure(inverse_kinematics(robot, X0), p0, noise[0])
-    ref0 = jax.tree_util.tree_map(lambda a: a[0], refs)
+    e0 = ref0.q - (inverse_kinematics(robot, X0) + noise[0]) if not (flex or quant) else \
+        ref0.q - measure(inverse_kinematics(robot, X0), p0, noise[0])
     summ0 = Summary(z, z, z, jnp.zeros(4, dtype), z, z, z, jnp.zeros((8, 8), dtype), div0)
-    carry0 = (X0, Xd0, law.init(gains, model, ref0), e0, jnp.zeros(4, dtype), jnp.zeros(4, dtype), summ0, p0)
+    carry0 = (X0, Xd0, law.init(gains, model, ref0), e0, jnp.zeros(4, dtype), jnp.zeros(4, dtype), summ0, p0,
+              cur0 if planned else ())
 
     def body(carry, xs):
-        X, Xd, cstate, e_prev, de_f, tau_prev, s, p = carry
-        ref, Xref, nk, mk, maskk, k = xs
+        X, Xd, cstate, e_prev, de_f, tau_prev, s, p, cur = carry
+        if planned:
+            nk, k = xs
+            ref, Xref, mk, maskk, cur = inputs(cur, k)
+        else:
+            ref, Xref, nk, mk, maskk, k = xs
         log = law.log(gains, cstate) if record else None  # state used at this step
         cs = chain_state(ch, X)
         q = chain_angles(cs)
@@ -339,10 +373,10 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
                     jnp.where(hit, jnp.concatenate([X, Xd])[None], s.release_state),
                     s.diverged | bad)
         out = (q, X, Xd, tau, log, tau_j if hw_plant else None) if record else None
-        return (Xn, Xdn, cstate, ref.q - qm, de, tau, s, p), out
+        return (Xn, Xdn, cstate, ref.q - qm, de, tau, s, p, cur), out
 
-    xs = (refs, task.X, noise, m_tp, task.mask, jnp.arange(n))
-    (_, _, _, _, _, _, summ, _), ys = _chunked_scan(jax.checkpoint(body) if checkpoint else body, carry0, xs, n,
+    xs = (noise, jnp.arange(n)) if planned else (refs, task.X, noise, m_tp, task.mask, jnp.arange(n))
+    (_, _, _, _, _, _, summ, _, _), ys = _chunked_scan(jax.checkpoint(body) if checkpoint else body, carry0, xs, n,
                                                     unroll)
     traj, tau_applied = [None] * 12, None
     if record:

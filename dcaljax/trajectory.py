@@ -11,7 +11,8 @@ The jerk limit is j_max = a_max / T_JERK (the acceleration ramps in T_JERK secon
 """
 from __future__ import annotations
 
-from functools import lru_cache
+import dataclasses
+from functools import lru_cache, partial
 from typing import NamedTuple
 
 import jax
@@ -293,6 +294,14 @@ def pick_and_throw(a_max=A_MIN_DESIGN, robot: T3KR | None = None, n_steps: int |
     a non-finite or non-positive a_max, or a waypoint outside the workspace raise ValueError;
     under jit an infeasible a_max gives NaN samples.
     """
+    return sample_plan(task_plan(a_max, robot, n_steps, dt, geo, v_move))
+
+
+def task_plan(a_max=A_MIN_DESIGN, robot: T3KR | None = None, n_steps: int | None = None, dt: float = DT,
+              geo: TaskGeometry | None = None, v_move: float = V_MOVE) -> TaskPlan:
+    """The P&T task at a_max as a `TaskPlan`: `pick_and_throw` without its samples (same
+    arguments, same checks). `simulate` evaluates a plan inside its time loop, so a batch of
+    tasks costs no per-run arrays; `sample_plan(plan)` is `pick_and_throw(...)` exactly."""
     robot = robot or T3KR()
     geo = geo or default_geometry()
     check_geometry(robot, geo, a_max)
@@ -300,6 +309,10 @@ def pick_and_throw(a_max=A_MIN_DESIGN, robot: T3KR | None = None, n_steps: int |
         n_steps = default_horizon(geo, dt)
     elif isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps <= 0:
         raise ValueError(f"n_steps must be a positive integer (None: the default horizon), got {n_steps!r}")
+    return _plan_of(robot, a_max, geo, n_steps, dt, v_move)
+
+
+def _plan_of(robot, a_max, geo, n_steps, dt, v_move):
     S, E, vl = _segments(geo, a_max, v_move)
     D = np.linalg.norm(E - S, axis=1)
     consts = dict(S=S, u=(E - S) / np.where(D > 0, D, 1.0)[:, None], D=D, vl=vl,
@@ -307,45 +320,94 @@ def pick_and_throw(a_max=A_MIN_DESIGN, robot: T3KR | None = None, n_steps: int |
                   masses=geo.masses, P0=geo.P0, target=geo.target)
     a_max = jnp.asarray(a_max, jnp.result_type(a_max, float))
     consts = {k: jnp.asarray(v, a_max.dtype) for k, v in consts.items()}
-    return _sample(robot, a_max, consts, n_steps, dt)
+    return _plan(robot, a_max, consts, int(n_steps), dt)
 
 
-@jax.jit(static_argnums=(3, 4))
-def _sample(robot, a_max, cs, n_steps, dt):
+@partial(jax.tree_util.register_dataclass, meta_fields=["n_steps"],
+         data_fields=["robot", "dt", "durations", "jerks", "seg_start", "is_move", "S", "u", "P0", "duration",
+                      "carry_start", "release_times", "release_index", "masses", "target", "feasible"])
+@dataclasses.dataclass(frozen=True)
+class TaskPlan:
+    """The P&T task at one a_max, unsampled (a pytree; batch it with vmap; n_steps is static).
+
+    robot (for the IK); dt; per segment of the task: S-curve phase durations and jerks (S, 7),
+    start time seg_start (S,), is_move (S,) (False: dwell), start point S (S, 3), unit
+    direction u (S, 3); P0 (3,) home; duration (); carry_start, release_times (8,) s (object i
+    is carried from its pick's dwell to its release), release_index (8,); masses (8,) kg;
+    target (3,) P_f; feasible () every release speed reachable (else the samples are NaN).
+    """
+    robot: T3KR
+    dt: jax.Array
+    durations: jax.Array
+    jerks: jax.Array
+    seg_start: jax.Array
+    is_move: jax.Array
+    S: jax.Array
+    u: jax.Array
+    P0: jax.Array
+    duration: jax.Array
+    carry_start: jax.Array
+    release_times: jax.Array
+    release_index: jax.Array
+    masses: jax.Array
+    target: jax.Array
+    feasible: jax.Array
+    n_steps: int
+
+
+@partial(jax.jit, static_argnums=(3, 4))
+def _plan(robot, a_max, cs, n_steps, dt):
     dtype = a_max.dtype
     is_move = cs["vl"] > 0
     c = scurve(cs["D"], jnp.where(is_move, cs["vl"], 1.0), a_max, a_max / T_JERK)
     seg_T = jnp.where(is_move, c.T, T_DWELL)
     seg_start = jnp.concatenate([jnp.zeros(1, dtype), jnp.cumsum(seg_T)[:-1]])
-    duration = jnp.sum(seg_T)
-
-    t = jnp.arange(n_steps, dtype=dtype) * dt
-    k = jnp.clip(jnp.sum(t[:, None] >= seg_start[None, 1:], 1), 0, len(cs["D"]) - 1)
-    s, v, a, _ = scurve_eval(SCurve(c.durations[k], c.jerks[k]), jnp.where(is_move[k], t - seg_start[k], 0.0))
-    after = (t >= duration)[:, None]  # rest at P0
-    u = cs["u"][k]
-    P = jnp.where(after, cs["P0"], cs["S"][k] + s[:, None] * u)
-    V = jnp.where(after, 0.0, v[:, None] * u)
-    A = jnp.where(after, 0.0, a[:, None] * u)
-    zero = jnp.zeros((n_steps, 1), dtype)
-    X, Xd, Xdd = (jnp.concatenate([x, zero], 1) for x in (P, V, A))
-
     # Release i happens in throw segment 3 + 3 i at distance s_r, inside its cruise phase.
     throw = 3 + 3 * np.arange(8)
     s_r, vr = cs["s_r"], cs["vr"]
     Ta = jnp.sum(c.durations[throw, :3], 1)
     feasible = accel_distance(vr, a_max, a_max / T_JERK) <= s_r * (1 + 1e-9)
     release_times = jnp.where(feasible, seg_start[throw] + Ta + (s_r - vr * Ta / 2) / vr, jnp.nan)
-    release_index = jnp.ceil(release_times / dt - 1e-9).astype(jnp.int32)
-    carried = (t[:, None] >= seg_start[throw - 1][None]) & (t[:, None] < release_times[None])
-    payload = jnp.sum(jnp.where(carried, cs["masses"][None], 0.0), 1)
-    obj = jnp.where(jnp.any(carried, 1), jnp.argmax(carried, 1), -1).astype(jnp.int32)
-    X, Xd, Xdd = (jnp.where(jnp.all(feasible), x, jnp.nan) for x in (X, Xd, Xdd))
+    return TaskPlan(robot, jnp.asarray(dt, dtype), c.durations, c.jerks, seg_start, is_move, cs["S"], cs["u"],
+                    cs["P0"], jnp.sum(seg_T), seg_start[throw - 1], release_times,
+                    jnp.ceil(release_times / dt - 1e-9).astype(jnp.int32), cs["masses"], cs["target"],
+                    jnp.all(feasible), n_steps)
 
-    q, qd, qdd = jax.vmap(lambda x, xd, xdd: ik_derivatives(robot, x, xd, xdd))(X, Xd, Xdd)
-    return Task(jnp.asarray(dt, dtype), t, X, Xd, Xdd, q, qd, qdd, payload, obj,
-                (t < duration).astype(dtype), release_times, release_index, cs["target"], duration)
+
+def plan_at(plan: TaskPlan, t):
+    """(X, Xd, Xdd (..., 4), carried (..., 8)) of the plan at times t (...): the Cartesian
+    reference and which object is carried (NaN reference where the plan is infeasible)."""
+    k = jnp.clip(jnp.sum(t[..., None] >= plan.seg_start[1:], -1), 0, plan.seg_start.shape[-1] - 1)
+    s, v, a, _ = scurve_eval(SCurve(plan.durations[k], plan.jerks[k]),
+                             jnp.where(plan.is_move[k], t - plan.seg_start[k], 0.0))
+    after = (t >= plan.duration)[..., None]  # rest at P0
+    u = plan.u[k]
+    P = jnp.where(after, plan.P0, plan.S[k] + s[..., None] * u)
+    V = jnp.where(after, 0.0, v[..., None] * u)
+    A = jnp.where(after, 0.0, a[..., None] * u)
+    zero = jnp.zeros(t.shape + (1,), t.dtype)
+    X, Xd, Xdd = (jnp.where(plan.feasible, jnp.concatenate([x, zero], -1), jnp.nan) for x in (P, V, A))
+    carried = (t[..., None] >= plan.carry_start) & (t[..., None] < plan.release_times)
+    return X, Xd, Xdd, carried
+
+
+def carried_object(carried):
+    """Index of the object carried (-1: none) from `plan_at`'s carried flags."""
+    return jnp.where(jnp.any(carried, -1), jnp.argmax(carried, -1), -1).astype(jnp.int32)
+
+
+@jax.jit
+def sample_plan(plan: TaskPlan) -> Task:
+    """The plan sampled at t_k = k dt on its horizon: the `Task` of `pick_and_throw`."""
+    t = jnp.arange(plan.n_steps, dtype=plan.dt.dtype) * plan.dt
+    X, Xd, Xdd, carried = plan_at(plan, t)
+    payload = jnp.sum(jnp.where(carried, plan.masses, 0.0), -1)
+    q, qd, qdd = jax.vmap(lambda x, xd, xdd: ik_derivatives(plan.robot, x, xd, xdd))(X, Xd, Xdd)
+    return Task(plan.dt, t, X, Xd, Xdd, q, qd, qdd, payload, carried_object(carried),
+                (t < plan.duration).astype(t.dtype), plan.release_times, plan.release_index, plan.target,
+                plan.duration)
 
 
 __all__ = ["SCurve", "scurve", "scurve_eval", "Task", "TaskGeometry", "pick_and_throw", "default_geometry",
-           "ballistic_flight", "ballistic_speed", "task_duration", "default_horizon"]
+           "ballistic_flight", "ballistic_speed", "task_duration", "default_horizon", "TaskPlan", "task_plan",
+           "sample_plan", "plan_at"]
