@@ -11,10 +11,11 @@ from .kinematics import (inverse_kinematics, forward_kinematics, jacobian, jdot_
                          ik_derivatives, reachable)
 from .dynamics import (forward_dynamics, inverse_dynamics, total_energy, mass_matrix, regressor,  # noqa: E402
                        cartesian_forward_dynamics, cartesian_energy, cartesian_regressor)
-from .trajectory import Task, pick_and_throw, scurve, scurve_eval, ballistic_flight  # noqa: E402
+from .trajectory import Task, TaskPlan, pick_and_throw, task_plan, scurve, scurve_eval, ballistic_flight  # noqa: E402
 from .scenarios import Scenario, scenario, make_scenario  # noqa: E402
 from .controllers import paper_gains, validate_gains  # noqa: E402
 from .simulation import Rollout, Summary, simulate  # noqa: E402
+from .batch import simulate_batch  # noqa: E402
 from .metrics import (rmse_cartesian, rmse_joint, peak_torque, saturation_fraction, landing_error,  # noqa: E402
                       landing_points)
 from .gainsio import load_gains, save_gains  # noqa: E402

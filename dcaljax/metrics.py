@@ -12,8 +12,13 @@ from .simulation import Rollout
 from .trajectory import ballistic_flight
 
 
+def _per_run(a, v):
+    """a of shape () or (B,) (one rollout or a `simulate_batch` batch) broadcast over v's own axes."""
+    return jnp.reshape(a, jnp.shape(a) + (1,) * (jnp.ndim(v) - jnp.ndim(a)))
+
+
 def _nan_if_diverged(out: Rollout, v):
-    return jnp.where(out.diverged, jnp.nan, v)
+    return jnp.where(_per_run(out.diverged, v), jnp.nan, v)
 
 
 def rmse_cartesian(out: Rollout):
@@ -38,7 +43,7 @@ def rmse_joint(out: Rollout):
 
 def peak_torque(out: Rollout, motor_side: bool = True):
     """Max |tau_i| over the task per joint (4,); motor side (tau / N) by default, N m."""
-    v = out.summary.tau_peak / (out.gear_ratio if motor_side else 1.0)
+    v = out.summary.tau_peak / (_per_run(out.gear_ratio, out.summary.tau_peak) if motor_side else 1.0)
     return _nan_if_diverged(out, v)
 
 
