@@ -36,15 +36,7 @@ def _one_scan(body, carry, xs, n, unroll=1, chunk=None):
 
 def _checkpointed_chunks(body, carry, xs, n, unroll=1, chunk=simulation.CHUNK):
     """`_chunked_scan` with jax.checkpoint around each inner scan (not around each step)."""
-    m = n // chunk * chunk
-    tm = jax.tree_util.tree_map
-    inner = jax.checkpoint(lambda c, x: jax.lax.scan(body, c, x, unroll=unroll))
-    carry, ys = jax.lax.scan(inner, carry, tm(lambda a: a[:m].reshape(m // chunk, chunk, *a.shape[1:]), xs))
-    ys = tm(lambda a: a.reshape(m, *a.shape[2:]), ys)
-    if m < n:
-        carry, ys_tail = jax.lax.scan(body, carry, tm(lambda a: a[m:], xs), unroll=unroll)
-        ys = tm(lambda a, b: jnp.concatenate([a, b]), ys, ys_tail)
-    return carry, ys
+    return _ORIGINAL(body, carry, xs, n, unroll, chunk, wrap=jax.checkpoint)
 
 
 def _use(loop):

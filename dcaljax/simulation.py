@@ -136,17 +136,19 @@ def _hold_torque(robot, X, m_tp, dtype):
 CHUNK = 16  # time steps per inner loop, see `_chunked_scan`
 
 
-def _chunked_scan(body, carry, xs, n, unroll=1, chunk=CHUNK):
+def _chunked_scan(body, carry, xs, n, unroll=1, chunk=CHUNK, wrap=None):
     """lax.scan(body, carry, xs) over n steps as an outer scan over chunks of `chunk` steps.
 
     Same results as one scan. Speed: XLA's CPU runtime runs a loop body's operations one after
     the other in the calling thread only when each buffer they touch is small (<= 512 bytes);
     a body that slices the whole (n, 4) input arrays is scheduled as a task graph instead, which
-    costs more than the arithmetic. The inner loop sees (chunk, ...) slices only.
+    costs more than the arithmetic. The inner loop sees (chunk, ...) slices only. wrap: applied
+    to the inner loop (e.g. jax.checkpoint per chunk; benchmarks/chunk_sweep.py).
     """
     m = n // chunk * chunk
     tm = jax.tree_util.tree_map
     inner = lambda c, x: jax.lax.scan(body, c, x, unroll=unroll)
+    inner = wrap(inner) if wrap is not None else inner
     carry, ys = jax.lax.scan(inner, carry, tm(lambda a: a[:m].reshape(m // chunk, chunk, *a.shape[1:]), xs))
     ys = tm(lambda a: a.reshape(m, *a.shape[2:]), ys)
     if m < n:
