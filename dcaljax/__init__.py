@@ -18,7 +18,7 @@ from .simulation import Rollout, Summary, simulate  # noqa: E402
 from .batch import simulate_batch  # noqa: E402
 from .metrics import (rmse_cartesian, rmse_joint, peak_torque, saturation_fraction, landing_error,  # noqa: E402
                       landing_points)
-from .gainsio import load_gains, save_gains  # noqa: E402
+from .gainsio import load_gains, load_schedule, save_gains  # noqa: E402
 from .devices import use_cpu_devices, shard_batch  # noqa: E402
 from .fit import PaperFit, paper_fit  # noqa: E402
 

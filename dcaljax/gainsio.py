@@ -65,25 +65,47 @@ def write_json(path, obj, indent=1) -> None:
         f.write("\n")
 
 
-def save_gains(path, controller: str, gains: dict, **extra) -> None:
-    """Write `gains` of law `controller` to `path` atomically. `extra` items (JSON-serialisable)
-    are stored beside them. ValueError on bad gains."""
-    ctl.validate_gains(controller, gains)
+def save_gains(path, controller: str, gains: dict, schedule: str | None = None, **extra) -> None:
+    """Write `gains` of law `controller` to `path` atomically. schedule: the `simulate` gain
+    schedule the gains are for (stored as "schedule"; read back with `load_schedule`). `extra`
+    items (JSON-serialisable) are stored beside them. ValueError on bad gains."""
+    ctl.validate_gains(controller, gains, phases=_phases(schedule))
     doc = {"controller": controller, "gains": gains_to_json({k: gains[k] for k in ctl.gain_names(controller)}),
-           **extra}
+           **({"schedule": schedule} if schedule else {}), **extra}
     write_json(path, doc, indent=2)
 
 
 def gains_to_json(gains: dict) -> dict:
-    """{gain: float, or a list of 4 floats for a per-joint gain}: a gains dict as JSON holds it."""
-    return {k: float(v) if np.ndim(v) == 0 else [float(x) for x in np.asarray(v).ravel()] for k, v in gains.items()}
+    """{gain: float, or a list of 4 floats for a per-joint gain (a list per phase for a schedule)}:
+    a gains dict as JSON holds it."""
+    return {k: float(v) if np.ndim(v) == 0 else np.asarray(v, float).tolist() for k, v in gains.items()}
+
+
+def _phases(schedule):
+    from .simulation import SCHEDULES
+    if schedule is not None and schedule not in SCHEDULES:
+        raise ValueError(f"unknown gain schedule {schedule!r}; choose None or one of {', '.join(SCHEDULES)}")
+    return SCHEDULES.get(schedule, 1)
 
 
 def load_gains(path) -> tuple[str, dict]:
     """(controller, gains) from a gains file; ValueError naming the file and the problem when it is
     unreadable, not JSON, lacks "controller"/"gains", names an unknown law, or holds missing,
     extra, non-numeric, non-finite or negative gains. A gain is a float, or a float array (4,)
-    where the file holds a per-joint list of 4."""
+    where the file holds a per-joint list of 4. A file of gains scheduled over the task's phases
+    is refused here (read it with `load_schedule`)."""
+    name, gains, schedule = load_schedule(path)
+    if schedule is not None:
+        raise ValueError(f"gains file {path} holds gains scheduled over the task's phases ({schedule!r}); "
+                         f"read it with load_schedule and simulate(..., schedule={schedule!r}), or give "
+                         "gains constant over the task")
+    return name, gains
+
+
+def load_schedule(path) -> tuple[str, dict, str | None]:
+    """(controller, gains, schedule) from a gains file, as `load_gains`, also for a file whose
+    "schedule" names a `simulate` gain schedule (then each gain has a list per phase; None:
+    no schedule)."""
     try:
         with open(path) as f:
             doc = json.load(f)
@@ -93,7 +115,7 @@ def load_gains(path) -> tuple[str, dict]:
         raise ValueError(f"gains file {path} is not valid JSON: {e}") from None
     if not isinstance(doc, dict) or "controller" not in doc or "gains" not in doc:
         raise ValueError(f'gains file {path} must hold {{"controller": ..., "gains": {{...}}}}')
-    name, gains = doc["controller"], doc["gains"]
+    name, gains, schedule = doc["controller"], doc["gains"], doc.get("schedule")
     if not isinstance(name, str):
         raise ValueError(f"gains file {path}: controller must be a string, got {name!r}")
     try:
@@ -102,20 +124,30 @@ def load_gains(path) -> tuple[str, dict]:
         raise ValueError(f"gains file {path}: {e}") from None
     if not isinstance(gains, dict):
         raise ValueError(f"gains file {path}: gains must be an object, got {type(gains).__name__}")
+    try:
+        phases = _phases(schedule) if isinstance(schedule, (str, type(None))) else None
+    except ValueError:
+        phases = None
+    if phases is None:
+        raise ValueError(f"gains file {path}: unknown gain schedule {schedule!r}")
     number = lambda x: not isinstance(x, bool) and isinstance(x, (int, float))
+    joints = lambda v: number(v) or (isinstance(v, list) and len(v) == 4 and all(map(number, v)))
     for k, v in gains.items():
-        if not (number(v) or (isinstance(v, list) and len(v) == 4 and all(map(number, v)))):
-            raise ValueError(f"gains file {path}: gain {k} must be a number or a list of 4 (per joint), "
-                             f"got {str(v)[:60]}")
+        ok = joints(v) if phases == 1 else (isinstance(v, list) and len(v) == phases and (
+            all(map(number, v)) or all(isinstance(x, list) and len(x) == 4 and all(map(number, x)) for x in v)))
+        if not ok:
+            what = "a number or a list of 4 (per joint)" if phases == 1 else \
+                f"a list of {phases} (one per phase), of numbers or of lists of 4 (per joint)"
+            raise ValueError(f"gains file {path}: gain {k} must be {what}, got {str(v)[:60]}")
         try:
-            finite = all(math.isfinite(float(x)) for x in (v if isinstance(v, list) else [v]))
+            finite = all(math.isfinite(float(x)) for x in np.ravel(np.asarray(v, dtype=object)))
         except OverflowError:  # an integer too large for a float
             finite = False
         if not finite:
             raise ValueError(f"gains file {path}: gain {k} is not a finite float: {str(v)[:60]}")
     gains = {k: np.asarray(v, float) if isinstance(v, list) else float(v) for k, v in gains.items()}
     try:
-        ctl.validate_gains(name, gains)
+        ctl.validate_gains(name, gains, phases=phases)
     except ValueError as e:
         raise ValueError(f"gains file {path}: {e}") from None
-    return name, gains
+    return name, gains, schedule

@@ -134,6 +134,7 @@ def _hold_torque(robot, X, m_tp, dtype):
 
 
 CHUNK = 16  # time steps per inner loop, see `_chunked_scan`
+SCHEDULES = {"carry": 2}  # gain schedules of `simulate`: name -> number of phases
 
 
 def _chunked_scan(body, carry, xs, n, unroll=1, chunk=CHUNK, wrap=None):
@@ -164,7 +165,7 @@ def _cast(tree, dtype):
 
 def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key, task: Task | None = None, *,
              exact_sign: bool = False, record: bool = True, dtype=None, checkpoint: bool = False,
-             unroll: int = 1, substeps: int | None = None) -> Rollout:
+             unroll: int = 1, substeps: int | None = None, schedule: str | None = None) -> Rollout:
     """Closed-loop P&T run of law `controller` with `gains` under `scenario`.
 
     key: PRNG key of the sensor noise. task: the reference (default: the P&T task at
@@ -177,13 +178,18 @@ def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key,
     unroll: time steps per iteration of the compiled loop (lax.scan's unroll; same results).
     substeps: RK4 steps of the plant per control period (default `substeps_for`: enough for the
     two-mass joint mode; 1 for a rigid plant).
+    schedule: None, or "carry": gains scheduled over the task's phases, each gain with a leading
+    axis of SCHEDULES["carry"] = 2 phases: [0] while no object is held, [1] from an object's
+    grip (its pick dwell) to its release (the trajectory generator knows the phase).
     Jittable (controller, exact_sign, record, checkpoint, unroll, substeps static) and vmappable
     over gains, scenarios (which hardware fields are None is part of the structure: stack with
     `scenarios.stack`), keys and tasks. Bad names, gains or scenario fields raise ValueError
     (concrete values).
     """
     ctl.check_name(controller)
-    ctl.validate_gains(controller, gains)
+    if schedule is not None and schedule not in SCHEDULES:
+        raise ValueError(f"unknown gain schedule {schedule!r}; choose None or one of {', '.join(SCHEDULES)}")
+    ctl.validate_gains(controller, gains, phases=SCHEDULES.get(schedule, 1))
     validate(scenario)
     if dtype is not None:
         robot, gains, scenario = robot.astype(dtype), _cast(gains, dtype), _cast(scenario, dtype)
@@ -201,12 +207,12 @@ def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key,
     if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
         raise ValueError(f"substeps must be a positive int, got {substeps!r}")
     return _simulate(robot, controller, gains, scenario, key, task, exact_sign, record, checkpoint, unroll,
-                     int(substeps))
+                     int(substeps), schedule)
 
 
-@partial(jax.jit, static_argnums=(1, 6, 7, 8, 9, 10))
+@partial(jax.jit, static_argnums=(1, 6, 7, 8, 9, 10, 11))
 def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sign, record, checkpoint=False,
-              unroll=1, n_sub=1):
+              unroll=1, n_sub=1, schedule=None):
     law = ctl.get(controller, exact_sign)
     planned = isinstance(task, TaskPlan)  # reference computed inside the loop
     dtype = task.dt.dtype
@@ -245,15 +251,16 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
             qd, kdx = chain_rates(ch_ref, cs, Xd)
             q, qdd = chain_angles(cs), kdx + jnp.einsum("ij,j->i", K, Xdd)
             W = small_solve(K.T, (Xdd + grav).at[3].set(0.0))
-            return (q, qd, qdd, W, ff_of(q, qdd)), X, mass(carried_object(carried)), (t < task.duration).astype(dtype)
+            return ((q, qd, qdd, W, ff_of(q, qdd)), X, mass(carried_object(carried)), (t < task.duration).astype(dtype),
+                    jnp.any(carried))
         # The torque is held over [t_k, t_k + dt]: its model terms use the reference averaged over
         # the hold (trapezoid), which removes the half-sample lag of a zero-order hold.
         def inputs(cur, k):
             nxt = sample(jnp.minimum(k + 1, n - 1))
-            (q, qd, qdd, W, ff), Xref, mk, maskk = cur
-            return ctl.Ref(q, qd, qdd, 0.5 * (W + nxt[0][3]), 0.5 * (ff + nxt[0][4])), Xref, mk, maskk, nxt
+            (q, qd, qdd, W, ff), Xref, mk, maskk, held = cur
+            return ctl.Ref(q, qd, qdd, 0.5 * (W + nxt[0][3]), 0.5 * (ff + nxt[0][4])), Xref, mk, maskk, held, nxt
         cur0 = sample(jnp.zeros((), jnp.int32))
-        ref0, Xref0, m_tp0, _, _ = inputs(cur0, jnp.zeros((), jnp.int32))
+        ref0, Xref0, m_tp0, _, _, _ = inputs(cur0, jnp.zeros((), jnp.int32))
         X0 = Xref0
         Xd0 = plan_at(task, jnp.zeros((), dtype))[1]
     else:
@@ -331,24 +338,29 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
     e0 = ref0.q - (inverse_kinematics(robot, X0) + noise[0]) if not (flex or quant) else \
         ref0.q - measure(inverse_kinematics(robot, X0), p0, noise[0])
     summ0 = Summary(z, z, z, jnp.zeros(4, dtype), z, z, z, jnp.zeros((8, 8), dtype), div0)
-    carry0 = (X0, Xd0, law.init(gains, model, ref0), e0, jnp.zeros(4, dtype), jnp.zeros(4, dtype), summ0, p0,
+    # A gain schedule picks each step's gains by phase (static: absent, the graph is unchanged).
+    phase_gains = lambda held: jax.tree_util.tree_map(lambda a: jnp.where(held, a[1], a[0]), gains)
+    carry0 = (X0, Xd0, law.init(phase_gains(False) if schedule else gains, model, ref0), e0, jnp.zeros(4, dtype), jnp.zeros(4, dtype), summ0, p0,
               cur0 if planned else ())
 
     def body(carry, xs):
         X, Xd, cstate, e_prev, de_f, tau_prev, s, p, cur = carry
         if planned:
             nk, k = xs
-            ref, Xref, mk, maskk, cur = inputs(cur, k)
+            ref, Xref, mk, maskk, held, cur = inputs(cur, k)
+        elif schedule:
+            ref, Xref, nk, mk, maskk, k, held = xs
         else:
             ref, Xref, nk, mk, maskk, k = xs
-        log = law.log(gains, cstate) if record else None  # state used at this step
+        g = phase_gains(held) if schedule else gains
+        log = law.log(g, cstate) if record else None  # state used at this step
         cs = chain_state(ch, X)
         q = chain_angles(cs)
         qm = measure(q, p, nk) if (flex or quant) else q + nk
         # de/dt by backward difference of the error signal e = q_d - q_m (optionally low-pass
         # filtered), as a digital PD differentiates it; meas.qd = qd_d - de/dt.
         de = alpha * de_f + (1 - alpha) * ((ref.q - qm) - e_prev) / dt
-        tau, cstate = law.step(gains, cstate, ctl.Meas(qm, ref.qd - de), ref, model, dt)
+        tau, cstate = law.step(g, cstate, ctl.Meas(qm, ref.qd - de), ref, model, dt)
         tau_app = jnp.where(sc.saturate > 0, jnp.clip(tau, -lim, lim), tau)
         M_ip = _M_ip(robot, mk, dtype)
         if hw_plant:
@@ -377,7 +389,8 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
         out = (q, X, Xd, tau, log, tau_j if hw_plant else None) if record else None
         return (Xn, Xdn, cstate, ref.q - qm, de, tau, s, p, cur), out
 
-    xs = (noise, jnp.arange(n)) if planned else (refs, task.X, noise, m_tp, task.mask, jnp.arange(n))
+    xs = (noise, jnp.arange(n)) if planned else (refs, task.X, noise, m_tp, task.mask, jnp.arange(n)) + (
+        (task.obj >= 0,) if schedule else ())
     (_, _, _, _, _, _, summ, _, _), ys = _chunked_scan(jax.checkpoint(body) if checkpoint else body, carry0, xs, n,
                                                     unroll)
     traj, tau_applied = [None] * 12, None

@@ -77,7 +77,7 @@ class _Cfg(NamedTuple):
 def _summaries(cfg: _Cfg, data, gains, keys, **sim_kw):
     robot, scs, tasks = data
     run = lambda sc, k, t: dj.simulate(robot, cfg.space.controller, gains, sc, k, t, record=False,
-                                       exact_sign=cfg.exact_sign, **sim_kw).summary
+                                       exact_sign=cfg.exact_sign, schedule=cfg.space.schedule, **sim_kw).summary
     return jax.vmap(run)(scs, keys, tasks)
 
 
@@ -127,7 +127,8 @@ def _residuals(cfg: _Cfg, data, keys, u):
     lim = robot.tau_limit
 
     def one(sc, k, t):
-        o = dj.simulate(robot, cfg.space.controller, gains, sc, k, t, exact_sign=cfg.exact_sign)
+        o = dj.simulate(robot, cfg.space.controller, gains, sc, k, t, exact_sign=cfg.exact_sign,
+                        schedule=cfg.space.schedule)
         s, m = o.summary, o.mask[:, None]
         e = jnp.rad2deg(o.q - o.q_d) if cfg.metric == "rmse_j" else 1e3 * (o.X[:, :3] - o.X_d[:, :3])
         rho = (e * m / jnp.sqrt(s.n)).ravel()
@@ -168,7 +169,7 @@ def _evaluate(cfg: _Cfg, data, gains, keys):
 
     def one(ks):
         run = lambda sc, k, t: dj.simulate(robot, cfg.space.controller, gains, sc, k, t, record=False,
-                                           exact_sign=cfg.exact_sign)
+                                           exact_sign=cfg.exact_sign, schedule=cfg.space.schedule)
         def metrics(sc, k, t):
             out = run(sc, k, t)
             return {"rmse_tc": dj.rmse_cartesian(out), "rmse_j": dj.rmse_joint(out),

@@ -45,10 +45,12 @@ def paper_gains(name: str) -> dict:
     return dict(_TABLE2[check_name(name)])
 
 
-def validate_gains(name: str, gains) -> dict:
+def validate_gains(name: str, gains, phases: int = 1) -> dict:
     """Check that `gains` has exactly the law's keys, each a real number: a scalar or a per-joint
     array of shape (4,) (never a bool or a string), finite and non-negative (when concrete;
-    a tracer's shape and dtype are checked too). ValueError naming the gain otherwise."""
+    a tracer's shape and dtype are checked too). phases > 1 (a gain schedule of `simulate`):
+    each gain has a leading axis of that length, (phases,) or (phases, 4). ValueError naming the
+    gain otherwise."""
     names = gain_names(name)
     if not isinstance(gains, dict):
         raise ValueError(f"gains for {name} must be a dict of {names}, got {type(gains).__name__}")
@@ -64,9 +66,13 @@ def validate_gains(name: str, gains) -> dict:
         if isinstance(v, (bool, np.bool_)) or kind == "b" or (
                 kind is None and not isinstance(v, (int, float, list, tuple, np.number))) or kind not in (None, "i", "u", "f"):
             raise ValueError(f"gain {k} of {name} must be a real number, got {v!r}")
-        if np.shape(v) not in ((), (4,)):
-            raise ValueError(f"gain {k} of {name} must be a scalar or a per-joint array of shape (4,), "
-                             f"got shape {np.shape(v)}")
+        lead = (phases,) if phases > 1 else ()
+        if np.shape(v) not in (lead, lead + (4,)):
+            what = (f"an array of shape ({phases},) or ({phases}, 4), one value per phase of the schedule"
+                    if phases > 1 else "a scalar or a per-joint array of shape (4,)")
+            hint = "; gains of a schedule need simulate(..., schedule=...)" if phases == 1 and np.ndim(v) and \
+                np.shape(v)[0] != 4 else ""
+            raise ValueError(f"gain {k} of {name} must be {what}, got shape {np.shape(v)}{hint}")
         if isinstance(v, jax.core.Tracer):
             continue
         try:
