@@ -5,8 +5,9 @@
 
 RDCAL-AG, the default loss of `python -m tune.optimize` on S1+S2, every method run by the same
 loop (tune/loop.py) in this one process on the same cores, each for the same wall time
-(`--time`: seconds per run, one value per size). Problems: the 8 shared log-gains and the 32
-per-joint ones (`--per-joint`). Starts: Table 2 and `--starts - 1` others, Table 2 scaled by
+(`--time`: seconds per run, one value per size). Problems (`--sizes`): the 8 shared log-gains,
+the 32 per-joint ones (`--per-joint`), and each scheduled over the task's two phases
+(`--schedule carry`: 16 and 64). Starts: Table 2 and `--starts - 1` others, Table 2 scaled by
 log-normal factors (sigma 0.5 in log-gain units, seeds 1, 2, ...). Every jitted function a method
 uses is compiled before its timed run (compilation is reported separately). Wall time
 counts everything the method does after that: its rollouts, Jacobians and bookkeeping.
@@ -24,6 +25,14 @@ import time
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+SIZES = {8: {}, 32: dict(per_joint=True), 16: dict(phases=2), 64: dict(per_joint=True, phases=2)}
+
+
+def _kind(size):
+    k = SIZES[size]
+    return ("per joint" if k.get("per_joint") else "shared") + (", 2 phases" if k.get("phases") else "")
 
 
 def _ints(s):
@@ -86,7 +95,8 @@ def main(argv=None) -> int:
     p.add_argument("--methods", default="lm,adam,cmaes,random",
                    help="methods of tune.methods, and lm-nowarmup (lm without its warm-up)")
     p.add_argument("--starts", type=int, default=4, help="Table 2 and STARTS-1 perturbed starts (default 4)")
-    p.add_argument("--sizes", default="8,32", help="8 (shared gains) and/or 32 (per joint)")
+    p.add_argument("--sizes", default="8,32", help="from 8 (shared gains), 32 (per joint), 16 and 64 (the same "
+                                                  "scheduled over the task's two phases)")
     p.add_argument("--eval-seeds", type=int, default=4, help="held-out noise seeds for the final gains")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default=None, help="write every trace to this JSON file")
@@ -97,8 +107,8 @@ def main(argv=None) -> int:
     if len(times) == 1:
         times *= len(sizes)
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
-    if a.starts < 1 or len(times) != len(sizes) or any(s not in (8, 32) for s in sizes) or min(times) <= 0:
-        p.error("--starts >= 1; --sizes from 8, 32; --time positive, one value or one per size")
+    if a.starts < 1 or len(times) != len(sizes) or any(s not in SIZES for s in sizes) or min(times) <= 0:
+        p.error("--starts >= 1; --sizes from 8, 16, 32, 64; --time positive, one value or one per size")
 
     import jax
     from tune import Objective, eval_keys, from_params, make_space, to_params
@@ -112,7 +122,7 @@ def main(argv=None) -> int:
     keys = eval_keys(a.seed, a.eval_seeds, 2)
     results = []
     for size, seconds in zip(sizes, times):
-        space = make_space("rdcal_ag", tune=opt.default_tuned("rdcal_ag"), per_joint=size == 32)
+        space = make_space("rdcal_ag", tune=opt.default_tuned("rdcal_ag"), **SIZES[size])
         obj = Objective(space, ["S1", "S2"], n_steps=a.n_steps, seed=a.seed, w_tau=D["w_tau"], w_tv=D["w_tv"],
                         tau_margin=D["tau_margin"])
         ev = Objective(space, ["S1", "S2"], n_steps=a.n_steps, seed=a.seed)
@@ -158,7 +168,7 @@ def _plot(results, sizes, path):
                         label=lab)
         ax.set_xlabel("wall time after compilation (s)")
         ax.set_ylabel("best training loss")
-        ax.set_title(f"{size} log-gains ({'per joint' if size == 32 else 'shared'}); thick: Table 2 start")
+        ax.set_title(f"{size} log-gains ({_kind(size)}); thick: Table 2 start")
         ax.legend()
     fig.suptitle("RDCAL-AG tuning on S1+S2: every method for the same wall time, same cores")
     fig.tight_layout()
@@ -177,7 +187,7 @@ def _markdown(results, sizes, methods, a, jax):
     fmt = lambda v, d=4: "—" if v is None else f"{v:.{d}g}"
     for size in sizes:
         rs = [r for r in results if r["size"] == size]
-        L += [f"### {size} log-gains ({'per joint' if size == 32 else 'shared'}), {rs[0]['seconds']:g} s per run", "",
+        L += [f"### {size} log-gains ({_kind(size)}), {rs[0]['seconds']:g} s per run", "",
               "| start | method | steps | best loss | time to CMA-ES's best (s) | held-out RMSE_Tc S1 / S2 (mm) "
               "| peak motor torque (N m) | chattering S1 / S2 (N m) | compile (s) |", "|---|---|---:|---:|---:|---|---:|---|---:|"]
         for start in dict.fromkeys(r["start"] for r in rs):
