@@ -6,7 +6,8 @@
 A run draws its operating conditions with `sample_scenarios` (payload masses per object,
 a_max, the I_arm model error, the joint noise std and the unmodelled disturbance Gamma_d of
 eq. (1) -- viscous and Coulomb friction plus a constant torque, which the paper names but
-never simulates) and is simulated with `simulate(..., record=False)` on its own P&T task.
+never simulates; with hw=True also the hardware plant of S1-hw, its joint stiffness and
+delay drawn) and is simulated with `simulate(..., record=False)` on its own P&T task.
 `monte_carlo` vmaps the runs in chunks of fixed size (bounded memory, one compilation) and
 shards each chunk over `jax.devices()` along a 1-D mesh; run i always uses the noise key
 `fold_in(key, i)`, so the numbers do not depend on the device count or the chunk size.
@@ -34,8 +35,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from . import controllers as ctl
 from .metrics import landing_error, peak_torque, rmse_cartesian, rmse_joint, saturation_fraction
 from .robot import G0, T3KR
-from .scenarios import Scenario, validate
-from .simulation import simulate
+from .scenarios import DELAY_MAX, HW_FIELDS, Scenario, scenario, validate
+from .simulation import simulate, substeps_for
 from .trajectory import default_geometry, default_horizon, min_accel_for, pick_and_throw
 
 # Default sampling ranges (lo, hi), each drawn uniformly and independently per run (and per
@@ -51,6 +52,13 @@ RANGES = {
     "tau_dist": (-10.0, 10.0),    # Gamma_d: constant torque per joint
 }
 _NON_NEGATIVE = ("payload", "noise_std", "viscous", "coulomb")
+# The hardware plant (opt-in: `sample_scenarios(hw=True)`, CLI --hw): S1-hw's fields (`hw_fixed`)
+# with these two drawn per run. One stiffness per run, as the Scenario holds it (the four
+# chains are alike); "inf inf" keeps rigid joints with the other effects on.
+HW_RANGES = {
+    "joint_stiffness": (3.5e4, 6.5e4),  # N m/rad, joint side: S1-hw's 5e4 +- 30 %
+    "delay_steps": (0, 2),              # whole control periods, each integer lo..hi equally likely
+}
 METRICS = ("rmse_cartesian", "rmse_joint", "peak_torque", "saturation_fraction", "landing_error", "diverged")
 
 
@@ -62,17 +70,28 @@ def min_a_max_g() -> float:
     return float(np.max(min_accel_for(geo.v_release, np.linalg.norm(geo.releases - geo.picks, axis=1)))) / G0
 
 
-def check_ranges(**ranges) -> dict:
-    """Default RANGES updated with `ranges`; ValueError for an unknown name, a non-finite or
-    inverted (lo > hi) range, or one outside the physical domain. A scalar v means (v, v)."""
-    out = dict(RANGES)
+def hw_fixed() -> dict:
+    """The hardware fields a hw study holds fixed: those of dj.scenario("S1-hw") not in HW_RANGES."""
+    s = scenario("S1-hw")
+    return {k: float(getattr(s, k)) for k in HW_FIELDS if k not in HW_RANGES}
+
+
+def check_ranges(*, hw: bool = False, **ranges) -> dict:
+    """Default RANGES (and HW_RANGES with hw) updated with `ranges`; ValueError for an unknown
+    name, a hardware range without hw, a non-finite or inverted (lo > hi) range, or one
+    outside the physical domain. A scalar v means (v, v). delay_steps comes back as ints."""
+    out = dict(RANGES, **(HW_RANGES if hw else {}))
     for name, r in ranges.items():
-        if name not in RANGES:
-            raise ValueError(f"unknown range {name!r}; choose from {', '.join(RANGES)}")
+        if name in HW_RANGES and not hw:
+            raise ValueError(f"range {name} belongs to the hardware plant: sample it with hw=True (--hw)")
+        if name not in out:
+            raise ValueError(f"unknown range {name!r}; choose from {', '.join((*RANGES, *HW_RANGES))}")
         lo, hi = (r, r) if np.ndim(r) == 0 else tuple(r)
         lo, hi = float(lo), float(hi)
-        if not (math.isfinite(lo) and math.isfinite(hi)):
-            raise ValueError(f"range {name} must be finite, got ({lo}, {hi})")
+        rigid = name == "joint_stiffness" and lo == hi == math.inf
+        if not rigid and not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ValueError(f"range {name} must be finite, got ({lo}, {hi})"
+                             + (" (inf inf: rigid joints)" if name == "joint_stiffness" else ""))
         if lo > hi:
             raise ValueError(f"range {name} is inverted: lo = {lo} > hi = {hi}")
         out[name] = (lo, hi)
@@ -85,11 +104,19 @@ def check_ranges(**ranges) -> dict:
     if out["a_max_g"][0] < a_min - 1e-9:
         raise ValueError(f"range a_max_g starts at {out['a_max_g'][0]} G, below the task's minimum {a_min:.4f} G "
                          "(the S-curve cannot reach the release speeds before the release points)")
+    if hw:
+        if out["joint_stiffness"][0] <= 0:
+            raise ValueError(f"range joint_stiffness must be positive (N m/rad), got {out['joint_stiffness']}")
+        d = out["delay_steps"]
+        if any(v != round(v) for v in d) or d[0] < 0 or d[1] > DELAY_MAX:
+            raise ValueError(f"range delay_steps must be whole numbers of control periods in 0..{DELAY_MAX}, "
+                             f"got {d}")
+        out["delay_steps"] = (int(d[0]), int(d[1]))
     return out
 
 
 def sample_scenarios(key, n: int, *, saturate: bool = False, vel_tau: float = 0.0, m_hat0: float = 0.0,
-                     dtype=None, **ranges) -> Scenario:
+                     hw: bool = False, dtype=None, **ranges) -> Scenario:
     """n random scenarios as one batched Scenario (leading axis n).
 
     Ranges (lo, hi) override RANGES (uniform draws, scalar = fixed): payload (kg, each of
@@ -98,19 +125,26 @@ def sample_scenarios(key, n: int, *, saturate: bool = False, vel_tau: float = 0.
     eq. (1), drawn per joint. Scenario i depends only on fold_in(key, i), not on n.
     saturate, vel_tau (s), m_hat0 (kg) are fixed for every run. ValueError for n <= 0, bad
     ranges or a negative or non-finite vel_tau or m_hat0.
+
+    hw=False (default): the rigid, ideal plant, hardware fields None. hw=True: the hardware
+    plant of S1-hw (`hw_fixed`: current loop, encoder, joint damping, rotor reading) with
+    joint_stiffness (N m/rad, one per run, uniform) and delay_steps (int32, uniform over the
+    integers lo..hi) drawn from HW_RANGES; the other fields are the same numbers as with
+    hw=False for the same key (paired studies).
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
         raise ValueError(f"n must be a positive integer, got {n!r}")
     for name, v in (("vel_tau", vel_tau), ("m_hat0", m_hat0)):
         if isinstance(v, (bool, str)) or not isinstance(v, (int, float, np.number)) or not (0 <= float(v) < math.inf):
             raise ValueError(f"{name} must be a finite non-negative number, got {v!r}")
-    r = check_ranges(**ranges)
+    r = check_ranges(hw=bool(hw), **ranges)
+    fixed = tuple(hw_fixed().items()) if hw else None
     return _sample(key, int(n), tuple(r.items()), float(saturate), float(vel_tau), float(m_hat0),
-                   jnp.dtype(dtype or jnp.result_type(float)))
+                   jnp.dtype(dtype or jnp.result_type(float)), fixed)
 
 
-@partial(jax.jit, static_argnums=(1, 2, 3, 4, 5, 6))
-def _sample(key, n, ranges, saturate, vel_tau, m_hat0, dtype):
+@partial(jax.jit, static_argnums=(1, 2, 3, 4, 5, 6, 7))
+def _sample(key, n, ranges, saturate, vel_tau, m_hat0, dtype, hw_fixed=None):
     r = dict(ranges)
 
     sizes = dict(a_max_g=1, payload=8, I_arm_error=1, noise_std=1, viscous=4, coulomb=4, tau_dist=4)
@@ -119,23 +153,31 @@ def _sample(key, n, ranges, saturate, vel_tau, m_hat0, dtype):
     hi = jnp.asarray(np.concatenate([np.full(m, r[k][1]) for k, m in sizes.items()]), dtype)
 
     def one(i):  # one uniform draw of all 23 numbers of run i
-        v = lo + (hi - lo) * jax.random.uniform(jax.random.fold_in(key, i), lo.shape, dtype)
+        ki = jax.random.fold_in(key, i)
+        v = lo + (hi - lo) * jax.random.uniform(ki, lo.shape, dtype)
         f = lambda k: v[ends[k] - sizes[k]:ends[k]]
         z = jnp.zeros((), dtype)
-        return Scenario(a_max=G0 * f("a_max_g")[0], payloads=f("payload"), I_arm_error=f("I_arm_error")[0],
-                        noise_std=f("noise_std")[0], vel_tau=z + vel_tau, viscous=f("viscous"), coulomb=f("coulomb"),
-                        tau_dist=f("tau_dist"), saturate=z + saturate, m_hat0=z + m_hat0)
+        sc = Scenario(a_max=G0 * f("a_max_g")[0], payloads=f("payload"), I_arm_error=f("I_arm_error")[0],
+                      noise_std=f("noise_std")[0], vel_tau=z + vel_tau, viscous=f("viscous"), coulomb=f("coulomb"),
+                      tau_dist=f("tau_dist"), saturate=z + saturate, m_hat0=z + m_hat0)
+        if hw_fixed is None:
+            return sc
+        kk, kd = jax.random.split(jax.random.fold_in(ki, 1))  # a stream of its own: the draws above stay
+        (k_lo, k_hi), (d_lo, d_hi) = r["joint_stiffness"], r["delay_steps"]
+        k = z + k_lo if k_lo == k_hi else k_lo + (k_hi - k_lo) * jax.random.uniform(kk, (), dtype)
+        return sc._replace(joint_stiffness=k, delay_steps=jax.random.randint(kd, (), d_lo, d_hi + 1, jnp.int32),
+                           **{name: z + val for name, val in hw_fixed})
 
     return jax.vmap(one)(jnp.arange(n))
 
 
 # --------------------------------------------------------------------------- the runs
 
-def _run_metrics(robot, controller, gains, sc, i, key, n_steps, exact_sign):
-    """One run: its task at sc.a_max, the closed loop, and the per-run metrics."""
+def _run_metrics(robot, controller, gains, sc, i, key, n_steps, exact_sign, substeps=1):
+    """One run: its task at sc.a_max, the closed loop (`substeps` RK4 steps per period), the metrics."""
     task = pick_and_throw(sc.a_max, robot, n_steps=n_steps)
     out = simulate(robot, controller, gains, sc, jax.random.fold_in(key, i), task, exact_sign=exact_sign,
-                   record=False)
+                   record=False, substeps=substeps)
     rc, rj = rmse_cartesian(out), rmse_joint(out)
     released = (task.release_index >= 0) & (task.release_index < task.t.shape[0])  # a short horizon may cut throws
     diverged = out.diverged | ~jnp.isfinite(rc) | ~jnp.isfinite(rj)
@@ -144,9 +186,10 @@ def _run_metrics(robot, controller, gains, sc, i, key, n_steps, exact_sign):
                 diverged=diverged)
 
 
-@partial(jax.jit, static_argnums=(1, 6, 7))
-def _chunk(robot, controller, gains, sc, idx, key, n_steps, exact_sign):
-    return jax.vmap(lambda s, i: _run_metrics(robot, controller, gains, s, i, key, n_steps, exact_sign))(sc, idx)
+@partial(jax.jit, static_argnums=(1, 6, 7, 8))
+def _chunk(robot, controller, gains, sc, idx, key, n_steps, exact_sign, substeps=1):
+    return jax.vmap(lambda s, i: _run_metrics(robot, controller, gains, s, i, key, n_steps, exact_sign, substeps))(
+        sc, idx)
 
 
 class MonteCarlo(NamedTuple):
@@ -232,6 +275,8 @@ def monte_carlo(controllers, gains, scenarios: Scenario, key, chunk: int | None 
     study resumed this way ends with the same numbers. on_chunk(controller, start, metrics)
     is called after each chunk run here (it may raise to stop the study; the chunks passed
     to it are complete). timing counts only the chunks run here (runs_per_s None if none).
+    Two-mass joints are integrated with the RK4 substeps that resolve the stiffest run of the
+    batch (`substeps_for`; 1 for rigid joints and for S1-hw's stiffness range).
     ValueError for bad controllers, gains or scenarios (`check_scenarios`).
     """
     controllers = (controllers,) if isinstance(controllers, str) else tuple(controllers)
@@ -244,6 +289,7 @@ def monte_carlo(controllers, gains, scenarios: Scenario, key, chunk: int | None 
     gains = _gains_for(controllers, gains)
     robot = robot or T3KR()
     n = check_scenarios(scenarios)
+    n_sub = substeps_for(robot, scenarios)  # RK4 substeps that resolve the stiffest run's joint mode (1: rigid)
     if n_steps is not None and (isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer))
                                 or n_steps <= 0):
         raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
@@ -276,7 +322,7 @@ def monte_carlo(controllers, gains, scenarios: Scenario, key, chunk: int | None 
         t0 = t1 = time.perf_counter()
         if todo:
             sc0, i0 = batch(todo[0])
-            fn = _chunk.lower(robot, name, g, sc0, i0, key, n_steps, exact_sign).compile()
+            fn = _chunk.lower(robot, name, g, sc0, i0, key, n_steps, exact_sign, n_sub).compile()
             t1 = time.perf_counter()
         for j, start in enumerate(todo):
             sc_b, i_b = (sc0, i0) if j == 0 else batch(start)
@@ -325,13 +371,17 @@ def summarize(runs: dict) -> dict:
 
 def rank_correlations(sc: Scenario, runs: dict) -> dict:
     """Spearman rank correlation of each law's RMSE_Tc with each sampled factor (per-run means
-    of the vector factors; abs for tau_dist), over the runs that did not diverge: which
-    condition the law is sensitive to. {law: {factor: rho or None}}."""
+    of the vector factors; abs for tau_dist; joint_stiffness and delay_steps where present),
+    over the runs that did not diverge: which condition the law is sensitive to.
+    {law: {factor: rho or None}}."""
     rank = lambda v: np.argsort(np.argsort(v)).astype(float)
     f = {"a_max": np.asarray(sc.a_max), "payload": np.mean(np.asarray(sc.payloads), 1),
          "I_arm_error": np.asarray(sc.I_arm_error), "noise_std": np.asarray(sc.noise_std),
          "viscous": np.mean(np.asarray(sc.viscous), 1), "coulomb": np.mean(np.asarray(sc.coulomb), 1),
          "abs_tau_dist": np.mean(np.abs(np.asarray(sc.tau_dist)), 1)}
+    for k in ("joint_stiffness", "delay_steps"):  # the hardware factors, where sampled (per-run mean)
+        if getattr(sc, k) is not None:
+            f[k] = np.asarray(getattr(sc, k), float).reshape(len(f["a_max"]), -1).mean(1)
     out = {}
     for name, r in runs.items():
         ok = ~np.asarray(r["diverged"], bool)
