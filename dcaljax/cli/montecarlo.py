@@ -22,8 +22,8 @@ import numpy as np
 from .. import cli
 from .. import controllers as ctl
 from ..gainsio import gains_to_json, load_gains
-from ..montecarlo import (METRICS, RANGES, check_ranges, check_scenarios, chunk_size, monte_carlo, rank_correlations,
-                          sample_scenarios)
+from ..montecarlo import (HW_RANGES, METRICS, RANGES, check_ranges, check_scenarios, chunk_size, hw_fixed, monte_carlo,
+                          rank_correlations, sample_scenarios)
 from ..robot import G0, T3KR
 
 PROG = "python -m dcaljax.montecarlo"
@@ -36,7 +36,8 @@ STATE = "resume"  # OUT.partial/resume/: config.json and one .npz per finished c
 class Config:
     """One study: n runs per law of `controllers` with `gains` ({law: {gain: value}}, Table 2
     where no file was given), scenarios drawn from `ranges` ({name: (lo, hi)}) with `seed`,
-    `chunk` runs per vmapped call on `devices` devices, task horizon `n_steps` (None: full)."""
+    `chunk` runs per vmapped call on `devices` devices, task horizon `n_steps` (None: full);
+    `hw`: the hardware plant of S1-hw, joint stiffness and delay drawn from `ranges` too."""
     n: int
     controllers: tuple[str, ...]
     gains: dict
@@ -48,6 +49,7 @@ class Config:
     ranges: dict
     plots: bool
     devices: int
+    hw: bool = False
 
     def check(self):
         for k in ("n", "chunk", "devices"):
@@ -62,7 +64,7 @@ class Config:
             raise ValueError("gains must hold exactly the controllers' gains")
         for c in self.controllers:
             ctl.validate_gains(c, self.gains[c])
-        check_ranges(**{k: tuple(v) for k, v in self.ranges.items()})
+        check_ranges(hw=self.hw, **{k: tuple(v) for k, v in self.ranges.items()})
 
 
 def _parser():
@@ -87,6 +89,12 @@ def _parser():
     for name, (lo, hi) in RANGES.items():
         p.add_argument("--" + name.replace("_", "-"), type=cli.finite_float, nargs=2, metavar=("LO", "HI"),
                        default=None, help=f"range of {name} (default {lo:g} {hi:g})")
+    p.add_argument("--hw", action="store_true", default=None,
+                   help="the hardware plant of S1-hw, joint stiffness and delay drawn per run (docs/MODEL.md)")
+    for name, (lo, hi) in HW_RANGES.items():
+        p.add_argument("--" + name.replace("_", "-"), type=float, nargs=2, metavar=("LO", "HI"), default=None,
+                       help=f"with --hw: range of {name} (default {lo:g} {hi:g}"
+                            + (" N m/rad; inf inf: rigid joints)" if name == "joint_stiffness" else ", integers)"))
     return p
 
 
@@ -107,15 +115,15 @@ def config_from_args(a) -> Config:
             raise cli.UsageError(f"two gains files for {c!r}: {gains[c][0]} and {path}")
         gains[c] = (path, g)
     used = {c: gains_to_json(gains[c][1] if c in gains else ctl.paper_gains(c)) for c in names}
-    ranges = {k: tuple(getattr(a, k)) for k in RANGES if getattr(a, k) is not None}
+    ranges = {k: tuple(getattr(a, k)) for k in (*RANGES, *HW_RANGES) if getattr(a, k) is not None}
     try:
-        full = check_ranges(**ranges)
+        full = check_ranges(hw=bool(a.hw), **ranges)
     except ValueError as e:
         raise cli.UsageError(str(e)) from None
     pick = lambda k: getattr(a, k) if getattr(a, k) is not None else DEFAULTS[k]
     cfg = Config(n=pick("n"), controllers=names, gains=used, gains_files=tuple(a.gains or ()), seed=pick("seed"),
                  chunk=pick("chunk"), n_steps=a.n_steps, saturate=bool(a.saturate),
-                 ranges={k: tuple(v) for k, v in full.items()}, plots=not a.no_plots, devices=1)
+                 ranges={k: tuple(v) for k, v in full.items()}, plots=not a.no_plots, devices=1, hw=bool(a.hw))
     cfg.check()
     return cfg
 
@@ -126,6 +134,9 @@ def _scenario_columns(sc):
     cols["I_arm_error"], cols["noise_std_rad"] = np.asarray(sc.I_arm_error), np.asarray(sc.noise_std)
     for f, unit in (("viscous", "Nms"), ("coulomb", "Nm"), ("tau_dist", "Nm")):
         cols.update({f"{f}_{j + 1}_{unit}": np.asarray(getattr(sc, f))[:, j] for j in range(4)})
+    if sc.joint_stiffness is not None:  # the hardware factors of a --hw study
+        cols["joint_stiffness_Nm_per_rad"] = np.asarray(sc.joint_stiffness)
+        cols["delay_steps"] = np.asarray(sc.delay_steps)
     return cols
 
 
@@ -174,7 +185,8 @@ def write_outputs(out: cli.OutputFolder, cfg: Config, sc, res, jax_version, plat
         "config": dict(n=cfg.n, seed=cfg.seed, controllers=list(cfg.controllers), gains=cfg.gains,
                        gains_files=list(cfg.gains_files), ranges={k: list(v) for k, v in cfg.ranges.items()},
                        saturate=cfg.saturate, n_steps=cfg.n_steps, chunk=res.chunk, devices=res.devices,
-                       jax=jax_version, platform=platform, tau_max_Nm=float(T3KR().tau_max)),
+                       jax=jax_version, platform=platform, tau_max_Nm=float(T3KR().tau_max), hw=cfg.hw,
+                       **(dict(hw_fixed=hw_fixed()) if cfg.hw else {})),
         "summary": res.summary, "timing": res.timing, "rank_correlation_rmse_tc": rank_correlations(sc, res.runs),
     }
     out.write_json("results.json", results)
@@ -222,7 +234,7 @@ def _main(argv) -> int:
     cfg = dataclasses.replace(cfg, devices=nd)
     lead = jax.process_index() == 0
     root = jax.random.key(cfg.seed)
-    sc = sample_scenarios(jax.random.fold_in(root, 0), cfg.n, saturate=cfg.saturate, **cfg.ranges)
+    sc = sample_scenarios(jax.random.fold_in(root, 0), cfg.n, saturate=cfg.saturate, hw=cfg.hw, **cfg.ranges)
     check_scenarios(sc)
     hint = f"continue with: {PROG} --resume {target}"
     with cli.Stop(NAME) as stop:
