@@ -174,3 +174,142 @@ def test_rank_correlations_find_the_driving_factor():
     rho = mc.rank_correlations(sc, runs)
     assert rho["x"]["a_max"] == pytest.approx(1.0) and abs(rho["x"]["payload"]) < 0.5
     assert rho["y"]["I_arm_error"] == pytest.approx(-1.0)
+
+
+# ----------------------------------------------------------------------- the hardware plant
+
+def _k01(law="rdcal_ag"):
+    g = dict(dj.paper_gains(law))
+    return {**g, "K": 0.1 * g["K"]}  # Table 2 with K x 0.1: stable on S1-hw and S2-hw (docs/RESULTS.md 7)
+
+
+def test_hw_sampling_is_opt_in_and_pairs_the_rigid_draws():
+    key = jax.random.key(11)
+    rigid, off = mc.sample_scenarios(key, 64), mc.sample_scenarios(key, 64, hw=False)
+    hw = mc.sample_scenarios(key, 64, hw=True)
+    for name in dj.scenarios.HW_FIELDS:  # default: the hardware fields are absent, the graph is today's
+        assert getattr(rigid, name) is None and getattr(off, name) is None
+    for name in dj.Scenario._fields[:10]:  # the same rigid draws with and without hw (paired studies)
+        np.testing.assert_array_equal(getattr(rigid, name), getattr(off, name))
+        np.testing.assert_array_equal(getattr(rigid, name), getattr(hw, name))
+    k, d = np.asarray(hw.joint_stiffness), np.asarray(hw.delay_steps)
+    lo, hi = mc.HW_RANGES["joint_stiffness"]
+    assert k.shape == (64,) and np.all((k >= lo) & (k <= hi)) and np.ptp(k) > 0.5 * (hi - lo)
+    assert d.dtype == np.int32 and set(d.tolist()) == {0, 1, 2}
+    ref = dj.scenario("S1-hw")
+    for name in ("torque_bw_hz", "encoder_counts", "joint_damping", "I_act_motor_side"):
+        np.testing.assert_array_equal(getattr(hw, name), np.full(64, float(getattr(ref, name))))
+    # fixed at S1-hw's own values, a sampled run is S1-hw's plant; inf inf keeps rigid joints
+    one = mc.sample_scenarios(key, 3, hw=True, joint_stiffness=float(ref.joint_stiffness), delay_steps=1)
+    for name in dj.scenarios.HW_FIELDS:
+        np.testing.assert_array_equal(getattr(one, name), np.full(3, getattr(ref, name)))
+    stiff = mc.sample_scenarios(key, 3, hw=True, joint_stiffness=(np.inf, np.inf))
+    assert np.all(np.isinf(np.asarray(stiff.joint_stiffness)))
+    mc.check_scenarios(hw)
+
+
+@pytest.mark.parametrize("kw, msg", [
+    (dict(joint_stiffness=(4e4, 5e4)), "joint_stiffness belongs to the hardware plant"),
+    (dict(hw=True, joint_stiffness=(0.0, 5e4)), "joint_stiffness must be positive"),
+    (dict(hw=True, joint_stiffness=(4e4, np.nan)), "joint_stiffness must be finite"),
+    (dict(hw=True, joint_stiffness=(4e4, np.inf)), "joint_stiffness must be finite"),
+    (dict(hw=True, joint_stiffness=(6e4, 4e4)), "joint_stiffness is inverted"),
+    (dict(hw=True, delay_steps=(0, 9)), "delay_steps must be whole numbers of control periods in 0..8"),
+    (dict(hw=True, delay_steps=(-1, 1)), "delay_steps must be whole"),
+    (dict(hw=True, delay_steps=(0.5, 1)), "delay_steps must be whole"),
+    (dict(hw=True, delay_steps=(2, 1)), "delay_steps is inverted"),
+    (dict(hw=True, delay_steps=(0, np.nan)), "delay_steps must be finite")])
+def test_bad_hw_ranges_name_the_field(kw, msg):
+    with pytest.raises(ValueError, match=msg):
+        mc.sample_scenarios(jax.random.key(0), 4, **kw)
+
+
+def _per_run(sc, i, key, n_steps, substeps=None):
+    """Run i of the batch sc alone (substeps: None, from its own stiffness)."""
+    one = jax.tree_util.tree_map(lambda a: a[i], sc)
+    return dj.simulate(dj.T3KR(), "rdcal_ag", _k01(), one, jax.random.fold_in(key, i),
+                       dj.pick_and_throw(one.a_max, n_steps=n_steps), record=False, substeps=substeps)
+
+
+def test_hw_monte_carlo_vmapped_over_delay_and_stiffness_equals_per_run_simulate():
+    key = jax.random.key(4)
+    sc = mc.sample_scenarios(jax.random.key(2), 6, hw=True)
+    assert len(set(np.asarray(sc.delay_steps).tolist())) == 3  # every delay in one vmapped batch
+    res = mc.monte_carlo("rdcal_ag", _k01(), sc, key, chunk=4, n_steps=N_STEPS)
+    r = res.runs["rdcal_ag"]
+    assert not r["diverged"].any() and np.all(np.isfinite(r["rmse_cartesian"]))
+    for i in range(6):
+        out = _per_run(sc, i, key, N_STEPS)
+        np.testing.assert_allclose(r["rmse_cartesian"][i], dj.rmse_cartesian(out), rtol=1e-9)
+        np.testing.assert_allclose(r["peak_torque"][i], dj.peak_torque(out), rtol=1e-9)
+    # the delay matters: the same runs without it differ (the batch does not ignore the field)
+    res0 = mc.monte_carlo("rdcal_ag", _k01(), sc._replace(delay_steps=0 * sc.delay_steps), key, chunk=4,
+                          n_steps=N_STEPS)
+    d = np.asarray(sc.delay_steps) > 0
+    assert np.all(res0.runs["rdcal_ag"]["rmse_cartesian"][d] != r["rmse_cartesian"][d])
+    rho = mc.rank_correlations(sc, res.runs)["rdcal_ag"]
+    assert rho["joint_stiffness"] is not None and rho["delay_steps"] is not None
+
+
+def test_hw_monte_carlo_resolves_a_stiffness_one_rk4_step_cannot():
+    """A spring stiff enough that one RK4 step per period is flagged (omega_max dt > 1): the
+    Monte Carlo integrates the batch with the substeps of its stiffest run, as simulate does."""
+    k = 1.2e6
+    sc = mc.sample_scenarios(jax.random.key(5), 2, hw=True, joint_stiffness=(0.6 * k, k))
+    n_sub = dj.simulation.substeps_for(dj.T3KR(), sc)
+    assert n_sub > 1
+    key = jax.random.key(6)
+    r = mc.monte_carlo("rdcal_ag", _k01(), sc, key, n_steps=300).runs["rdcal_ag"]
+    assert not r["diverged"].any()
+    for i in range(2):
+        np.testing.assert_allclose(r["rmse_cartesian"][i], dj.rmse_cartesian(_per_run(sc, i, key, 300, n_sub)),
+                                   rtol=1e-9)
+        # and as accurate as the run's own substep count (the softer run needs fewer)
+        np.testing.assert_allclose(r["rmse_cartesian"][i], dj.rmse_cartesian(_per_run(sc, i, key, 300)), rtol=1e-3)
+    one = jax.tree_util.tree_map(lambda a: a[1], sc)  # the stiffer run with a single step: flagged
+    flagged = dj.simulate(dj.T3KR(), "rdcal_ag", _k01(), one, key, dj.pick_and_throw(one.a_max, n_steps=300),
+                          record=False, substeps=1)
+    assert bool(flagged.diverged)
+
+
+def test_rank_correlations_of_the_hw_factors():
+    sc = mc.sample_scenarios(jax.random.key(3), 40, hw=True)
+    runs = {"x": {"rmse_cartesian": -np.asarray(sc.joint_stiffness), "diverged": np.zeros(40, bool)}}
+    rho = mc.rank_correlations(sc, runs)["x"]
+    assert rho["joint_stiffness"] == pytest.approx(-1.0) and abs(rho["delay_steps"]) < 0.5
+    rigid = mc.rank_correlations(mc.sample_scenarios(jax.random.key(3), 40), runs)["x"]
+    assert "joint_stiffness" not in rigid and "delay_steps" not in rigid
+
+
+def test_cli_hw_flag_and_bad_hw_ranges(tmp_path):
+    from dcaljax import cli
+    from dcaljax.cli.montecarlo import Config
+    gains = tmp_path / "k01.json"
+    dj.save_gains(gains, "rdcal_ag", _k01())
+    out = tmp_path / "hw"
+    p = _run(["-m", "dcaljax.montecarlo", "--n", "3", "--controllers", "rdcal_ag", "--gains", str(gains),
+              "--n-steps", "400", "--no-plots", "--hw", "--joint-stiffness", "4e4", "6e4", "--delay-steps", "1", "2",
+              "--out", str(out)])
+    assert p.returncode == 0, p.stderr[-3000:]
+    res = json.load(open(out / "results.json"))
+    c = res["config"]
+    assert c["hw"] is True and c["ranges"]["joint_stiffness"] == [4e4, 6e4] and c["ranges"]["delay_steps"] == [1, 2]
+    assert c["hw_fixed"] == mc.hw_fixed()
+    rows = np.genfromtxt(out / "samples.csv", delimiter=",", names=True)
+    assert np.all((rows["joint_stiffness_Nm_per_rad"] >= 4e4) & (rows["joint_stiffness_Nm_per_rad"] <= 6e4))
+    assert set(rows["delay_steps"].tolist()) <= {1.0, 2.0}
+    assert res["summary"]["rdcal_ag"]["n_diverged"] == 0 == rows["rdcal_ag_diverged"].sum()
+    assert set(res["rank_correlation_rmse_tc"]["rdcal_ag"]) >= {"joint_stiffness", "delay_steps"}
+    # the study's configuration reads back as written (what --resume relies on)
+    doc = json.load(open(out / "results.json"))["config"]
+    cfg = Config(n=3, controllers=("rdcal_ag",), gains=doc["gains"], gains_files=(str(gains),), seed=0, chunk=128,
+                 n_steps=400, saturate=False, ranges={k: tuple(v) for k, v in doc["ranges"].items()}, plots=False,
+                 devices=1, hw=True)
+    assert cli.config_from_json(Config, cli.config_to_json(cfg), "c") == cfg
+    for args in (["--joint-stiffness", "4e4", "6e4"], ["--hw", "--delay-steps", "0", "1.5"],
+                 ["--hw", "--joint-stiffness", "-1", "6e4"], ["--hw", "--joint-stiffness", "nan", "6e4"]):
+        p = _run(["-m", "dcaljax.montecarlo", "--n", "2", *args, "--out", str(tmp_path / "o")])
+        assert p.returncode == 2, (args, p.stderr)
+        err = p.stderr.strip().splitlines()
+        assert len(err) == 1 and ("joint_stiffness" in err[0] or "delay_steps" in err[0]), (args, err)
+    assert not (tmp_path / "o").exists()
