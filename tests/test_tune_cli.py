@@ -245,3 +245,43 @@ def test_sigterm_during_the_held_out_evaluation_exits_130_and_resumes(tmp_path):
     p = subprocess.run(_cmd("--resume", str(out)), cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     assert (out / "results.json").exists() and (out / "gains.json").exists()
+
+
+# ------------------------------------------------------------------------- held-out scenarios
+
+def test_held_out_scenarios_are_the_training_family():
+    from types import SimpleNamespace as NS
+    from tune.report import eval_names
+    assert eval_names(NS(monte_carlo=None, scenarios=("S1", "S2"))) == ("S1", "S2")  # today's default
+    assert eval_names(NS(monte_carlo=None, scenarios=("S2",))) == ("S1", "S2")
+    assert eval_names(NS(monte_carlo=None, scenarios=("S1-hw", "S2-hw"))) == ("S1-hw", "S2-hw")
+    assert eval_names(NS(monte_carlo=None, scenarios=("S1", "S2-hw"))) == ("S1", "S2", "S1-hw", "S2-hw")
+    assert eval_names(NS(monte_carlo=16, scenarios=("S1-hw",))) == ("S1", "S2")  # sampled: the rigid plant
+
+
+def test_tuned_on_the_hw_plant_is_evaluated_on_it(tmp_path):
+    """--scenarios S1-hw,S2-hw: the held-out report is on S1-hw and S2-hw (was: S1 and S2), the
+    numbers those of a direct simulate of the hardware plant on the held-out keys."""
+    import numpy as np
+    import dcaljax as dj
+    from tune.objective import eval_keys, truncate_task
+    g = dict(dj.paper_gains("rdcal_ag"))
+    dj.save_gains(tmp_path / "k01.json", "rdcal_ag", {**g, "K": 0.1 * g["K"]})  # stable on S1-hw, S2-hw
+    out = tmp_path / "hw"
+    assert _main("--scenarios", "S1-hw,S2-hw", "--method", "adam", "--steps", "1", "--init",
+                 str(tmp_path / "k01.json"), "--out", str(out)) == 0
+    with open(out / "results.json") as f:
+        res = json.load(f)
+    assert list(res["before"]) == list(res["after"]) == ["S1-hw", "S2-hw"]
+    report = (out / "report.md").read_text()
+    assert "RMSE_Tc S1-hw (mm)" in report and "RMSE_Tc S1 (mm)" not in report and "in both S1-hw and S2-hw" in report
+    keys = eval_keys(0, 1, 2)
+    for lab, gains in (("before", load_gains(tmp_path / "k01.json")[1]), ("after", load_gains(out / "gains.json")[1])):
+        for i, s in enumerate(("S1-hw", "S2-hw")):
+            sc = dj.scenario(s)
+            task = truncate_task(dj.pick_and_throw(sc.a_max, n_steps=dj.trajectory.default_horizon()), N_SHORT)
+            run = lambda sc: float(dj.rmse_cartesian(dj.simulate(dj.T3KR(), "rdcal_ag", gains, sc, keys[0, i], task,
+                                                                 record=False)))
+            hw = run(sc)
+            np.testing.assert_allclose(res[lab][s]["rmse_tc"], hw, rtol=1e-9)
+            assert abs(run(dj.scenario(s[:2])) - hw) > 1e-3 * hw  # and not the rigid plant's number

@@ -8,18 +8,35 @@ import math
 
 import numpy as np
 
-EVAL = ("S1", "S2")  # the paper's scenarios: every report evaluates on both
+EVAL = ("S1", "S2")  # the paper's scenarios: the held-out evaluation of gains tuned on the rigid plant
+EVAL_HW = ("S1-hw", "S2-hw")  # their hardware twins: that of gains tuned on the hardware plant
+
+
+def eval_names(cfg) -> tuple:
+    """The held-out scenarios of a run, the family of its training scenarios: EVAL when they are
+    all rigid (and with --monte-carlo), EVAL_HW when they are all hardware scenarios, both when mixed."""
+    if cfg.monte_carlo:
+        return EVAL
+    import dcaljax as dj
+    from dcaljax.scenarios import HW_FIELDS
+    hw = {any(getattr(dj.scenario(s), f) is not None for f in HW_FIELDS) for s in cfg.scenarios}
+    return (EVAL if False in hw else ()) + (EVAL_HW if True in hw else ())
+
+
+def _and(names) -> str:
+    """'S1 and S2', 'S1, S2, S1-hw and S2-hw'."""
+    return ", ".join(names[:-1]) + " and " + names[-1]
 
 
 def _fmt(v, nd=4):
     return "n/a" if v is None or not np.isfinite(v) else f"{v:.{nd}g}"
 
 
-def _stats(ev) -> dict:
+def _stats(ev, names=EVAL) -> dict:
     """Per scenario (over held-out seeds that did not diverge): mean/sd RMSE_Tc, RMSE_J, peak
     motor torque (max over seeds and joints), mean landing error, diverged count."""
     out = {}
-    for i, s in enumerate(EVAL):
+    for i, s in enumerate(names):
         div = np.asarray(ev["diverged"][:, i], bool)
         ok = ~div
         sel = lambda k: np.asarray(ev[k][:, i], float)[ok]
@@ -62,7 +79,7 @@ def mc_scenarios(cfg):
     return unstack(train, cfg.monte_carlo), held
 
 
-def _plots(cfg, name, state, before, after, ev_obj, keys, files, tau_max, train_names):
+def _plots(cfg, name, state, before, after, ev_obj, keys, files, tau_max, train_names, names=EVAL):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -90,9 +107,9 @@ def _plots(cfg, name, state, before, after, ev_obj, keys, files, tau_max, train_
     fig.savefig(files("loss.png"), dpi=110)
     plt.close(fig)
 
-    runs = {lab: _recorded(name, g, EVAL, ev_obj.tasks, keys[0]) for lab, g in (("before", before), ("tuned", after))}
-    fig, axs = plt.subplots(2, len(EVAL), figsize=(12, 6.5), sharex="col")
-    for j, s in enumerate(EVAL):
+    runs = {lab: _recorded(name, g, names, ev_obj.tasks, keys[0]) for lab, g in (("before", before), ("tuned", after))}
+    fig, axs = plt.subplots(2, len(names), figsize=(6 * len(names), 6.5), sharex="col")
+    for j, s in enumerate(names):
         for lab, c in (("before", "tab:red"), ("tuned", "tab:blue")):
             o = runs[lab][j]
             m = np.asarray(o.mask) > 0
@@ -132,23 +149,25 @@ def _never():
 
 def finish(cfg, name, space, obj, start, best, state, files, log=print, should_stop=_never) -> dict | None:
     """Evaluate the starting (Table 2 / --init) and tuned gains on held-out noise seeds in S1
-    and S2 (and held-out Monte Carlo scenarios with --monte-carlo); write results.json,
+    and S2, or S1-hw and S2-hw when trained on those (`eval_names`), and on held-out Monte Carlo
+    scenarios with --monte-carlo; write results.json,
     report.md, gains.json and the plots through `files`; return the results. None, with
     nothing written, when should_stop() turns true between two evaluations."""
     import dcaljax as dj
     from dcaljax.gainsio import atomic_open, save_gains, write_json
     from .objective import Objective, eval_keys
     train_names = list(cfg.scenarios) if not cfg.monte_carlo else [f"{cfg.monte_carlo} Monte Carlo scenarios"]
-    ev = obj if tuple(obj.names) == EVAL and not cfg.monte_carlo else \
-        Objective(space, EVAL, n_steps=cfg.n_steps, seed=cfg.seed)
-    keys = eval_keys(cfg.seed, cfg.eval_seeds, len(EVAL))
+    names = eval_names(cfg)
+    ev = obj if tuple(obj.names) == names and not cfg.monte_carlo else \
+        Objective(space, names, n_steps=cfg.n_steps, seed=cfg.seed)
+    keys = eval_keys(cfg.seed, cfg.eval_seeds, len(names))
     from .parameterization import to_floats
     before = to_floats(space.base_gains())
-    log(f"evaluating on {cfg.eval_seeds} held-out noise seeds x {', '.join(EVAL)}")
-    sb = _stats(ev.evaluate(before, keys))
+    log(f"evaluating on {cfg.eval_seeds} held-out noise seeds x {', '.join(names)}")
+    sb = _stats(ev.evaluate(before, keys), names)
     if should_stop():
         return None
-    sa = _stats(ev.evaluate(best, keys))
+    sa = _stats(ev.evaluate(best, keys), names)
     if should_stop():
         return None
     tau_max = float(dj.T3KR().tau_max)
@@ -161,16 +180,16 @@ def finish(cfg, name, space, obj, start, best, state, files, log=print, should_s
                n_rejected=state["n_rejected"], stopped=state["stopped"], elapsed_s=state["elapsed_s"],
                compile_s=state.get("compile_s"), monte_carlo=mc, tau_max=tau_max, method=state.get("method", "adam"),
                per_joint=bool(cfg.per_joint), rollouts=state.get("rollouts"), jacobians=state.get("jacobians"))
-    imp = {s: _gain(sb[s]["rmse_tc"], sa[s]["rmse_tc"]) for s in EVAL}
+    imp = {s: _gain(sb[s]["rmse_tc"], sa[s]["rmse_tc"]) for s in names}
     res["improvement_rmse_tc_pct"] = imp
-    res["within_limit"] = all(sa[s]["peak_motor"] is not None and sa[s]["peak_motor"] <= tau_max for s in EVAL)
+    res["within_limit"] = all(sa[s]["peak_motor"] is not None and sa[s]["peak_motor"] <= tau_max for s in names)
     if cfg.plots:
-        _plots(cfg, name, state, before, best, ev, keys, files, tau_max, train_names)
+        _plots(cfg, name, state, before, best, ev, keys, files, tau_max, train_names, names)
     with atomic_open(files("report.md")) as f:
         f.write(_report_md(cfg, res, train_names))
     save_gains(files("gains.json"), name, best)
     write_json(files("results.json"), res)
-    for s in EVAL:
+    for s in names:
         log(f"{name} {s}: RMSE_Tc {_fmt(sb[s]['rmse_tc'])} -> {_fmt(sa[s]['rmse_tc'])} mm "
             f"({_fmt(imp[s], 3)} %), peak motor torque {_fmt(sb[s]['peak_motor'])} -> {_fmt(sa[s]['peak_motor'])} N m")
     return res
@@ -217,26 +236,29 @@ def _report_md(cfg, r, train_names) -> str:
     if r["rescued_start"]:
         L.append("The starting gains diverge, so the run started from the most stable of a few perturbations "
                  "of them (see results.json, rescued_start).")
-    L += ["", f"## Before / after on {sb['S1']['n']} held-out noise seeds (Table 3 style)", "",
+    names = list(sb)  # the held-out scenarios (`eval_names`)
+    both = "both" if len(names) == 2 else "all"
+    cols = ([f"RMSE_Tc {s} (mm)" for s in names] + [f"RMSE_J {s} (deg)" for s in names]
+            + [f"peak torque {s} (N m)" for s in names] + [f"landing {s} (mm)" for s in names])
+    L += ["", f"## Before / after on {sb[names[0]]['n']} held-out noise seeds (Table 3 style)", "",
           "Mean ± sd over seeds; peak torque is the maximum over seeds and joints (motor side, "
           f"limit {tm:g} N m); landing error is the mean over throws and seeds.", "",
-          "| gains | RMSE_Tc S1 (mm) | RMSE_Tc S2 (mm) | RMSE_J S1 (deg) | RMSE_J S2 (deg) | peak torque S1 (N m) "
-          "| peak torque S2 (N m) | landing S1 (mm) | landing S2 (mm) |", "|---|---|---|---|---|---|---|---|---|"]
+          "| gains | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
     for lab, st in (("Table 2" if not cfg.init else "--init", sb), ("tuned", sa)):
-        L.append(f"| {lab} | " + " | ".join([_cell(st[s], "rmse_tc", "rmse_tc_sd") for s in ("S1", "S2")]
-                                            + [_cell(st[s], "rmse_j", "rmse_j_sd") for s in ("S1", "S2")]
-                                            + [_cell(st[s], "peak_motor") for s in ("S1", "S2")]
-                                            + [_cell(st[s], "landing") for s in ("S1", "S2")]) + " |")
+        L.append(f"| {lab} | " + " | ".join([_cell(st[s], "rmse_tc", "rmse_tc_sd") for s in names]
+                                            + [_cell(st[s], "rmse_j", "rmse_j_sd") for s in names]
+                                            + [_cell(st[s], "peak_motor") for s in names]
+                                            + [_cell(st[s], "landing") for s in names]) + " |")
     pct = lambda k, s: _fmt(_gain(sb[s][k], sa[s][k]), 3)
-    L.append("| improvement (%) | " + " | ".join([pct("rmse_tc", s) for s in ("S1", "S2")]
-                                                 + [pct("rmse_j", s) for s in ("S1", "S2")] + ["", "", "", ""]) + " |")
-    ch = lambda st: " / ".join(_cell(st[s], "chatter") for s in ("S1", "S2"))
-    L += ["", f"Chattering (mean |tau_k - tau_k-1| per 0.4 ms step, motor side, N m, S1 / S2): start {ch(sb)}, "
-          f"tuned {ch(sa)}."]
+    L.append("| improvement (%) | " + " | ".join([pct("rmse_tc", s) for s in names]
+                                                 + [pct("rmse_j", s) for s in names] + [""] * (2 * len(names))) + " |")
+    ch = lambda st: " / ".join(_cell(st[s], "chatter") for s in names)
+    L += ["", f"Chattering (mean |tau_k - tau_k-1| per 0.4 ms step, motor side, N m, {' / '.join(names)}): "
+          f"start {ch(sb)}, tuned {ch(sa)}."]
     imp = r["improvement_rmse_tc_pct"]
     ok30 = all(v is not None and v >= 30 for v in imp.values())
-    L += ["", f"RMSE_Tc reduced by >= 30 % in both S1 and S2: **{'yes' if ok30 else 'no'}**; tuned peak motor "
-          f"torque within {tm:g} N m in both: **{'yes' if r['within_limit'] else 'no'}**."]
+    L += ["", f"RMSE_Tc reduced by >= 30 % in {both} {_and(names)}: **{'yes' if ok30 else 'no'}**; tuned peak motor "
+          f"torque within {tm:g} N m in {both}: **{'yes' if r['within_limit'] else 'no'}**."]
     if r["monte_carlo"]:
         L += ["", "## Held-out Monte Carlo scenarios", "",
               "| gains | runs | diverged | RMSE_Tc mean / median / p95 (mm) | peak torque p95 / max (N m) |",
@@ -259,34 +281,37 @@ def _report_md(cfg, r, train_names) -> str:
 
 def write_comparison(cfg, results: dict, files):
     """comparison.md: every law before / after tuning; which law wins once all are tuned."""
+    names = eval_names(cfg)
+    sl = " / ".join(names)
     L = ["# Every law tuned the same way", "",
          f"{method_text(cfg)} each, same loss, training and held-out seeds.", "",
          "RMSE_Tc in mm (mean over held-out seeds); chattering = mean |tau_k - tau_k-1| per step (motor side, "
          "N m), which the loss also penalises, so the training loss is the tuner's own ranking.", "",
-         "| law | RMSE_Tc S1 Table 2 | RMSE_Tc S2 Table 2 | RMSE_Tc S1 tuned | RMSE_Tc S2 tuned "
-         "| peak torque tuned S1 / S2 (N m) | chattering tuned S1 / S2 | training loss tuned | within limit |",
-         "|---|---|---|---|---|---|---|---|---|"]
+         "| law | " + " | ".join([f"RMSE_Tc {s} Table 2" for s in names] + [f"RMSE_Tc {s} tuned" for s in names])
+         + f" | peak torque tuned {sl} (N m) | chattering tuned {sl} | training loss tuned | within limit |",
+         "|---" * (2 * len(names) + 5) + "|"]
     score = {}
     for name, r in results.items():
         b, a = r["before"], r["after"]
-        L.append(f"| {name} | {_cell(b['S1'], 'rmse_tc')} | {_cell(b['S2'], 'rmse_tc')} | {_cell(a['S1'], 'rmse_tc')} "
-                 f"| {_cell(a['S2'], 'rmse_tc')} | {_fmt(a['S1']['peak_motor'])} / {_fmt(a['S2']['peak_motor'])} "
-                 f"| {_fmt(a['S1'].get('chatter'), 3)} / {_fmt(a['S2'].get('chatter'), 3)} | {_fmt(r['best_loss'])} "
+        L.append(f"| {name} | " + " | ".join([_cell(b[s], "rmse_tc") for s in names] + [_cell(a[s], "rmse_tc")
+                                                                                       for s in names])
+                 + f" | {' / '.join(_fmt(a[s]['peak_motor']) for s in names)} "
+                 f"| {' / '.join(_fmt(a[s].get('chatter'), 3) for s in names)} | {_fmt(r['best_loss'])} "
                  f"| {'yes' if r['within_limit'] else 'no'} |")
-        vals = [a[s]["rmse_tc"] for s in EVAL]
+        vals = [a[s]["rmse_tc"] for s in names]
         if r["within_limit"] and all(v is not None for v in vals):
             score[name] = float(np.mean(vals))
     L.append("")
     if score:
         win = min(score, key=score.get)
         order = ", ".join(f"{k} {v:.4g} mm" for k, v in sorted(score.items(), key=lambda kv: kv[1]))
-        L.append(f"Mean tuned RMSE_Tc over S1 and S2 (laws within the torque limit): {order}.")
+        L.append(f"Mean tuned RMSE_Tc over {_and(names)} (laws within the torque limit): {order}.")
         L.append(f"Once every law is tuned, **{win}** has the lowest error"
                  + (" (RDCAL-AG still wins)." if win == "rdcal_ag" else " (RDCAL-AG does not win)."))
         loss = {k: r["best_loss"] for k, r in results.items() if k in score}
         L.append(f"Lowest training loss (RMSE_Tc + penalties): **{min(loss, key=loss.get)}**.")
     else:
-        L.append("No tuned law stays within the torque limit in both scenarios.")
+        L.append(f"No tuned law stays within the torque limit in {'both' if len(names) == 2 else 'all'} scenarios.")
     from dcaljax.gainsio import atomic_open
     with atomic_open(files("comparison.md")) as f:
         f.write("\n".join(L) + "\n")
