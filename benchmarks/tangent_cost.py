@@ -1,6 +1,6 @@
 """Where a tuning gradient's time goes: cost of forward-mode tangents against the forward pass.
 
-    python -m benchmarks.tangent_cost [--devices 1] [--reps 3]
+    python -m benchmarks.tangent_cost [--devices N] [--reps 3]
 
 The tuner's S1+S2 loss (RDCAL-AG, full task, record=False) as a forward pass, one jvp, and
 jacfwd over the first k log-gains (k = 1, 2, 4, 8; 32 per-joint), plus the Levenberg-Marquardt
@@ -16,15 +16,20 @@ import time
 
 import numpy as np
 
+from dcaljax import cli
+
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.tangent_cost", allow_abbrev=False,
                                 description=__doc__.split("\n\n")[0])
-    p.add_argument("--devices", type=int, default=1, help="host devices (scenarios sharded over them)")
+    p.add_argument("--devices", type=cli.positive_int, default=None, metavar="N",
+                   help="host devices the scenarios are sharded over (default: one per core)")
     p.add_argument("--reps", type=int, default=3)
     a = p.parse_args(argv)
-    import dcaljax as dj
-    dj.use_cpu_devices(a.devices)
+    try:
+        nd = cli.use_devices(a.devices, a.devices is not None)  # before any JAX computation
+    except cli.UsageError as e:
+        p.error(str(e))
     import jax
     import jax.numpy as jnp
     from tune import Objective, make_space, to_params
@@ -58,7 +63,7 @@ def main(argv=None) -> int:
         else:
             rows.append(("jacfwd, 32 tangents (per joint)", *timed(obj.value_and_grad("forward"), u)))
             rows.append(("gauss_newton (32, recorded)", *timed(obj.gauss_newton, u)))
-    print(f"`python -m benchmarks.tangent_cost --devices {a.devices}` ({len(jax.devices())} device(s), "
+    print(f"`python -m benchmarks.tangent_cost --devices {nd}` ({len(jax.devices())} device(s), "
           f"load {os.getloadavg()[0]:.1f}):\n")
     print("| computation | time (s) | × forward pass | compile (s) |\n|---|---:|---:|---:|")
     for n, t, c in rows:

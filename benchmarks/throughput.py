@@ -1,7 +1,7 @@
 """Simulator throughput: one S1 rollout, vmapped batches, f64 vs f32, scan unroll, NumPy peer.
 
     python -m benchmarks.throughput [--repeats 5] [--batch-steps 2000] [--numpy-steps 1500]
-                                    [--baseline DIR] [--json FILE]
+                                    [--baseline DIR] [--json FILE] [--devices N]
 
 Compile and run times are measured separately (jax.jit(...).lower(...).compile(), then the
 compiled executable). Every rate is the median of --repeats runs with the range over the runs.
@@ -9,7 +9,8 @@ Batches vmap record=False rollouts over noise keys on the first --batch-steps sa
 S1 task (the cost per step does not depend on the phase of the task); the NumPy loop runs on
 the first --numpy-steps samples and its rate is compared per step. --baseline DIR times the
 single rollout of another checkout (a directory holding its dcaljax/) in subprocesses
-interleaved with this one, for a before/after ratio on the same machine.
+interleaved with this one, for a before/after ratio on the same machine. The batches are
+sharded over --devices host devices (default one per core; single rollouts run on one).
 Exit code 1 when a target is missed, 2 for bad arguments.
 """
 from __future__ import annotations
@@ -26,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import dcaljax as dj
+from dcaljax import cli
 
 from . import reference_numpy
 from ._timing import compile_time, fmt_rate, git_rev, machine, rate, s1_task, stats, timed
@@ -69,7 +71,7 @@ def measure_batch(law, B, n_steps, repeats, dtype=None, unroll=1):
     g = dj.paper_gains(law)
     if dtype is not None:
         g = {k: jnp.asarray(v, dtype) for k, v in g.items()}
-    keys = jax.random.split(jax.random.key(1), B)
+    keys = dj.shard_batch(jax.random.split(jax.random.key(1), B), B)  # over the devices dividing B
     args = (robot, g, sc, keys, task)
     exe, tc = compile_time(_batch_fn(law, unroll), *args)
     ts = timed(exe, *args, repeats=repeats)
@@ -146,7 +148,13 @@ def main(argv=None):
     p.add_argument("--batches", type=str, default=",".join(map(str, BATCHES)))
     p.add_argument("--baseline", type=str, default=None, help="directory of another checkout (holds dcaljax/)")
     p.add_argument("--json", type=str, default=None)
+    p.add_argument("--devices", type=cli.positive_int, default=None, metavar="N",
+                   help="host devices the batches are sharded over (default: one per core)")
     a = p.parse_args(argv)
+    try:
+        nd = cli.use_devices(a.devices, a.devices is not None)  # before any JAX computation
+    except cli.UsageError as e:
+        p.error(str(e))
     try:
         batches = [int(b) for b in a.batches.split(",")]
     except ValueError:
@@ -157,6 +165,7 @@ def main(argv=None):
         p.error(f"--baseline {a.baseline!r} holds no dcaljax/ package")
 
     info = machine()
+    info["devices"] = nd
     info["rev"] = git_rev(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     print("machine:", json.dumps(info))
     R = {"machine": info, "args": vars(a)}

@@ -23,6 +23,8 @@ import time
 
 import numpy as np
 
+from dcaljax import cli
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
@@ -92,7 +94,13 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=None, help="write every trace to this JSON file")
     p.add_argument("--fig", default=os.path.join(HERE, "figures", "tuning.png"))
     p.add_argument("--n-steps", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--devices", type=cli.positive_int, default=None, metavar="N",
+                   help="host devices each loss's scenarios and batches are sharded over (default: one per core)")
     a = p.parse_args(argv)
+    try:
+        cli.use_devices(a.devices, a.devices is not None)  # before any JAX computation
+    except cli.UsageError as e:
+        p.error(str(e))
     sizes, times = _ints(a.sizes), [float(x) for x in a.time.split(",")]
     if len(times) == 1:
         times *= len(sizes)

@@ -13,6 +13,7 @@ import jax
 import numpy as np
 
 from . import controllers as ctl
+from .devices import shard_batch
 from .metrics import landing_error, peak_torque, rmse_cartesian, rmse_joint
 from .robot import T3KR
 from .scenarios import scenario
@@ -50,7 +51,7 @@ def run_study(robot, laws, scen_names, n_seeds, gains, log=print, record=True, p
     results, rollouts = {}, {}
     total, k = len(scen_names) * len(laws), 0
     n = default_horizon()
-    keys = jax.random.split(jax.random.key(SEED0), n_seeds)
+    keys = shard_batch(jax.random.split(jax.random.key(SEED0), n_seeds), n_seeds)  # over the devices dividing n_seeds
     for sn in scen_names:
         sc = scenarios[sn] if scenarios else scenario(sn)
         task = pick_and_throw(sc.a_max, robot, n_steps=n)

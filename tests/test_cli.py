@@ -267,7 +267,7 @@ def test_montecarlo_bad_input_before_any_work(tmp_path):
              (["--out", str(taken)], "not empty"), (["--out", ""], "empty"),
              (["--out", str(precious), "--overwrite"], "not written by"), (["--out", "."], "current folder"),
              (["--resume", str(tmp_path / "none")], "no unfinished run"), (["--n", "0"], "positive"),
-             (["--resume", str(precious), "--n", "3"], "do not pass --n")]
+             (["--resume", str(precious), "--n", "3"], "do not pass --n"), (["--devices", "0"], "--devices")]
     for args, msg in cases:
         err = _one_line_error(_run(MC + ["--out", str(tmp_path / "o")] + args if "--out" not in args and "--resume" not in args
                                    else MC + args))
@@ -309,6 +309,24 @@ def test_montecarlo_interrupt_then_resume_equals_one_run(tmp_path):
     assert _run(MC + ["--resume", str(out)]).stdout.strip().endswith("nothing to do")
 
 
+def test_montecarlo_resume_keeps_its_device_count(tmp_path):
+    """A study's chunks are sized for its device count: --resume on another count is refused
+    (one line, nothing run), and without --devices it asks for the study's own count."""
+    from dcaljax.cli.montecarlo import PROG, STATE, Config
+    cfg = Config(n=6, controllers=("dcal",), gains={"dcal": dj.paper_gains("dcal")}, gains_files=(), seed=0, chunk=3,
+                 n_steps=300, saturate=False, ranges={k: tuple(v) for k, v in mc.RANGES.items()}, plots=False,
+                 devices=3)
+    part = tmp_path / "mc.partial"
+    (part / STATE).mkdir(parents=True)
+    write_json(part / STATE / "config.json", cli.config_to_json(cfg))
+    write_json(part / cli.MANIFEST, {"program": PROG, "files": [f"{STATE}/config.json"]})
+    err = _one_line_error(_run(MC + ["--resume", str(tmp_path / "mc"), "--devices", "2"]))
+    assert "ran on 3 device(s), this run has 2" in err, err
+    p = _run(MC + ["--resume", str(tmp_path / "mc")])
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert json.loads((tmp_path / "mc" / "results.json").read_text())["config"]["devices"] == 3
+
+
 def test_paper_bad_input_before_any_work(tmp_path):
     dcal = tmp_path / "dcal.json"
     dcal.write_text(json.dumps({"controller": "dcal", "gains": dj.paper_gains("dcal")}))
@@ -316,7 +334,7 @@ def test_paper_bad_input_before_any_work(tmp_path):
              (["--json", str(tmp_path)], "is a folder"), (["--seed", "3"], "--seed"),
              (["--controllers", "arise", "--gains", str(dcal)], "not in --controllers"),
              (["--controllers", "dcal", "--gains", str(dcal), "--gains", str(dcal)], "two gains files"),
-             (["--out", ""], "empty")]
+             (["--out", ""], "empty"), (["--devices", "0"], "--devices")]
     for args, msg in cases:
         err = _one_line_error(_run(PAPER + (["--out", str(tmp_path / "o")] if "--out" not in args else []) + args))
         assert msg in err, (args, err)

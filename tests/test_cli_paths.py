@@ -77,7 +77,9 @@ def test_paper_study_reports_the_simulated_rmse(runs, robot):
     tmp, out, _ = _ok(runs, "paper")
     assert "Table 3" in out
     with open(tmp / "paper" / "table3.json") as f:
-        r = json.load(f)["results"]["rdcal_ag"]["S1"]
+        doc = json.load(f)
+    r = doc["results"]["rdcal_ag"]["S1"]
+    assert doc["devices"] == os.cpu_count()  # the default: one host device per core
     sc = dj.scenario("S1")
     key = jax.random.split(jax.random.key(paper.SEED0), 1)[0]  # the study's first noise seed
     direct = dj.simulate(robot, "rdcal_ag", dj.paper_gains("rdcal_ag"), sc, key, record=False)
@@ -90,6 +92,8 @@ def test_montecarlo_reports_the_simulated_runs(runs, robot):
     tmp, _, _ = _ok(runs, "mc")
     rows = list(csv.DictReader(open(tmp / "mc" / "samples.csv")))
     assert len(rows) == 2
+    cfg = json.load(open(tmp / "mc" / "results.json"))["config"]
+    assert (cfg["devices"], cfg["processes"]) == (os.cpu_count(), 1)  # one host device per core by default
     root = jax.random.key(3)
     scs = mc.sample_scenarios(jax.random.fold_in(root, 0), 2)
     for i, row in enumerate(rows):

@@ -230,20 +230,6 @@ def _parser():
     return p
 
 
-def _use_devices(n: Optional[int], explicit: bool, what: str = "--devices") -> int:
-    """Ask for n host devices (None: one per core) before any JAX computation; the number JAX
-    shows. Where JAX already started (a caller in the same process) with another count, an
-    explicit n is refused (`what`: why n) and a default one takes what there is."""
-    import jax
-    from dcaljax.devices import use_cpu_devices
-    try:
-        use_cpu_devices(n)
-    except RuntimeError as e:
-        if explicit:
-            raise UsageError(f"{what} {n}: {e}") from None
-    return len(jax.devices())
-
-
 def config_from_args(a, devices: int) -> Config:
     """Validated configuration of a fresh run; UsageError on bad input."""
     from dcaljax.gainsio import load_gains
@@ -487,8 +473,8 @@ def _main(argv) -> int:
             raise UsageError(f"--resume {a.resume}: the run used {nd_run} device(s), not --devices {a.devices}; "
                              "resume it on as many (results differ in the last digits otherwise)")
         explicit = isinstance(nd_run, int) and not isinstance(nd_run, bool) and nd_run > 0
-        nd = _use_devices(nd_run if explicit else a.devices, True,
-                          f"--resume {a.resume}: the run used devices" if explicit else "--devices")
+        nd = cli.use_devices(nd_run if explicit else a.devices, True,
+                             f"--resume {a.resume}: the run used devices" if explicit else "--devices")
         cfg = cli.config_from_json(Config, doc, src)
         if cfg.devices != nd:
             raise UsageError(f"--resume {a.resume}: the run used {cfg.devices} device(s), this process has {nd}; "
@@ -506,7 +492,7 @@ def _main(argv) -> int:
                 print(f"{a.resume} is already finished ({old} steps); nothing to do")
                 return 0
     else:
-        nd = _use_devices(a.devices, a.devices is not None)
+        nd = cli.use_devices(a.devices, a.devices is not None)
         cfg = config_from_args(a, nd)
         target = a.out or DEFAULTS["out"]
         out = cli.OutputFolder(target, NAME, overwrite=a.overwrite, resumable=True)

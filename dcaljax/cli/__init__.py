@@ -49,6 +49,13 @@ Pieces:
 - `Progress(label, total, unit, done=0)`: `update(done, elapsed=None)` prints `[label]
   done/total unit, R unit/s, ETA S s` on stderr; the rate counts only the pieces done in this
   process (`done` at the start: those of a resumed run), over `elapsed` or the time since start.
+- `use_devices(n, explicit, what, distributed)`: ask JAX for n host devices (None: one per
+  core) and, for a multi-process run, call `jax.distributed.initialize(**distributed)`, both
+  before JAX's backend starts; returns the number of devices of all processes. Call it before
+  any JAX computation (`check_ranges` and the like compute with jnp).
+- `distributed_args(parser)` / `distributed_from_args(a)`: the options `--distributed`,
+  `--coordinator HOST:PORT`, `--num-processes N`, `--process-id I`, checked (UsageError) into
+  the keyword arguments of `jax.distributed.initialize` (None: one process).
 - `Stop(prog)`: a context manager that turns SIGINT and SIGTERM into a request
   (`stop.requested`), honoured at the program's next safe point by `stop.check(hint)`, which
   raises `Interrupted(hint)`; `run_main` prints `PROG: interrupted; HINT` and returns 130. A
@@ -427,6 +434,76 @@ class Progress:
         print(self.line(done, elapsed), file=self.stream or sys.stderr, flush=True)
 
 
+# ----------------------------------------------------------------------------- devices
+
+_OPTION = {"coordinator_address": "--coordinator", "num_processes": "--num-processes", "process_id": "--process-id"}
+
+
+def use_devices(n: int | None = None, explicit: bool = False, what: str = "--devices",
+                distributed: dict | None = None) -> int:
+    """Ask for n host devices per process (None: one per core), then start JAX's distributed
+    runtime when `distributed` is given (keyword arguments of `jax.distributed.initialize`; {}
+    auto-detects a cluster); returns len(jax.devices()), the devices of every process.
+
+    Both must happen before JAX's backend starts. Where it already started (a caller in the same
+    process) with another count, an explicit n is refused (UsageError naming `what`: where n
+    came from) and a default one takes what there is. A runtime that cannot start (no
+    coordinator, a cluster not detected) is a UsageError naming the options."""
+    import jax
+    from ..devices import use_cpu_devices
+    try:
+        use_cpu_devices(n)
+    except RuntimeError as e:
+        if explicit:
+            raise UsageError(f"{what} {n}: {e}") from None
+    if distributed is not None:
+        try:
+            jax.distributed.initialize(**distributed)
+        except Exception as e:  # noqa: BLE001 -- XLA's runtime errors have no common type
+            opts = " ".join(f"{_OPTION[k]} {v}" for k, v in distributed.items()) or "--distributed"
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+            how = "" if distributed else ("; outside a cluster JAX detects (SLURM, Open MPI) pass --coordinator "
+                                          "HOST:PORT --num-processes N --process-id I")
+            raise UsageError(f"{opts}: JAX's distributed runtime did not start ({first}){how}") from None
+    return len(jax.devices())
+
+
+def distributed_args(p: argparse.ArgumentParser) -> None:
+    """Add the multi-process options to parser p (see `distributed_from_args`)."""
+    p.add_argument("--distributed", action="store_true",
+                   help="one process of a multi-process run on a cluster JAX detects (SLURM, Open MPI)")
+    p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="address of process 0 (every process gives the same), with --num-processes, --process-id")
+    p.add_argument("--num-processes", type=positive_int, default=None, metavar="N")
+    p.add_argument("--process-id", type=non_negative_int, default=None, metavar="I", help="0 .. N-1")
+
+
+def distributed_from_args(a) -> dict | None:
+    """The keyword arguments of `jax.distributed.initialize` the options ask for: None for one
+    process, {} for --distributed (auto-detection), else coordinator, count and id;
+    UsageError for an incomplete or inconsistent set."""
+    given = [o for o, v in (("--coordinator", a.coordinator), ("--num-processes", a.num_processes),
+                            ("--process-id", a.process_id)) if v is not None]
+    if a.distributed:
+        if given:
+            raise UsageError(f"--distributed detects the cluster itself; do not pass {', '.join(given)} "
+                             "(or drop --distributed and pass --coordinator, --num-processes and --process-id)")
+        return {}
+    if not given:
+        return None
+    if len(given) < 3:
+        missing = [o for o in ("--coordinator", "--num-processes", "--process-id") if o not in given]
+        raise UsageError(f"{', '.join(given)} needs {' and '.join(missing)} too (one multi-process run: "
+                         "--coordinator HOST:PORT --num-processes N --process-id I)")
+    host, sep, port = a.coordinator.strip().rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise UsageError(f"--coordinator {a.coordinator!r} is not HOST:PORT (a port 1-65535)")
+    if a.process_id >= a.num_processes:
+        raise UsageError(f"--process-id {a.process_id} is out of range for --num-processes {a.num_processes} "
+                         f"(0 .. {a.num_processes - 1})")
+    return dict(coordinator_address=a.coordinator.strip(), num_processes=a.num_processes, process_id=a.process_id)
+
+
 # ------------------------------------------------------------------------ interruption
 
 class Stop:
@@ -482,4 +559,5 @@ def run_main(prog: str, fn, argv=None) -> int:
 
 __all__ = ["UsageError", "Interrupted", "Parser", "positive_int", "non_negative_int", "finite_float",
            "positive_float", "non_empty", "names", "check_output_file", "read_json", "OutputFolder",
-           "config_from_json", "config_to_json", "Progress", "Stop", "run_main", "MANIFEST"]
+           "config_from_json", "config_to_json", "Progress", "Stop", "run_main", "MANIFEST", "use_devices",
+           "distributed_args", "distributed_from_args"]

@@ -2,12 +2,21 @@
 
     python -m dcaljax.montecarlo --n 1000 --controllers dcal,arise,rdcal_ag --seed 0 --out out/mc
     python -m dcaljax.montecarlo --resume out/mc      # continue an interrupted study
+    python -m dcaljax.montecarlo ... --coordinator HOST:PORT --num-processes N --process-id I   # one of N processes
 
 Writes OUT/results.json (config, summary, timing, rank correlations), OUT/samples.csv (one
 row per run: its sampled conditions and every law's metrics) and three figures. The study
 runs in OUT.partial, which keeps each finished chunk (OUT.partial/resume/); Ctrl-C or SIGTERM
 stops after the current chunk, and `--resume OUT` runs only the missing chunks and ends with
 the same files as an uninterrupted study (timing aside).
+
+The runs are spread over one host device per core (`--devices N`: N per process); run i always
+uses the noise key fold_in(key, i), so the numbers do not depend on the device count (to float
+reassociation across batch shapes), but a resumed study must use as many devices as it started
+with. Several processes (on one machine or several: docs/DISTRIBUTED.md) form one run on JAX's
+distributed runtime: `--coordinator/--num-processes/--process-id`, or `--distributed` where JAX
+detects the cluster (SLURM, Open MPI). Every process is given the same options and runs its
+share of every chunk; process 0 alone writes OUT (a resumed one must see OUT: a shared disk).
 """
 from __future__ import annotations
 
@@ -30,6 +39,7 @@ PROG = "python -m dcaljax.montecarlo"
 NAME = "montecarlo"
 DEFAULTS = dict(n=100, controllers="dcal,arise,rdcal_ag", seed=0, out=os.path.join("out", "montecarlo"), chunk=128)
 STATE = "resume"  # OUT.partial/resume/: config.json and one .npz per finished chunk, removed at the end
+RUNTIME = ("resume", "devices", "distributed", "coordinator", "num_processes", "process_id")  # not study settings
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,7 +92,10 @@ def _parser():
                    help=f"runs per vmapped call (memory bound; default {D['chunk']})")
     p.add_argument("--n-steps", type=cli.positive_int, default=None, help="task horizon (default: the full task)")
     p.add_argument("--saturate", action="store_true", default=None, help="clip torques at the actuator limit")
-    p.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() first")
+    p.add_argument("--devices", type=cli.positive_int, default=None, metavar="N",
+                   help="host devices of this process the runs are spread over (default: one per core; "
+                        "--resume uses the study's own)")
+    cli.distributed_args(p)
     p.add_argument("--no-plots", action="store_true", default=None)
     for name, (lo, hi) in RANGES.items():
         p.add_argument("--" + name.replace("_", "-"), type=cli.finite_float, nargs=2, metavar=("LO", "HI"),
@@ -91,7 +104,7 @@ def _parser():
 
 
 def _study_options(a):
-    return [k for k, v in vars(a).items() if v not in (None, False) and k not in ("resume", "distributed")]
+    return [k for k, v in vars(a).items() if v not in (None, False) and k not in RUNTIME]
 
 
 def config_from_args(a) -> Config:
@@ -168,13 +181,14 @@ def _load_done(folder, cfg) -> dict:
     return done
 
 
-def write_outputs(out: cli.OutputFolder, cfg: Config, sc, res, jax_version, platform) -> None:
-    """results.json, samples.csv and the figures of a finished study into OUT.partial."""
+def write_outputs(out: cli.OutputFolder, cfg: Config, sc, res, jax_version, platform, processes: int = 1) -> None:
+    """results.json, samples.csv and the figures of a finished study into OUT.partial
+    (`processes`: how many ran it; `res.devices` are those of all of them)."""
     results = {
         "config": dict(n=cfg.n, seed=cfg.seed, controllers=list(cfg.controllers), gains=cfg.gains,
                        gains_files=list(cfg.gains_files), ranges={k: list(v) for k, v in cfg.ranges.items()},
                        saturate=cfg.saturate, n_steps=cfg.n_steps, chunk=res.chunk, devices=res.devices,
-                       jax=jax_version, platform=platform, tau_max_Nm=float(T3KR().tau_max)),
+                       processes=processes, jax=jax_version, platform=platform, tau_max_Nm=float(T3KR().tau_max)),
         "summary": res.summary, "timing": res.timing, "rank_correlation_rmse_tc": rank_correlations(sc, res.runs),
     }
     out.write_json("results.json", results)
@@ -192,8 +206,33 @@ def write_outputs(out: cli.OutputFolder, cfg: Config, sc, res, jax_version, plat
         mc_figures(sc, res.runs, out.path_of)
 
 
+def _resume_devices(a, doc, dist):
+    """(n, explicit, what) of `cli.use_devices` for --resume: --devices, else the study's own
+    count (split over --num-processes), else one per core."""
+    nd_run = doc.get("devices") if isinstance(doc, dict) else None
+    if not isinstance(nd_run, int) or isinstance(nd_run, bool) or nd_run <= 0 or a.devices is not None:
+        return a.devices, a.devices is not None, "--devices"
+    what = f"--resume {a.resume}: the study ran on devices"
+    if dist is None:
+        return nd_run, True, what
+    k = dist.get("num_processes")
+    return (nd_run // k, True, f"{what} split over {k} processes") if k and nd_run % k == 0 else (None, False, what)
+
+
+def _agree(flag: int) -> np.ndarray:
+    """flag of every process (one process: [flag]); a collective, so every process calls it."""
+    import jax
+    if jax.process_count() == 1:
+        return np.array([flag])
+    from jax.experimental import multihost_utils
+    return np.asarray(multihost_utils.process_allgather(np.int32(flag))).ravel()
+
+
 def _main(argv) -> int:
     a = _parser().parse_args(argv)
+    dist = cli.distributed_from_args(a)
+    # JAX's backend must not start before cli.use_devices (device count, distributed runtime):
+    # the checks before it are pure Python; those that compute (the ranges) come after it.
     if a.resume is not None:
         given = _study_options(a)
         if given:
@@ -205,22 +244,21 @@ def _main(argv) -> int:
             return 0
         src = os.path.join(out.partial, STATE, "config.json")
         remedy = f"the study cannot be resumed; delete {out.partial} and start it again"
-        cfg = cli.config_from_json(Config, cli.read_json(src, remedy, "study configuration"), src)
+        doc = cli.read_json(src, remedy, "study configuration")
+        nd = cli.use_devices(*_resume_devices(a, doc, dist), distributed=dist)
+        cfg = cli.config_from_json(Config, doc, src)
+        if cfg.devices != nd:
+            raise cli.UsageError(f"--resume {a.resume}: the study ran on {cfg.devices} device(s), this run has {nd}; "
+                                 "resume it on as many (chunks must be computed alike)")
         target = a.resume
     else:
-        cfg = config_from_args(a)
         out = cli.OutputFolder(a.out or DEFAULTS["out"], PROG, overwrite=a.overwrite, resumable=True)
+        nd = cli.use_devices(a.devices, a.devices is not None, distributed=dist)
+        cfg = dataclasses.replace(config_from_args(a), devices=nd)
         target = a.out or DEFAULTS["out"]
 
     import jax
-    if a.distributed:
-        jax.distributed.initialize()
-    nd = len(jax.devices())
-    if a.resume is not None and cfg.devices != nd:
-        raise cli.UsageError(f"--resume {a.resume}: the study ran on {cfg.devices} device(s), this process sees {nd}; "
-                             "resume it on as many (chunks must be computed alike)")
-    cfg = dataclasses.replace(cfg, devices=nd)
-    lead = jax.process_index() == 0
+    lead, n_proc = jax.process_index() == 0, jax.process_count()
     root = jax.random.key(cfg.seed)
     sc = sample_scenarios(jax.random.fold_in(root, 0), cfg.n, saturate=cfg.saturate, **cfg.ranges)
     check_scenarios(sc)
@@ -233,12 +271,18 @@ def _main(argv) -> int:
         done = _load_done(out.partial, cfg) if a.resume is not None else {}
         n_chunks = len(cfg.controllers) * -(-cfg.n // chunk_size(cfg.n, cfg.chunk, nd))
         kept = [sum(len(v) for v in done.values())]
-        if kept[0]:
+        seen = _agree(kept[0])
+        if len(set(seen.tolist())) > 1:
+            raise cli.UsageError(f"--resume {target}: the processes found {', '.join(map(str, seen))} finished "
+                                 f"chunk(s) in {out.partial}; every process must see that folder (a shared filesystem)")
+        if kept[0] and lead:
             print(f"resuming {target}: {kept[0]} chunk(s) already done", file=sys.stderr, flush=True)
         stop.check(hint)
         bars = {}
 
         def progress(name, k, total, elapsed):
+            if not lead:
+                return
             if name not in bars:
                 bars[name] = cli.Progress(name, total, "runs", done=sum(len(m["diverged"]) for m in
                                                                        done.get(name, {}).values()))
@@ -249,13 +293,15 @@ def _main(argv) -> int:
                 with out.open(_chunk_file(name, start), "wb") as f:
                     np.savez(f, **metrics)
             kept[0] += 1
+            stop.requested = bool(_agree(int(stop.requested)).any())  # every process stops at the same chunk
             stop.check(f"{kept[0]} of {n_chunks} chunks kept in {out.partial}; {hint}")
 
         res = monte_carlo(list(cfg.controllers), cfg.gains, sc, jax.random.fold_in(root, 1), cfg.chunk,
                           n_steps=cfg.n_steps, progress=progress, done=done, on_chunk=on_chunk)
         if not lead:
+            print(f"process {jax.process_index()} of {n_proc}: ran its share of the runs; process 0 writes {target}")
             return 0
-        write_outputs(out, cfg, sc, res, jax.__version__, jax.devices()[0].platform)
+        write_outputs(out, cfg, sc, res, jax.__version__, jax.devices()[0].platform, n_proc)
         out.forget(STATE)
         out.commit()
     if stop.requested:
@@ -265,7 +311,7 @@ def _main(argv) -> int:
         fmt = lambda d: "n/a" if d["mean"] is None else f"{d['mean']:.3g}/{d['median']:.3g}/{d['p95']:.3g}/{d['max']:.3g}"
         print(f"{c}: diverged {s['n_diverged']}/{s['n_runs']}; RMSE_Tc mm mean/median/p95/max "
               f"{fmt(s['rmse_cartesian_mm'])}; RMSE_J deg {fmt(s['rmse_joint_deg'])}")
-    print(f"wrote {target}")
+    print(f"wrote {target}" + (f" ({n_proc} processes, {nd} devices)" if n_proc > 1 else ""))
     return 0
 
 

@@ -1,6 +1,6 @@
 """`python -m dcaljax.paper`: Table 3 and Figs. 2-11 of the paper, written to a folder.
 
-    python -m dcaljax.paper [--scenarios S1,S2] [--controllers ...] [--seeds 3] [--out out/paper]
+    python -m dcaljax.paper [--scenarios S1,S2] [--controllers ...] [--seeds 3] [--out out/paper] [--devices N]
 
 Writes OUT/table3.json (or --json FILE) and the figures, working in OUT.partial. Ctrl-C or
 SIGTERM stops after the current (law, scenario); the finished ones are then written to
@@ -51,6 +51,9 @@ def _parser():
                    help="fit: the model calibrated against Table 3 (dj.paper_fit(), docs/RESULTS.md section 8)")
     p.add_argument("--overwrite", action="store_true", help=f"replace an output folder (or --json file) of {PROG}")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--devices", type=cli.positive_int, default=None, metavar="N",
+                   help="host devices the noise seeds are spread over (default: one per core; used when they "
+                        "divide --seeds)")
     return p
 
 
@@ -95,13 +98,14 @@ def _main(argv) -> int:
         else:
             json_path = cli.check_output_file(a.json, a.overwrite, "--json")
 
+    nd = cli.use_devices(a.devices, a.devices is not None)  # before any JAX computation
     import jax
     import jax.numpy as jnp
 
     from ..robot import T3KR
     robot, kw = T3KR(), {}
     print(f"dcaljax paper reproduction: {', '.join(cfg.laws)} on {', '.join(cfg.scenarios)}, {cfg.seeds} noise seed(s) "
-          f"each (jax {jax.__version__}, {jnp.zeros(()).dtype})" + (f", K x {cfg.k_scale:g}" if cfg.k_scale != 1 else "")
+          f"each (jax {jax.__version__}, {jnp.zeros(()).dtype}, {nd} device(s))" + (f", K x {cfg.k_scale:g}" if cfg.k_scale != 1 else "")
           + (", model: the calibrated fit (docs/RESULTS.md section 8)" if cfg.model == "fit" else ""))
     g = study_gains(cfg.laws, gains, cfg.k_scale)
     if cfg.model == "fit":
@@ -114,7 +118,7 @@ def _main(argv) -> int:
         out.begin()
         res, rollouts = run_study(robot, list(cfg.laws), list(cfg.scenarios), cfg.seeds, g, record=cfg.figures,
                                   progress=lambda k, n: bar.update(k), stop=lambda: stop.requested, **kw)
-        doc = {"results": res, "paper": PAPER, "seeds": cfg.seeds, "k_scale": cfg.k_scale, "model": cfg.model,
+        doc = {"results": res, "paper": PAPER, "seeds": cfg.seeds, "k_scale": cfg.k_scale, "model": cfg.model, "devices": nd,
                **({"controllers": dict(kw["controllers"])} if kw else {}),
                "gains": {law: gains_to_json(v) for law, v in g.items()}}
         if stop.requested:
