@@ -279,7 +279,7 @@ def test_montecarlo_bad_input_before_any_work(tmp_path):
 def test_montecarlo_interrupt_then_resume_equals_one_run(tmp_path):
     args = MC + SMALL + ["--n", "60", "--chunk", "1", "--seed", "5"]
     out = tmp_path / "mc"
-    code, err = _interrupt_after_progress(args + ["--out", str(out)], "[rdcal_ag] 1/")
+    code, err = _interrupt_after_progress(args + ["--out", str(out)], "[rdcal_ag] ")  # chunks of one run per device
     assert code == 130 and "Traceback" not in err, err
     hint = err.strip().splitlines()[-1]
     assert f"--resume {out}" in hint and "chunks kept" in hint, err

@@ -99,10 +99,17 @@ def test_two_processes_equal_one(tmp_path):
     (["--num-processes", "0"], "positive"),
     (["--distributed", "--coordinator", "127.0.0.1:1234"], "detects the cluster itself"),
     (["--distributed"], "did not start"),  # no cluster here to detect
+    (["--coordinator", "no.such.host.invalid:1234", "--num-processes", "2", "--process-id", "1"], "unknown host"),
+    (["--coordinator", "127.0.0.1:{taken}", "--num-processes", "2", "--process-id", "0"], "cannot be opened"),
 ])
 def test_bad_multiprocess_options(tmp_path, args, msg):
-    p = subprocess.run([sys.executable, "-m", "dcaljax.montecarlo", "--n", "2", "--out", str(tmp_path / "o"), *args],
-                       cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+    taken = socket.socket()  # a port in use: process 0 could not start the coordinator there
+    taken.bind(("", 0))
+    taken.listen()
+    args = [a.format(taken=taken.getsockname()[1]) for a in args]
+    with taken:
+        p = subprocess.run([sys.executable, "-m", "dcaljax.montecarlo", "--n", "2", "--out", str(tmp_path / "o"), *args],
+                           cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
     assert p.returncode == 2, (p.returncode, p.stderr[-2000:])
     assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, p.stderr
     assert msg in p.stderr, p.stderr

@@ -457,6 +457,10 @@ def use_devices(n: int | None = None, explicit: bool = False, what: str = "--dev
         if explicit:
             raise UsageError(f"{what} {n}: {e}") from None
     if distributed is not None:
+        if getattr(jax.config, "jax_cpu_collectives_implementation", "") is None:  # CPU collectives (jax 0.10: gloo)
+            jax.config.update("jax_cpu_collectives_implementation", "gloo")
+        if "coordinator_address" in distributed:
+            _reach_coordinator(distributed["coordinator_address"], distributed["process_id"])
         try:
             jax.distributed.initialize(**distributed)
         except Exception as e:  # noqa: BLE001 -- XLA's runtime errors have no common type
@@ -466,6 +470,35 @@ def use_devices(n: int | None = None, explicit: bool = False, what: str = "--dev
                                           "HOST:PORT --num-processes N --process-id I")
             raise UsageError(f"{opts}: JAX's distributed runtime did not start ({first}){how}") from None
     return len(jax.devices())
+
+
+def _reach_coordinator(address: str, process_id: int, timeout: float = 300.0) -> None:
+    """UsageError now for what would make XLA's runtime abort the process later (a C++ trace
+    after its 300 s): process 0's port already taken, or no coordinator reachable at `address`
+    within `timeout` seconds from another process (it waits for process 0 to start)."""
+    import socket
+    host, _, port = address.rpartition(":")
+    host, port = host.strip("[]"), int(port)
+    if process_id == 0:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+            try:
+                s.bind(("", port))
+            except OSError as e:
+                raise UsageError(f"--coordinator {address}: port {port} cannot be opened on this machine "
+                                 f"({e.strerror or e}); choose another port") from None
+        return
+    end = time.monotonic() + timeout
+    while True:
+        try:
+            socket.create_connection((host, port), timeout=5).close()
+            return
+        except socket.gaierror as e:
+            raise UsageError(f"--coordinator {address}: unknown host {host} ({e.strerror or e})") from None
+        except OSError as e:
+            if time.monotonic() > end:
+                raise UsageError(f"--coordinator {address}: no coordinator answered in {timeout:.0f} s "
+                                 f"({e.strerror or e}); start process 0 there, or check the address") from None
+            time.sleep(0.5)
 
 
 def distributed_args(p: argparse.ArgumentParser) -> None:

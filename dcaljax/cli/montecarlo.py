@@ -294,7 +294,7 @@ def _main(argv) -> int:
                     np.savez(f, **metrics)
             kept[0] += 1
             stop.requested = bool(_agree(int(stop.requested)).any())  # every process stops at the same chunk
-            stop.check(f"{kept[0]} of {n_chunks} chunks kept in {out.partial}; {hint}")
+            stop.check(f"{kept[0]} of {n_chunks} chunks kept {'' if lead else 'by process 0 '}in {out.partial}; {hint}")
 
         res = monte_carlo(list(cfg.controllers), cfg.gains, sc, jax.random.fold_in(root, 1), cfg.chunk,
                           n_steps=cfg.n_steps, progress=progress, done=done, on_chunk=on_chunk)
