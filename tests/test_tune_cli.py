@@ -285,3 +285,21 @@ def test_tuned_on_the_hw_plant_is_evaluated_on_it(tmp_path):
             hw = run(sc)
             np.testing.assert_allclose(res[lab][s]["rmse_tc"], hw, rtol=1e-9)
             assert abs(run(dj.scenario(s[:2])) - hw) > 1e-3 * hw  # and not the rigid plant's number
+
+
+def test_schedule_run_writes_a_schedule_file_and_refuses_monte_carlo(tmp_path, capsys):
+    """--schedule carry: 16 parameters, a gains file with a value per phase that load_gains refuses
+    and load_schedule reads, the report's figures drawn with the schedule; --monte-carlo refused."""
+    import numpy as np
+    import dcaljax as dj
+    out = tmp_path / "sched"
+    assert opt.main(["--schedule", "carry", "--method", "adam", "--steps", "1", "--n-steps", str(N_SHORT),
+                     "--eval-seeds", "1", "--out", str(out)]) == 0
+    name, g, schedule = dj.load_schedule(out / "gains.json")
+    assert name == "rdcal_ag" and schedule == "carry" and np.shape(g["Lambda_pm"]) == (2,)
+    assert not np.allclose(g["Lambda_pm"][0], g["Lambda_pm"][1])  # the two phases were tuned apart
+    with pytest.raises(ValueError, match="load_schedule"):
+        load_gains(out / "gains.json")
+    assert "two phases" in (out / "report.md").read_text() and (out / "errors.png").exists()
+    assert _main("--schedule", "carry", "--monte-carlo", "2", "--out", str(tmp_path / "x")) == 2
+    assert "--schedule cannot be combined with --monte-carlo" in capsys.readouterr().err

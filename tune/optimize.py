@@ -39,7 +39,7 @@ DEFAULTS = dict(controller="rdcal_ag", scenarios="S1,S2", method="lm", steps=Non
                 monte_carlo=None, eval_seeds=8, w_tau=1e3, w_tv=0.1, tau_margin=0.02, clip=1.0,
                 checkpoint_every=1, n_steps=None, tune=None, box=None, init=None, plots=True,
                 per_joint=False, time_limit=None, warmup=None, popsize=None, sigma=None,
-                out=os.path.join("out", "tuned"))
+                out=os.path.join("out", "tuned"), schedule=None)
 STEPS = {"lm": 25, "adam": 150, "cmaes": 150, "random": 150}  # default --steps of each method
 LR_CUT = 0.5            # a rejected Adam step multiplies the learning rate by this
 BLOWUP = 10.0           # a step that multiplies the loss by more than this is rejected too
@@ -52,7 +52,7 @@ UsageError = cli.UsageError
 # options of a fresh run (not accepted with --resume) and the methods each one applies to
 RUN_OPTIONS = ("controller", "scenarios", "method", "lr", "init", "out", "seed", "grad", "monte_carlo", "tune",
                "eval_seeds", "w_tau", "w_tv", "tau_margin", "box", "n_steps", "checkpoint_every", "time_limit",
-               "warmup", "popsize", "sigma")
+               "warmup", "popsize", "sigma", "schedule")
 METHOD_ONLY = {"lr": ("adam",), "grad": ("adam",), "warmup": ("lm",), "popsize": ("lm", "cmaes", "random"),
                "sigma": ("lm", "cmaes", "random")}
 
@@ -103,13 +103,13 @@ class Config:
     popsize: Optional[int]
     sigma: Optional[float]
     devices: int
+    schedule: Optional[str] = None
 
     def check(self):
         """ValueError naming the option of the first bad field."""
         from dcaljax import controllers as ctl
         from dcaljax.scenarios import NAMES as SCENARIOS
         from .methods import NAMES as METHODS
-        from .parameterization import make_space
 
         def need(ok, opt, what, v):
             if not ok:
@@ -150,14 +150,24 @@ class Config:
             raise ValueError("--tune and --init name gains of one law; they cannot be combined with --controller all")
         if self.tune is not None:
             cli.names(",".join(self.tune), ctl.gain_names(self.controller), "--tune", "gain")
+        need(self.schedule in (None, "carry"), "schedule", "carry (or absent)", self.schedule)
+        if self.schedule and self.monte_carlo:
+            raise ValueError("--schedule cannot be combined with --monte-carlo: the held-out Monte Carlo study "
+                             "runs gains constant over the task")
         if (self.init is None) != (self.init_gains is None):
             raise ValueError("init and init_gains must be given together")
         for name in self.controllers:  # every space must build (unknown gains, zero tuned gains, bounds)
             try:
-                make_space(name, base=self.init_gains, tune=self.tune or default_tuned(name), box=self.box,
-                           per_joint=self.per_joint)
+                space_of(self, name)
             except ValueError as e:
                 raise ValueError(f"{'--init' if self.init else '--tune'}: {e}") from None
+
+
+def space_of(cfg: Config, name: str):
+    """The GainSpace of law `name` under cfg (start gains, tuned names, box, per joint, schedule)."""
+    from .parameterization import make_space
+    return make_space(name, base=cfg.init_gains, tune=cfg.tune or default_tuned(name), box=cfg.box,
+                      per_joint=cfg.per_joint, phases=2 if cfg.schedule else 1)
 
 
 def method_options(cfg: Config) -> dict:
@@ -224,6 +234,9 @@ def _parser():
     p.add_argument("--devices", type=cli.positive_int, default=None, metavar="N",
                    help="host devices the scenarios are spread over (default: one per core; "
                         "--resume uses the run's own)")
+    p.add_argument("--schedule", default=None, choices=("carry",),
+                   help="schedule every gain over the task's two phases: empty / carrying an object "
+                        "(twice the parameters; gains.json is read back with dcaljax.load_schedule)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--n-steps", type=cli.positive_int, default=None, help=argparse.SUPPRESS)       # task horizon (tests)
     p.add_argument("--halt-after", type=cli.positive_int, default=None, help=argparse.SUPPRESS)    # stop as if killed
@@ -270,7 +283,8 @@ def config_from_args(a, devices: int) -> Config:
                  w_tv=pick("w_tv"), tau_margin=pick("tau_margin"), clip=D["clip"],
                  checkpoint_every=pick("checkpoint_every"), n_steps=a.n_steps, tune=tune, box=a.box, init=a.init,
                  init_gains=init_gains, plots=not a.no_plots, per_joint=bool(a.per_joint),
-                 time_limit=a.time_limit, warmup=a.warmup, popsize=a.popsize, sigma=a.sigma, devices=devices)
+                 time_limit=a.time_limit, warmup=a.warmup, popsize=a.popsize, sigma=a.sigma, devices=devices,
+                 schedule=a.schedule)
     try:
         cfg.check()
     except UsageError:
@@ -294,7 +308,6 @@ def check_folder(cfg: Config, folder: str, remedy: str) -> dict:
     """Check every law's checkpoint (and results) in `folder` against cfg before any step:
     readable, of cfg's method, law and number of gains, consistent in itself. Returns
     {law: checkpoint state or None}. UsageError naming the file and `remedy` otherwise."""
-    from .parameterization import make_space
     states = {}
     for name in cfg.controllers:
         d = os.path.join(folder, _law_dir(cfg, name))
@@ -302,8 +315,7 @@ def check_folder(cfg: Config, folder: str, remedy: str) -> dict:
         states[name] = None
         if os.path.exists(ck):
             s = _read_state(ck, remedy)
-            size = make_space(name, base=cfg.init_gains, tune=cfg.tune or default_tuned(name), box=cfg.box,
-                              per_joint=cfg.per_joint).size
+            size = space_of(cfg, name).size
             bad = _checkpoint_problem(s, cfg, name, size)
             if bad:
                 raise UsageError(f"{ck} does not belong to the run of {os.path.join(folder, CONFIG)}: {bad}; {remedy}")
@@ -362,10 +374,8 @@ def write_history(f, history):
 def build_objective(cfg: Config, name):
     """(GainSpace, Objective) of law `name` under configuration cfg."""
     from .objective import Objective, training_keys
-    from .parameterization import make_space
     from .report import mc_scenarios
-    space = make_space(name, base=cfg.init_gains, tune=cfg.tune or default_tuned(name), box=cfg.box,
-                       per_joint=cfg.per_joint)
+    space = space_of(cfg, name)
     if cfg.monte_carlo:
         train, _ = mc_scenarios(cfg)
         names = tuple(f"mc{i}" for i in range(len(train)))

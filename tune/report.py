@@ -55,7 +55,7 @@ def _gain(b, a):
     return None if b is None or a is None or b == 0 else 100.0 * (b - a) / b
 
 
-def _recorded(name, gains, sc_names, tasks, keys):
+def _recorded(name, gains, sc_names, tasks, keys, schedule=None):
     import jax
     import jax.numpy as jnp
     import dcaljax as dj
@@ -64,7 +64,7 @@ def _recorded(name, gains, sc_names, tasks, keys):
     outs = []
     for i, s in enumerate(sc_names):
         task = jax.tree_util.tree_map(lambda a: a[i], tasks)
-        outs.append(dj.simulate(robot, name, g, dj.scenario(s), keys[i], task))
+        outs.append(dj.simulate(robot, name, g, dj.scenario(s), keys[i], task, schedule=schedule))
     return outs
 
 
@@ -107,7 +107,8 @@ def _plots(cfg, name, state, before, after, ev_obj, keys, files, tau_max, train_
     fig.savefig(files("loss.png"), dpi=110)
     plt.close(fig)
 
-    runs = {lab: _recorded(name, g, names, ev_obj.tasks, keys[0]) for lab, g in (("before", before), ("tuned", after))}
+    runs = {lab: _recorded(name, g, names, ev_obj.tasks, keys[0], ev_obj.space.schedule)
+            for lab, g in (("before", before), ("tuned", after))}
     fig, axs = plt.subplots(2, len(names), figsize=(6 * len(names), 6.5), sharex="col")
     for j, s in enumerate(names):
         for lab, c in (("before", "tab:red"), ("tuned", "tab:blue")):
@@ -187,7 +188,7 @@ def finish(cfg, name, space, obj, start, best, state, files, log=print, should_s
         _plots(cfg, name, state, before, best, ev, keys, files, tau_max, train_names, names)
     with atomic_open(files("report.md")) as f:
         f.write(_report_md(cfg, res, train_names))
-    save_gains(files("gains.json"), name, best)
+    save_gains(files("gains.json"), name, best, schedule=space.schedule)
     write_json(files("results.json"), res)
     for s in names:
         log(f"{name} {s}: RMSE_Tc {_fmt(sb[s]['rmse_tc'])} -> {_fmt(sa[s]['rmse_tc'])} mm "
@@ -209,7 +210,8 @@ def _cell(st, k, sd=None):
 def method_text(cfg) -> str:
     """How the gains were tuned, in words."""
     m, n = cfg.method, cfg.steps
-    pj = ", per joint" if cfg.per_joint else ""
+    pj = (", per joint" if cfg.per_joint else "") + (
+        ", scheduled over the task's two phases (empty / carrying)" if getattr(cfg, "schedule", None) else "")
     if m == "adam":
         return (f"Gradient descent (Adam on log-gains{pj}, {cfg.grad}-mode gradients, lr {cfg.lr:g}, "
                 f"{n} steps, gradient clipped to norm {cfg.clip:g})")
@@ -268,13 +270,14 @@ def _report_md(cfg, r, train_names) -> str:
             L.append(f"| {lab} | {s['n_runs']} | {s['n_diverged']} | {_fmt(c['mean'])} / {_fmt(c['median'])} / "
                      f"{_fmt(c['p95'])} | {_fmt(p['p95'])} / {_fmt(p['max'])} |")
     L += ["", "## Gains", "", "| gain | start | tuned | ratio |", "|---|---|---|---|"]
-    fmt = lambda x: ", ".join(f"{y:.6g}" for y in x) if isinstance(x, list) else f"{x:.6g}"
+    fmt = lambda x: ", ".join(f"{y:.6g}" for y in np.ravel(x)) if isinstance(x, list) else f"{x:.6g}"
     for k, v in r["start_gains"].items():
         t = r["tuned_gains"][k]
         ratio = np.asarray(t, float) / np.where(np.asarray(v, float) != 0, np.asarray(v, float), math.nan)
         L.append(f"| {k}{'' if k in r['tuned'] else ' (fixed)'} | {fmt(v)} | {fmt(t)} | "
                  f"{', '.join(f'{x:.3g}' for x in np.ravel(ratio))} |")
-    L += ["", "Files: gains.json (load with dcaljax.gainsio.load_gains), history.csv, results.json"
+    load = "load_schedule" if getattr(cfg, "schedule", None) else "load_gains"
+    L += ["", f"Files: gains.json (load with dcaljax.gainsio.{load}), history.csv, results.json"
           + (", loss.png, errors.png" if cfg.plots else "") + ".", ""]
     return "\n".join(L)
 
