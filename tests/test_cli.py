@@ -351,3 +351,24 @@ def test_paper_interrupt_leaves_usable_partial(tmp_path):
     assert doc["interrupted"] and 1 <= len(doc["results"]) < 3 and doc["results"]["dcal"]["S1"]["rmse_tc_mm"]
     assert not out.exists()
     assert "interrupted run left" in _one_line_error(_run(PAPER + ["--out", str(out)]))
+
+
+def test_compile_cache_folder_from_the_environment(monkeypatch, tmp_path):
+    """The programs' persistent compilation cache: a caller's JAX_COMPILATION_CACHE_DIR wins,
+    DCALJAX_CACHE_DIR picks the folder or turns it off, else XDG_CACHE_HOME/dcaljax/jax."""
+    import jax
+    from dcaljax import cli
+    before = jax.config.jax_compilation_cache_dir
+    try:
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "caller"))
+        assert cli.compile_cache() == str(tmp_path / "caller")
+        monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
+        monkeypatch.setenv("DCALJAX_CACHE_DIR", "off")
+        assert cli.compile_cache() is None
+        monkeypatch.setenv("DCALJAX_CACHE_DIR", str(tmp_path / "mine"))
+        assert cli.compile_cache() == str(tmp_path / "mine") == jax.config.jax_compilation_cache_dir
+        monkeypatch.delenv("DCALJAX_CACHE_DIR")
+        monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+        assert cli.compile_cache() == os.path.join(str(tmp_path / "xdg"), "dcaljax", "jax")
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)

@@ -49,6 +49,8 @@ Pieces:
 - `Progress(label, total, unit, done=0)`: `update(done, elapsed=None)` prints `[label]
   done/total unit, R unit/s, ETA S s` on stderr; the rate counts only the pieces done in this
   process (`done` at the start: those of a resumed run), over `elapsed` or the time since start.
+- `compile_cache()`: JAX's persistent compilation cache in ~/.cache/dcaljax/jax (DCALJAX_CACHE_DIR: another
+  folder, or off), so a program run again loads what it compiled; `use_devices` calls it.
 - `use_devices(n, explicit, what, distributed)`: ask JAX for n host devices (None: one per
   core) and, for a multi-process run, call `jax.distributed.initialize(**distributed)`, both
   before JAX's backend starts; returns the number of devices of all processes. Call it before
@@ -439,6 +441,24 @@ class Progress:
 _OPTION = {"coordinator_address": "--coordinator", "num_processes": "--num-processes", "process_id": "--process-id"}
 
 
+def compile_cache() -> str | None:
+    """Compile through JAX's persistent compilation cache, so that a program run again loads its
+    compiled programs instead of compiling them (the same executables: the same numbers). The
+    folder is $DCALJAX_CACHE_DIR, else $XDG_CACHE_HOME/dcaljax/jax (default ~/.cache/dcaljax/jax);
+    DCALJAX_CACHE_DIR=off disables it; a JAX_COMPILATION_CACHE_DIR set by the caller wins.
+    Returns the folder in use (None: off). Called by `use_devices`, before JAX compiles."""
+    import jax
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return os.environ["JAX_COMPILATION_CACHE_DIR"]
+    d = os.environ.get("DCALJAX_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "dcaljax", "jax")
+    if d.lower() in ("off", "0", "none", ""):
+        return None
+    jax.config.update("jax_compilation_cache_dir", d)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)  # our loops take seconds to compile
+    return d
+
+
 def use_devices(n: int | None = None, explicit: bool = False, what: str = "--devices",
                 distributed: dict | None = None) -> int:
     """Ask for n host devices per process (None: one per core), then start JAX's distributed
@@ -451,6 +471,7 @@ def use_devices(n: int | None = None, explicit: bool = False, what: str = "--dev
     coordinator, a cluster not detected) is a UsageError naming the options."""
     import jax
     from ..devices import use_cpu_devices
+    compile_cache()
     try:
         use_cpu_devices(n)
     except RuntimeError as e:
