@@ -1,10 +1,30 @@
-"""Shared fixtures: the default T3KR and random poses / states in its workspace."""
-import jax
-import jax.numpy as jnp
-import numpy as np
-import pytest
+"""Shared fixtures: the default T3KR and random poses / states in its workspace.
 
-import dcaljax as dj
+The session compiles through JAX's persistent compilation cache in .pytest_cache/jax (every
+program, however quick its compile), and so do the programs the tests start: the settings
+travel in the environment. A second run loads most programs instead of compiling them; the
+cached executables are the same programs, so every number is the same. A cache directory the
+caller set is kept; JAX_ENABLE_COMPILATION_CACHE=false turns it off.
+"""
+import os
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(ROOT, ".pytest_cache", "jax"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
+
+import jax  # noqa: E402  (after the cache settings: JAX reads them when it is imported)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import dcaljax as dj  # noqa: E402
+
+# The same values in this process, should JAX have been imported before this file (a plugin).
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]))
 
 # Workspace of the default robot: (x, y) in a disk, z and psi in intervals (m, rad).
 WS_RADIUS, WS_Z, WS_PSI = 0.35, (-1.0, -0.65), 0.3
