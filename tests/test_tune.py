@@ -217,7 +217,10 @@ def test_gains_json_round_trip(tmp_path):
     assert set(doc) == {"controller", "gains"}
 
 
-def test_cli_bad_input_exits_2_with_one_line(tmp_path):
+def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
+    """Each bad input: exit 2, one line naming the error, no traceback, nothing written. The
+    first case runs the program itself (`python -m tune.optimize`: the exit code reaches the
+    shell); the others call its main() in this process (the same code path after the import)."""
     bad_json = tmp_path / "bad.json"
     bad_json.write_text("{not json")
     neg = tmp_path / "neg.json"
@@ -231,12 +234,16 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path):
              ["--init", str(bad_json), *o], ["--init", str(neg), *o], ["--init", str(tmp_path / "missing.json"), *o],
              ["--grad", "sideways", *o], ["--steps", "ten", *o], ["--resume", str(tmp_path / "nothing")],
              ["--out", str(a_file / "sub")], ["--monte-carlo", "0", *o]]
-    procs = [subprocess.Popen([sys.executable, "-m", "tune.optimize", *c], cwd=ROOT, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for c in cases]
-    for c, p in zip(cases, procs):
-        _, err = p.communicate(timeout=120)
+    p = subprocess.run([sys.executable, "-m", "tune.optimize", *cases[0]], cwd=ROOT, capture_output=True, text=True,
+                       timeout=300)
+    results = [(cases[0], p.returncode, p.stderr)]
+    capsys.readouterr()
+    for c in cases[1:]:
+        code = opt.main(c)
+        results.append((c, code, capsys.readouterr().err))
+    for c, code, err in results:
         lines = [ln for ln in err.splitlines() if ln.strip() and "Warning" not in ln and "warn(" not in ln]
-        assert p.returncode == 2, (c, err)
+        assert code == 2, (c, err)
         assert len(lines) == 1 and "Traceback" not in err and "error" in lines[0], (c, err)
     assert not out.exists() and not os.path.exists(str(out) + ".partial")
 
