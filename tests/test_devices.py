@@ -25,17 +25,29 @@ print(json.dumps(dict(n=n, devices=len(jax.devices()), shards=len(obj.data[1].a_
 """
 
 
-def _probe(n):
-    r = subprocess.run([sys.executable, "-c", PROBE, str(n)], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    return json.loads(r.stdout.strip().splitlines()[-1])
+def _probes(*ns):
+    """PROBE for each device count in ns, each in its own process (all started at once)."""
+    procs = [subprocess.Popen([sys.executable, "-c", PROBE, str(n)], cwd=ROOT, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for n in ns]
+    out = []
+    try:
+        for p in procs:
+            stdout, stderr = p.communicate(timeout=300)
+            assert p.returncode == 0, stderr
+            out.append(json.loads(stdout.strip().splitlines()[-1]))
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+    return out
 
 
 def test_sharded_loss_and_model_equal_one_device():
     """The scenarios sharded over 2 host devices give the loss, the batch and the LM model's
     gradient of one device (to 1e-10 relative: the partitioned program may sum in another order;
     a scenario dropped or duplicated by the sharding would change the loss at the 1e-1 level)."""
-    one, two = _probe(1), _probe(2)
+    one, two = _probes(1, 2)
     assert one["devices"] == 1 and two["devices"] == two["n"] == 2 and two["shards"] == 2
     assert two["loss"] == pytest.approx(one["loss"], rel=1e-10)
     assert two["batch"] == pytest.approx(one["batch"], rel=1e-10)
