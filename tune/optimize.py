@@ -397,7 +397,7 @@ def tune_law(cfg: Config, name, out: cli.OutputFolder, state=None, log=print, ha
     from . import loop
     from .methods import get
     from .parameterization import from_params, to_floats, to_params
-    from .report import finish
+    from .report import finish, prepare
     sub = _law_dir(cfg, name)
     space, obj = build_objective(cfg, name)
     method, opts = get(cfg.method), method_options(cfg)
@@ -417,8 +417,16 @@ def tune_law(cfg: Config, name, out: cli.OutputFolder, state=None, log=print, ha
         with out.open(sub + "history.csv", newline="") as f:
             write_history(f, s["history"])
 
-    state = loop.run(method, obj, state, cfg.steps, opts=opts, save=save, every=cfg.checkpoint_every, log=log,
-                     tag=tag, halt_after=halt_after, time_limit=cfg.time_limit, should_stop=should_stop)
+    import threading
+    pre = threading.Thread(target=prepare, args=(cfg, name, space, obj))  # compiles on the core the loop leaves idle
+    if halt_after is None:  # (a run halted as if killed never evaluates)
+        pre.start()
+    try:
+        state = loop.run(method, obj, state, cfg.steps, opts=opts, save=save, every=cfg.checkpoint_every, log=log,
+                         tag=tag, halt_after=halt_after, time_limit=cfg.time_limit, should_stop=should_stop)
+    finally:
+        if pre.is_alive():
+            pre.join()
     if state["step"] < cfg.steps and state["stopped"] is None:
         return None  # halted or interrupted: the checkpoint holds the last saved step
     if should_stop():

@@ -148,6 +148,30 @@ def _never():
     return False
 
 
+def _held_out(cfg, space, obj):
+    """(scenario names, Objective, keys, starting gains) of the held-out evaluation."""
+    from .objective import Objective, eval_keys
+    from .parameterization import to_floats
+    names = eval_names(cfg)
+    ev = obj if tuple(obj.names) == names and not cfg.monte_carlo else \
+        Objective(space, names, n_steps=cfg.n_steps, seed=cfg.seed)
+    return names, ev, eval_keys(cfg.seed, cfg.eval_seeds, len(names)), to_floats(space.base_gains())
+
+
+def prepare(cfg, name, space, obj) -> None:
+    """Compile what `finish` runs (the held-out evaluation, the recorded rollouts of the figures)
+    by running it once on the starting gains, for a background thread started with the
+    optimisation: XLA compiles on one core, so the loop's own compilations leave the other idle,
+    and a first run saves the time. Errors are left to `finish`, which runs the same again."""
+    try:
+        names, ev, keys, before = _held_out(cfg, space, obj)
+        ev.evaluate(before, keys)
+        if cfg.plots:
+            _recorded(name, before, names, ev.tasks, keys[0], space.schedule)
+    except Exception:  # noqa: BLE001 -- finish repeats the work and reports it
+        pass
+
+
 def finish(cfg, name, space, obj, start, best, state, files, log=print, should_stop=_never) -> dict | None:
     """Evaluate the starting (Table 2 / --init) and tuned gains on held-out noise seeds in S1
     and S2, or S1-hw and S2-hw when trained on those (`eval_names`), and on held-out Monte Carlo
@@ -156,14 +180,8 @@ def finish(cfg, name, space, obj, start, best, state, files, log=print, should_s
     nothing written, when should_stop() turns true between two evaluations."""
     import dcaljax as dj
     from dcaljax.gainsio import atomic_open, save_gains, write_json
-    from .objective import Objective, eval_keys
     train_names = list(cfg.scenarios) if not cfg.monte_carlo else [f"{cfg.monte_carlo} Monte Carlo scenarios"]
-    names = eval_names(cfg)
-    ev = obj if tuple(obj.names) == names and not cfg.monte_carlo else \
-        Objective(space, names, n_steps=cfg.n_steps, seed=cfg.seed)
-    keys = eval_keys(cfg.seed, cfg.eval_seeds, len(names))
-    from .parameterization import to_floats
-    before = to_floats(space.base_gains())
+    names, ev, keys, before = _held_out(cfg, space, obj)
     log(f"evaluating on {cfg.eval_seeds} held-out noise seeds x {', '.join(names)}")
     sb = _stats(ev.evaluate(before, keys), names)
     if should_stop():
