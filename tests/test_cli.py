@@ -38,6 +38,21 @@ def _one_line_error(p, code=2):
     return p.stderr
 
 
+def _errors(prog, cases, capsys):
+    """Each (argv, message) case: exit 2 with one line naming `message`; the first case through
+    the program itself, the others through its main() in this process (a start pays JAX's import)."""
+    import importlib
+    main = importlib.import_module(f"dcaljax.cli.{prog[1].split('.')[-1]}").main
+    for i, (args, msg) in enumerate(cases):
+        if i == 0:
+            err = _one_line_error(_run(prog + args))
+        else:
+            capsys.readouterr()
+            rc, err = main(args), capsys.readouterr().err
+            assert rc == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, (args, rc, err)
+        assert msg in err, (args, err)
+
+
 def _interrupt_after_progress(args, tag, timeout=600):
     """Start the program, send SIGINT once it printed a progress line starting with `tag`,
     and return (exit code, its whole stderr)."""
@@ -257,7 +272,7 @@ def test_sample_scenarios_refuses_bad_fixed_values(kw):
 
 # ------------------------------------------------------------------- the programs
 
-def test_montecarlo_bad_input_before_any_work(tmp_path):
+def test_montecarlo_bad_input_before_any_work(tmp_path, capsys):
     big = tmp_path / "big.json"
     big.write_text(json.dumps({"controller": "dcal", "gains": {**dj.paper_gains("dcal"), "K": 10**400}}))
     taken = tmp_path / "taken"
@@ -268,10 +283,8 @@ def test_montecarlo_bad_input_before_any_work(tmp_path):
              (["--out", str(precious), "--overwrite"], "not written by"), (["--out", "."], "current folder"),
              (["--resume", str(tmp_path / "none")], "no unfinished run"), (["--n", "0"], "positive"),
              (["--resume", str(precious), "--n", "3"], "do not pass --n"), (["--devices", "0"], "--devices")]
-    for args, msg in cases:
-        err = _one_line_error(_run(MC + ["--out", str(tmp_path / "o")] + args if "--out" not in args and "--resume" not in args
-                                   else MC + args))
-        assert msg in err, (args, err)
+    _errors(MC, [(["--out", str(tmp_path / "o")] + args if "--out" not in args and "--resume" not in args else args, msg)
+                 for args, msg in cases], capsys)
     assert not (tmp_path / "o").exists() and not (tmp_path / "o.partial").exists()
     assert (precious / "thesis.txt").read_text() == "x" and (precious / "sub").is_dir()
 
@@ -327,7 +340,7 @@ def test_montecarlo_resume_keeps_its_device_count(tmp_path):
     assert json.loads((tmp_path / "mc" / "results.json").read_text())["config"]["devices"] == 3
 
 
-def test_paper_bad_input_before_any_work(tmp_path):
+def test_paper_bad_input_before_any_work(tmp_path, capsys):
     dcal = tmp_path / "dcal.json"
     dcal.write_text(json.dumps({"controller": "dcal", "gains": dj.paper_gains("dcal")}))
     cases = [(["--json", str(tmp_path / "no" / "such" / "t3.json")], "does not exist"),
@@ -335,9 +348,8 @@ def test_paper_bad_input_before_any_work(tmp_path):
              (["--controllers", "arise", "--gains", str(dcal)], "not in --controllers"),
              (["--controllers", "dcal", "--gains", str(dcal), "--gains", str(dcal)], "two gains files"),
              (["--out", ""], "empty"), (["--devices", "0"], "--devices")]
-    for args, msg in cases:
-        err = _one_line_error(_run(PAPER + (["--out", str(tmp_path / "o")] if "--out" not in args else []) + args))
-        assert msg in err, (args, err)
+    _errors(PAPER, [((["--out", str(tmp_path / "o")] if "--out" not in args else []) + args, msg) for args, msg in cases],
+            capsys)
     assert not (tmp_path / "o").exists()
 
 

@@ -147,7 +147,10 @@ def test_cli_writes_outputs(tmp_path):
         assert (tmp_path / f).stat().st_size > 1000
 
 
-def test_cli_bad_input_exits_2(tmp_path):
+def test_cli_bad_input_exits_2(tmp_path, capsys):
+    """Each bad input: exit 2, one line, nothing written. The program itself for the first case
+    and the last, its main() in this process for the others (each start pays JAX's import)."""
+    from dcaljax.cli.montecarlo import main
     other = tmp_path / "dcal.json"
     other.write_text(json.dumps({"controller": "dcal", "gains": dj.paper_gains("dcal")}))
     broken = tmp_path / "broken.json"
@@ -156,10 +159,13 @@ def test_cli_bad_input_exits_2(tmp_path):
              ["--a-max-g", "3", "9"], ["--controllers", "rdcal_ag", "--gains", str(other)],
              ["--controllers", "rdcal_ag", "--gains", str(broken)], ["--gains", str(tmp_path / "none.json")],
              ["--n", "ten"]]
-    for args in cases:
-        p = _run(["-m", "dcaljax.montecarlo", *args, "--out", str(tmp_path / "o")])
-        assert p.returncode == 2, (args, p.stderr)
-        assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, (args, p.stderr)
+    p = _run(["-m", "dcaljax.montecarlo", *cases[0], "--out", str(tmp_path / "o")])
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, p.stderr
+    for args in cases[1:]:
+        capsys.readouterr()
+        rc, err = main([*args, "--out", str(tmp_path / "o")]), capsys.readouterr().err
+        assert rc == 2, (args, err)
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, (args, err)
     assert not (tmp_path / "o").exists()
     (tmp_path / "file").write_text("x")  # an --out below a file: refused before any run
     p = _run(["-m", "dcaljax.montecarlo", "--n", "2", "--out", str(tmp_path / "file" / "sub")])
