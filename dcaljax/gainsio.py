@@ -69,7 +69,8 @@ def save_gains(path, controller: str, gains: dict, schedule: str | None = None, 
     """Write `gains` of law `controller` to `path` atomically. schedule: the `simulate` gain
     schedule the gains are for (stored as "schedule"; read back with `load_schedule`). `extra`
     items (JSON-serialisable) are stored beside them. ValueError on bad gains."""
-    ctl.validate_gains(controller, gains, phases=_phases(schedule))
+    from .simulation import schedule_phases
+    ctl.validate_gains(controller, gains, phases=schedule_phases(schedule))
     doc = {"controller": controller, "gains": gains_to_json({k: gains[k] for k in ctl.gain_names(controller)}),
            **({"schedule": schedule} if schedule else {}), **extra}
     write_json(path, doc, indent=2)
@@ -79,13 +80,6 @@ def gains_to_json(gains: dict) -> dict:
     """{gain: float, or a list of 4 floats for a per-joint gain (a list per phase for a schedule)}:
     a gains dict as JSON holds it."""
     return {k: float(v) if np.ndim(v) == 0 else np.asarray(v, float).tolist() for k, v in gains.items()}
-
-
-def _phases(schedule):
-    from .simulation import SCHEDULES
-    if schedule is not None and schedule not in SCHEDULES:
-        raise ValueError(f"unknown gain schedule {schedule!r}; choose None or one of {', '.join(SCHEDULES)}")
-    return SCHEDULES.get(schedule, 1)
 
 
 def load_gains(path) -> tuple[str, dict]:
@@ -124,12 +118,11 @@ def load_schedule(path) -> tuple[str, dict, str | None]:
         raise ValueError(f"gains file {path}: {e}") from None
     if not isinstance(gains, dict):
         raise ValueError(f"gains file {path}: gains must be an object, got {type(gains).__name__}")
+    from .simulation import schedule_phases
     try:
-        phases = _phases(schedule) if isinstance(schedule, (str, type(None))) else None
-    except ValueError:
-        phases = None
-    if phases is None:
-        raise ValueError(f"gains file {path}: unknown gain schedule {schedule!r}")
+        phases = schedule_phases(schedule)
+    except ValueError as e:
+        raise ValueError(f"gains file {path}: {e}") from None
     number = lambda x: not isinstance(x, bool) and isinstance(x, (int, float))
     joints = lambda v: number(v) or (isinstance(v, list) and len(v) == 4 and all(map(number, v)))
     for k, v in gains.items():

@@ -137,6 +137,13 @@ CHUNK = 16  # time steps per inner loop, see `_chunked_scan`
 SCHEDULES = {"carry": 2}  # gain schedules of `simulate`: name -> number of phases
 
 
+def schedule_phases(schedule: str | None) -> int:
+    """Phases of gain schedule `schedule` (1 for None: constant gains); ValueError for an unknown one."""
+    if schedule is not None and not (isinstance(schedule, str) and schedule in SCHEDULES):
+        raise ValueError(f"unknown gain schedule {schedule!r}; choose None or one of {', '.join(SCHEDULES)}")
+    return SCHEDULES.get(schedule, 1)
+
+
 def _chunked_scan(body, carry, xs, n, unroll=1, chunk=CHUNK, wrap=None):
     """lax.scan(body, carry, xs) over n steps as an outer scan over chunks of `chunk` steps.
 
@@ -171,8 +178,8 @@ def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key,
     key: PRNG key of the sensor noise. task: the reference (default: the P&T task at
     scenario.a_max on the default horizon), a `Task` or a `TaskPlan` (`task_plan`): with
     record=False a plan is evaluated inside the time loop, so a batch of runs on their own
-    tasks stores no per-run reference arrays (Monte Carlo; same results to round-off). exact_sign: sgn instead of its smooth
-    surrogate. record: keep the trajectories (False: only the Summary, for tuning and
+    tasks stores no per-run reference arrays (Monte Carlo; same results to round-off).
+    exact_sign: sgn instead of its smooth surrogate. record: keep the trajectories (False: only the Summary, for tuning and
     Monte Carlo). dtype: cast robot, gains, scenario (e.g. jnp.float32). checkpoint: wrap the
     scan body in jax.checkpoint, so reverse-mode gradients store only the carry per step.
     unroll: time steps per iteration of the compiled loop (lax.scan's unroll; same results).
@@ -187,9 +194,7 @@ def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key,
     (concrete values).
     """
     ctl.check_name(controller)
-    if schedule is not None and schedule not in SCHEDULES:
-        raise ValueError(f"unknown gain schedule {schedule!r}; choose None or one of {', '.join(SCHEDULES)}")
-    ctl.validate_gains(controller, gains, phases=SCHEDULES.get(schedule, 1))
+    ctl.validate_gains(controller, gains, phases=schedule_phases(schedule))
     validate(scenario)
     if dtype is not None:
         robot, gains, scenario = robot.astype(dtype), _cast(gains, dtype), _cast(scenario, dtype)
@@ -340,8 +345,8 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
     summ0 = Summary(z, z, z, jnp.zeros(4, dtype), z, z, z, jnp.zeros((8, 8), dtype), div0)
     # A gain schedule picks each step's gains by phase (static: absent, the graph is unchanged).
     phase_gains = lambda held: jax.tree_util.tree_map(lambda a: jnp.where(held, a[1], a[0]), gains)
-    carry0 = (X0, Xd0, law.init(phase_gains(False) if schedule else gains, model, ref0), e0, jnp.zeros(4, dtype), jnp.zeros(4, dtype), summ0, p0,
-              cur0 if planned else ())
+    carry0 = (X0, Xd0, law.init(phase_gains(False) if schedule else gains, model, ref0), e0, jnp.zeros(4, dtype),
+              jnp.zeros(4, dtype), summ0, p0, cur0 if planned else ())
 
     def body(carry, xs):
         X, Xd, cstate, e_prev, de_f, tau_prev, s, p, cur = carry

@@ -165,9 +165,10 @@ class Config:
 
 def space_of(cfg: Config, name: str):
     """The GainSpace of law `name` under cfg (start gains, tuned names, box, per joint, schedule)."""
+    from dcaljax.simulation import schedule_phases
     from .parameterization import make_space
     return make_space(name, base=cfg.init_gains, tune=cfg.tune or default_tuned(name), box=cfg.box,
-                      per_joint=cfg.per_joint, phases=2 if cfg.schedule else 1)
+                      per_joint=cfg.per_joint, phases=schedule_phases(cfg.schedule))
 
 
 def method_options(cfg: Config) -> dict:

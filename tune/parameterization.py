@@ -38,7 +38,7 @@ class GainSpace(NamedTuple):
     @property
     def schedule(self):
         """The `simulate` gain schedule of this space (None: gains constant over the task)."""
-        return {2: "carry"}.get(self.phases) if self.phases > 1 else None
+        return "carry" if self.phases == 2 else None
 
     @property
     def shape(self) -> tuple:
