@@ -17,9 +17,8 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
 from . import controllers as ctl
+from .devices import batch_sharding
 from .robot import T3KR
 from .scenarios import Scenario, validate
 from .simulation import Rollout, _simulate, substeps_for
@@ -87,13 +86,12 @@ def simulate_batch(robot: T3KR, controller: str, gains: dict, scenarios: Scenari
     if substeps is None:
         substeps = substeps_for(robot, scenarios, None if task is None else task.dt)
     devices = list(devices or jax.devices())
-    nd = len(devices)
-    Bp = -(-B // nd) * nd
+    Bp = -(-B // len(devices)) * len(devices)  # padded to a multiple of the device count: sharded over all
+    sh = batch_sharding(Bp, devices)
     pad = lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], Bp - B, 0)]) if Bp > B else a
-    sh = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
     put = lambda tree: jax.tree_util.tree_map(lambda a: jax.device_put(pad(jnp.asarray(a)), sh), tree)
     sc_b = put(scenarios) if ns is not None else scenarios
-    keys_b = jax.device_put(pad(keys), sh)
+    keys_b = put(keys)
     g = {k: jnp.asarray(v, float) for k, v in gains.items()}
     out = _batched(robot, controller, g, sc_b, keys_b, task, ns is not None, int(n_steps or default_horizon()),
                    exact_sign, int(substeps))
