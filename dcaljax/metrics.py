@@ -21,6 +21,11 @@ def _nan_if_diverged(out: Rollout, v):
     return jnp.where(_per_run(out.diverged, v), jnp.nan, v)
 
 
+def summary_rmse(s):
+    """(RMSE_Tc in mm, RMSE_J in deg) from a running Summary, eqs. (15)-(16); no divergence flag."""
+    return 1e3 * jnp.sqrt(s.se_cart / s.n), jnp.rad2deg(jnp.sqrt(s.se_joint / s.n))
+
+
 def rmse_cartesian(out: Rollout):
     """RMSE_Tc = sqrt(mean(e_x^2 + e_y^2 + e_z^2)) in mm, eq. (15)."""
     if out.X is not None:

@@ -11,7 +11,8 @@ from .base import Controller, Meas, Model, Ref, sgn
 _LAWS = {"dcal": dcal, "arise": arise, "rdcal_ag": rdcal_ag, "dcal_sliding": dcal_sliding,
          **arise_r.VARIANTS, **normalised.VARIANTS}  # adaptation-law options (docs/MODEL.md)
 NAMES = tuple(_LAWS)
-PAPER = ("dcal", "arise", "rdcal_ag", "dcal_sliding")  # the paper's three laws and the Fig. 11 ablation
+PAPER_LAWS = ("dcal", "arise", "rdcal_ag")  # the paper's three laws (Table 3)
+PAPER = (*PAPER_LAWS, "dcal_sliding")  # and the Fig. 11 ablation
 
 EPS_SIGN = 0.05  # width of the smooth sign tanh(x/eps), in the units of e_v (rad/s); docs/MODEL.md
 
