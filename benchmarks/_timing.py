@@ -9,9 +9,9 @@ import time
 from datetime import datetime, timezone
 
 import jax
-import numpy as np
 
 import dcaljax as dj
+from dcaljax import cli
 from dcaljax import trajectory as tr
 
 
@@ -48,7 +48,7 @@ def fmt_rate(r, unit=""):
 
 
 def machine() -> dict:
-    """CPU model, cores, jax version, date: what the results were measured on."""
+    """CPU model, cores, `cli.provenance` (versions, commit, devices), date: what the results were measured on."""
     cpu = platform.processor() or "?"
     try:
         with open("/proc/cpuinfo") as f:
@@ -62,8 +62,8 @@ def machine() -> dict:
         load = os.getloadavg()
     except OSError:
         load = None
-    return {"cpu": cpu, "cores": os.cpu_count(), "jax": jax.__version__, "numpy": np.__version__,
-            "python": platform.python_version(), "x64": bool(jax.config.jax_enable_x64),
+    prov = {k: v for k, v in cli.provenance().items() if k != "config"}  # versions, commit, devices
+    return {"cpu": cpu, "cores": os.cpu_count(), **prov,
             "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
             "loadavg_at_start": None if load is None else [round(v, 2) for v in load]}
 

@@ -10,6 +10,7 @@
 import jax
 
 import dcaljax as dj
+from dcaljax import cli
 from dcaljax.trajectory import DT, default_horizon
 
 TORQUE_GAINS = ("Lambda_p", "Lambda_v", "sigma", "beta", "Lambda_pm", "Lambda_p_bar", "Lambda_vm", "Lambda_v_bar")
@@ -21,6 +22,7 @@ def rmse(robot, law, g, sc, task, key=jax.random.key(1000)):
 
 
 def main():
+    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
     robot = dj.T3KR()
     s1 = dj.scenario("S1")
     task = dj.pick_and_throw(s1.a_max, robot, n_steps=default_horizon())

@@ -22,6 +22,7 @@ import jax
 import numpy as np
 
 import dcaljax as dj
+from dcaljax import cli
 from dcaljax.dynamics import cartesian_regressor, mass_matrix
 from dcaljax.trajectory import default_horizon
 
@@ -55,6 +56,7 @@ def mode(robot, sc):
 
 
 def main(argv=None):
+    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
     p = argparse.ArgumentParser(prog="python -m benchmarks.adaptation_mode", description=__doc__.splitlines()[0])
     p.add_argument("--k-scale", default="1,0.1,0.01")
     a = p.parse_args(argv)

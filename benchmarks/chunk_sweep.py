@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 
 import dcaljax as dj
+from dcaljax import cli
 from dcaljax import simulation
 
 from ._timing import machine, rate, s1_task, stats, timed
@@ -77,6 +78,7 @@ def gradient_cost(mode, n_steps, repeats):
 
 
 def main(argv=None):
+    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--steps", type=int, default=dj.trajectory.default_horizon())
     p.add_argument("--chunks", default="0,4,8,16,32,64")

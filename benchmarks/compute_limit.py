@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 
 import dcaljax as dj
+from dcaljax import cli
 
 from ._timing import machine, rate, s1_task, timed
 
@@ -83,6 +84,7 @@ def matmul_rate(n=2048, repeats=5):
 
 
 def main(argv=None):
+    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--steps", type=int, default=2000)

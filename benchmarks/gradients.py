@@ -20,6 +20,8 @@ import subprocess
 import sys
 import time
 
+from dcaljax import cli
+
 VARIANTS = ("loss", "reverse", "reverse_ckpt", "forward")
 TARGET_RATIO = 4.0
 TARGET_RSS_GB = 2.0
@@ -70,6 +72,7 @@ def run_variant(variant, controller, n_steps, repeats):
 
 
 def main(argv=None):
+    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--controller", default="rdcal_ag")
     p.add_argument("--n-steps", type=int, default=None, help="truncate the tasks (default: full horizon)")

@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import dcaljax as dj
+from dcaljax import cli
 
 # ----------------------------------------------------------------------------- settings
 Z_ROWS = (-0.65, -0.70, -0.75, -0.80, -0.85, -0.90, -0.95, -1.00)  # m
@@ -455,6 +456,7 @@ def build_report(robot, cmd, margin):
 
 
 def main(argv=None):
+    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
     ap = argparse.ArgumentParser(prog="python -m benchmarks.model_report", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="docs/workspace.md", help="markdown output path ('-' for stdout)")
     ap.add_argument("--margin", type=float, default=0.35,

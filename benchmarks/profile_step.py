@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 
 import dcaljax as dj
+from dcaljax import cli
 from dcaljax.dynamics import cartesian_regressor
 from dcaljax.simulation import CHUNK, _rk4
 
@@ -36,7 +37,7 @@ def kernels_per_step(law, n_steps):
     """Opcode counts of the compiled inner loop body (the loop whose trip count is CHUNK)."""
     robot, sc, task = s1_task(n_steps=n_steps)
     txt = _rollout_fn(law).lower(robot, dj.paper_gains(law), sc, jax.random.key(0), task).compile().as_text()
-    m = re.search(r"body=(%[\w.\-]+)[^\n]*\"known_trip_count\":\{\"n\":\"%d\"\}" % CHUNK, txt)
+    m = re.search(r"body=(%[\w.\-]+)[^\n]*\"known_trip_count\":\{\"n\":\"" + str(CHUNK) + r"\"\}", txt)
     if m is None:
         raise RuntimeError(f"no loop of trip count {CHUNK} in the compiled rollout")
     body = re.search(r"^" + re.escape(m.group(1)) + r" .*?\{\n(.*?)^\}", txt, re.M | re.S).group(1)
@@ -87,6 +88,7 @@ def rollout_time(law, n_steps, repeats):
 
 
 def main(argv=None):
+    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--law", default="dcal")
     p.add_argument("--steps", type=int, default=dj.trajectory.default_horizon())

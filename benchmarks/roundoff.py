@@ -18,6 +18,7 @@ import jax
 import numpy as np
 
 import dcaljax as dj
+from dcaljax import cli
 
 from . import reference_numpy as ref
 from ._timing import machine, s1_task
@@ -47,6 +48,7 @@ def numpy_agreement(law, window):
 
 
 def main(argv=None):
+    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--perturb", type=float, default=1e-15)
     p.add_argument("--window", type=int, default=1500)

@@ -19,8 +19,12 @@ import json
 import subprocess
 import sys
 
+from dcaljax import cli
+
 CHILD = r"""
 import json, sys, time
+import jax
+jax.config.update("jax_enable_x64", True)  # the programs' precision
 import dcaljax as dj
 nd, B, n_mc, chunk, repeats, streamed = (int(v) for v in sys.argv[1:7])
 dj.use_cpu_devices(nd)
@@ -67,6 +71,7 @@ def _reldiff(a, b):
 
 
 def main(argv=None):
+    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
     p = argparse.ArgumentParser(prog="python -m benchmarks.sharding", description=__doc__.split("\n\n")[0])
     p.add_argument("--devices", default="1,2,4")
     p.add_argument("--batch", type=int, default=256)

@@ -20,6 +20,7 @@ from dcaljax import cli
 
 
 def main(argv=None) -> int:
+    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
     p = argparse.ArgumentParser(prog="python -m benchmarks.tangent_cost", allow_abbrev=False,
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--devices", type=cli.positive_int, default=None, metavar="N",

@@ -103,7 +103,9 @@ def measure_numpy(law, n_steps, repeats):
 
 _CHILD = r"""
 import json, sys, time, statistics
-import jax, dcaljax as dj
+import jax
+jax.config.update("jax_enable_x64", True)  # the programs' precision (either tree)
+import dcaljax as dj
 from dcaljax import trajectory as tr
 rb = dj.T3KR(); sc = dj.scenario("S1")
 task = dj.pick_and_throw(sc.a_max, rb, n_steps=tr.default_horizon())
@@ -141,6 +143,7 @@ def measure_baseline(baseline_dir, law, record, repeats, rounds=3):
 
 
 def main(argv=None):
+    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--batch-steps", type=int, default=2000)

@@ -1,6 +1,8 @@
 """dcaljax: differentiable JAX simulator of the T3KR parallel robot doing pick-and-throw."""
 import os as _os
 
+from .version import __version__  # noqa: F401  (package metadata, else pyproject.toml)
+
 import jax as _jax
 
 if _os.environ.get("DCALJAX_X64", "1") != "0":  # float64 by default; DCALJAX_X64=0 keeps JAX's f32 default

@@ -202,6 +202,7 @@ def write_outputs(out: cli.OutputFolder, cfg: Config, sc, res, jax_version, plat
                        processes=processes, jax=jax_version, platform=platform, tau_max_Nm=float(T3KR().tau_max),
                        hw=cfg.hw, **(dict(hw_fixed=hw_fixed()) if cfg.hw else {})),
         "summary": res.summary, "timing": res.timing, "rank_correlation_rmse_tc": rank_correlations(sc, res.runs),
+        "provenance": cli.provenance(cli.config_to_json(cfg)),
     }
     out.write_json("results.json", results)
     cols = {"run": np.arange(cfg.n), **_scenario_columns(sc)}

@@ -120,7 +120,7 @@ def _main(argv) -> int:
                                   progress=lambda k, n: bar.update(k), stop=lambda: stop.requested, **kw)
         doc = {"results": res, "paper": PAPER, "seeds": cfg.seeds, "k_scale": cfg.k_scale, "model": cfg.model, "devices": nd,
                **({"controllers": dict(kw["controllers"])} if kw else {}),
-               "gains": {law: gains_to_json(v) for law, v in g.items()}}
+               "gains": {law: gains_to_json(v) for law, v in g.items()}, "provenance": cli.provenance(cli.config_to_json(cfg))}
         if stop.requested:
             n_done = sum(len(v) for v in res.values())
             p = out.write_json("table3.json", {**doc, "interrupted": True}, indent=2)

@@ -1,0 +1,77 @@
+"""Typed JSON configurations: `read_json`, `config_from_json`, `config_to_json`."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+
+from .errors import UsageError
+
+
+def read_json(path, remedy: str, what: str = "file"):
+    """The JSON document of `path`; UsageError naming the file, the problem and `remedy`."""
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except OSError as e:
+        raise UsageError(f"cannot read {what} {path}: {e.strerror or e}; {remedy}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise UsageError(f"{what} {path} is damaged (not valid JSON: {e}); {remedy}") from None
+
+
+def _is(v, tp) -> bool:
+    o, args = typing.get_origin(tp), typing.get_args(tp)
+    if tp is typing.Any:
+        return True
+    if o is typing.Union or (o is not None and type(None) in args):
+        return any(_is(v, t) for t in args)
+    if tp is type(None):
+        return v is None
+    if tp is float:
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+    if tp is int:
+        return isinstance(v, int) and not isinstance(v, bool)
+    if o is tuple:
+        if not isinstance(v, (list, tuple)):
+            return False
+        if len(args) == 2 and args[1] is Ellipsis:
+            return all(_is(x, args[0]) for x in v)
+        return len(v) == len(args) and all(_is(x, t) for x, t in zip(v, args))
+    if o is dict or tp is dict:
+        return isinstance(v, dict)
+    return isinstance(v, tp)
+
+
+def _tupled(v):
+    if isinstance(v, dict):
+        return {k: _tupled(x) for k, x in v.items()}
+    return tuple(_tupled(x) for x in v) if isinstance(v, list) else v
+
+
+def config_from_json(cls, doc, source: str):
+    """The frozen dataclass `cls` from JSON object `doc`; UsageError naming `source` for a
+    missing, unknown or wrongly typed field (lists become tuples). Calls `check()` if any."""
+    if not isinstance(doc, dict):
+        raise UsageError(f"{source} is not a configuration (a JSON object was expected)")
+    hints = typing.get_type_hints(cls)
+    fields = [f.name for f in dataclasses.fields(cls)]
+    missing, extra = [f for f in fields if f not in doc], [k for k in doc if k not in fields]
+    if missing or extra:
+        raise UsageError(f"{source} does not match this program's configuration"
+                         + (f"; missing {', '.join(missing)}" if missing else "")
+                         + (f"; unknown {', '.join(extra)}" if extra else ""))
+    for k in fields:
+        if not _is(doc[k], hints[k]):
+            raise UsageError(f"{source}: field {k} has a wrong type or value: {doc[k]!r}")
+    cfg = cls(**{k: _tupled(doc[k]) for k in fields})
+    if hasattr(cfg, "check"):
+        try:
+            cfg.check()
+        except ValueError as e:
+            raise UsageError(f"{source}: {e}") from None
+    return cfg
+
+
+def config_to_json(cfg) -> dict:
+    """The JSON object of a dataclass config (tuples become lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
