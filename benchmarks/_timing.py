@@ -73,13 +73,19 @@ def s1_task(robot=None, n_steps=None, dtype=None):
     robot = robot or dj.T3KR()
     sc = dj.scenario("S1")
     if dtype is not None:
-        from dcaljax.simulation import _cast
-        robot, sc = robot.astype(dtype), _cast(sc, dtype)
+        robot, sc = robot.astype(dtype), _float_as(sc, dtype)
     task = dj.pick_and_throw(sc.a_max, robot, n_steps=tr.default_horizon())
     if n_steps is not None:
         n = task.t.shape[0]
         task = jax.tree_util.tree_map(lambda a: a[:n_steps] if a.ndim and a.shape[0] == n else a, task)
     return robot, sc, task
+
+
+def _float_as(tree, dtype):
+    """The float leaves of `tree` (a Scenario) as `dtype`, the others unchanged."""
+    import jax.numpy as jnp
+    floating = lambda v: isinstance(v, float) or jnp.issubdtype(jnp.asarray(v).dtype, jnp.floating)
+    return jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype) if floating(v) else v, tree)
 
 
 def git_rev(path=".") -> str:

@@ -7,11 +7,17 @@
 2. DCAL with Table 2 gains at dt = 0.4 ms and 0.1 ms (same task path, 4x the samples);
 3. Table 2's torque gains read as motor-side gains: multiplied by N^2 on the joint side.
 """
+import sys
+
 import jax
 
 import dcaljax as dj
 from dcaljax import cli
 from dcaljax.trajectory import DT, default_horizon
+
+from . import output
+
+PROG = "python -m benchmarks.ablations"
 
 TORQUE_GAINS = ("Lambda_p", "Lambda_v", "sigma", "beta", "Lambda_pm", "Lambda_p_bar", "Lambda_vm", "Lambda_v_bar")
 
@@ -21,8 +27,13 @@ def rmse(robot, law, g, sc, task, key=jax.random.key(1000)):
     return "diverged" if bool(out.diverged) else f"{float(dj.rmse_cartesian(out)):.6g} mm"
 
 
-def main():
-    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
+def main(argv=None) -> int:
+    return output.run(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    output.parser(PROG, __doc__, json=False).parse_args(argv)  # --help, and no stray argument
+    cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     robot = dj.T3KR()
     s1 = dj.scenario("S1")
     task = dj.pick_and_throw(s1.a_max, robot, n_steps=default_horizon())
@@ -42,4 +53,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

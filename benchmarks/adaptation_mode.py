@@ -17,6 +17,7 @@ Both are frozen-time heuristics of a time-varying loop: indicators, not proofs.
     python -m benchmarks.adaptation_mode [--k-scale 1,0.1]
 """
 import argparse
+import sys
 
 import jax
 import numpy as np
@@ -25,6 +26,10 @@ import dcaljax as dj
 from dcaljax import cli
 from dcaljax.dynamics import cartesian_regressor, mass_matrix
 from dcaljax.trajectory import default_horizon
+
+from . import output
+
+PROG = "python -m benchmarks.adaptation_mode"
 
 
 def damping(law, g):
@@ -55,11 +60,19 @@ def mode(robot, sc):
     return w2, np.einsum("ni,nij,nj->n", W, M, W) / w2
 
 
-def main(argv=None):
-    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
-    p = argparse.ArgumentParser(prog="python -m benchmarks.adaptation_mode", description=__doc__.splitlines()[0])
-    p.add_argument("--k-scale", default="1,0.1,0.01")
+def main(argv=None) -> int:
+    return output.run(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    p = output.parser(PROG, __doc__, json=False)
+    p.add_argument("--k-scale", default="1,0.1,0.01", help="comma-separated factors of each law's K")
     a = p.parse_args(argv)
+    try:
+        scales = [cli.positive_float(s) for s in a.k_scale.split(",")]
+    except argparse.ArgumentTypeError as e:
+        raise cli.UsageError(f"--k-scale {a.k_scale!r}: each factor {e}") from None
+    cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     robot = dj.T3KR()
     print("| scenario | law | K | damping c | omega max (rad/s) | zeta min | time with zeta < 0.1 "
           "| K_max median | time with K > K_max |")
@@ -68,7 +81,7 @@ def main(argv=None):
         w2, m_eff = mode(robot, dj.scenario(sn))
         for law in ("dcal", "arise", "rdcal_ag", "dcal_sliding"):
             g = dj.paper_gains(law)
-            for f in (float(s) for s in a.k_scale.split(",")):
+            for f in scales:
                 k, c = f * g["K"], damping(law, g)
                 om = np.sqrt(k * w2 / m_eff)
                 zeta = c / (2 * np.sqrt(k * w2 * m_eff))
@@ -78,4 +91,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -14,7 +14,6 @@ functions are cleared in between); the library is not changed.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from functools import partial
@@ -23,10 +22,13 @@ import jax
 import jax.numpy as jnp
 
 import dcaljax as dj
-from dcaljax import cli
-from dcaljax import simulation
+from dcaljax import cli, simulation
 
+from . import output
 from ._timing import machine, rate, s1_task, stats, timed
+
+PROG = "python -m benchmarks.chunk_sweep"
+
 
 _ORIGINAL = simulation._chunked_scan
 
@@ -77,16 +79,20 @@ def gradient_cost(mode, n_steps, repeats):
             "ratio": stats(grd)["median"] / stats(fwd)["median"]}
 
 
-def main(argv=None):
-    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--steps", type=int, default=dj.trajectory.default_horizon())
+def main(argv=None) -> int:
+    return output.run(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    p = output.parser(PROG, __doc__)
+    p.add_argument("--steps", type=cli.positive_int, default=dj.trajectory.default_horizon())
     p.add_argument("--chunks", default="0,4,8,16,32,64")
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--grad-steps", type=int, default=2000)
+    p.add_argument("--repeats", type=cli.positive_int, default=5)
+    p.add_argument("--grad-steps", type=cli.positive_int, default=2000)
     p.add_argument("--no-grad", action="store_true")
-    p.add_argument("--json", default=None)
     a = p.parse_args(argv)
+    json_path = output.check_json(a, PROG)
+    cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     try:
         chunks = [int(c) for c in a.chunks.split(",")]
     except ValueError:
@@ -110,9 +116,7 @@ def main(argv=None):
                       f"{r['forward_s']['median']:.4f} s: {r['ratio']:.1f}x", flush=True)
     finally:
         _use(_ORIGINAL)
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(R, f, indent=1, default=float)
+    output.write_json(json_path, R, PROG)
     return 0
 
 

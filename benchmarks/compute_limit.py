@@ -15,7 +15,6 @@ batch of rollouts reaches is rate x (one step + precomputation / steps).
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -26,7 +25,11 @@ import jax.numpy as jnp
 import dcaljax as dj
 from dcaljax import cli
 
+from . import output
 from ._timing import machine, rate, s1_task, timed
+
+PROG = "python -m benchmarks.compute_limit"
+
 
 
 KEYS = ("flops", "transcendentals", "bytes accessed")
@@ -83,14 +86,18 @@ def matmul_rate(n=2048, repeats=5):
     return rate(2 * n**3, ts)
 
 
-def main(argv=None):
-    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--batch", type=int, default=256)
-    p.add_argument("--steps", type=int, default=2000)
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--json", default=None)
+def main(argv=None) -> int:
+    return output.run(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    p = output.parser(PROG, __doc__)
+    p.add_argument("--batch", type=cli.positive_int, default=256)
+    p.add_argument("--steps", type=cli.positive_int, default=2000)
+    p.add_argument("--repeats", type=cli.positive_int, default=5)
     a = p.parse_args(argv)
+    json_path = output.check_json(a, PROG)
+    cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     if a.batch < 1 or a.steps < 1 or a.repeats < 1:
         p.error("--batch, --steps and --repeats must be >= 1")
     from .throughput import measure_batch
@@ -118,9 +125,7 @@ def main(argv=None):
     print(f"batch B={a.batch}: {b['env_steps_per_s']['median'] / 1e3:.1f} k env-steps/s x {per_env_step:.0f} "
           f"FLOPs = {achieved / 1e9:.2f} GFLOP/s = {100 * achieved / pk if pk else float('nan'):.2f} % of the estimate, "
           f"{100 * achieved / mm['median']:.2f} % of the matmul rate")
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(R, f, indent=1, default=float)
+    output.write_json(json_path, R, PROG)
     return 0
 
 

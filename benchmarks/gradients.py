@@ -20,7 +20,13 @@ import subprocess
 import sys
 import time
 
+import dcaljax as dj
 from dcaljax import cli
+
+from . import output
+
+PROG = "python -m benchmarks.gradients"
+
 
 VARIANTS = ("loss", "reverse", "reverse_ckpt", "forward")
 TARGET_RATIO = 4.0
@@ -71,16 +77,20 @@ def run_variant(variant, controller, n_steps, repeats):
     return res
 
 
-def main(argv=None):
-    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--controller", default="rdcal_ag")
-    p.add_argument("--n-steps", type=int, default=None, help="truncate the tasks (default: full horizon)")
-    p.add_argument("--repeats", type=int, default=5)
+def main(argv=None) -> int:
+    return output.run(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    p = output.parser(PROG, __doc__)
+    p.add_argument("--controller", default="rdcal_ag", choices=dj.controllers.NAMES)
+    p.add_argument("--n-steps", type=cli.positive_int, default=None, help="truncate the tasks (default: full horizon)")
+    p.add_argument("--repeats", type=cli.positive_int, default=5)
     p.add_argument("--variants", default=",".join(VARIANTS))
-    p.add_argument("--json", default=None)
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
+    json_path = output.check_json(a, PROG)
+    cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     variants = a.variants.split(",")
     if any(v not in VARIANTS for v in variants):
         p.error(f"--variants must be among {', '.join(VARIANTS)}")
@@ -128,9 +138,7 @@ def main(argv=None):
               f"peak {v['peak_rss_gb']:.2f} GB (target < {TARGET_RSS_GB})")
     if rev:
         ok = any(v["ratio"] <= TARGET_RATIO and v["peak_rss_gb"] < TARGET_RSS_GB for v in rev)
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(out, fh, indent=1)
+    output.write_json(json_path, out, PROG)
     return 0 if ok else 1
 
 

@@ -22,7 +22,6 @@ random subset and at every reported worst case.
 """
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import sys
@@ -34,6 +33,11 @@ import numpy as np
 
 import dcaljax as dj
 from dcaljax import cli
+
+from . import output
+
+PROG = "python -m benchmarks.model_report"
+
 
 # ----------------------------------------------------------------------------- settings
 Z_ROWS = (-0.65, -0.70, -0.75, -0.80, -0.85, -0.90, -0.95, -1.00)  # m
@@ -455,23 +459,28 @@ def build_report(robot, cmd, margin):
     return "\n".join(L) + "\n", summary
 
 
-def main(argv=None):
-    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.model_report", description=__doc__.splitlines()[0])
+def main(argv=None) -> int:
+    return output.run(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    ap = output.parser(PROG, __doc__, json=False)
     ap.add_argument("--out", default="docs/workspace.md", help="markdown output path ('-' for stdout)")
-    ap.add_argument("--margin", type=float, default=0.35,
+    ap.add_argument("--margin", type=cli.finite_float, default=0.35,
                     help="fraction of tau_max kept free for feedback/noise in the gear recommendation (default 0.35)")
     args = ap.parse_args(argv)
     if not 0.0 <= args.margin < 1.0:
-        raise ValueError(f"--margin must be in [0, 1), got {args.margin}")
+        raise cli.UsageError(f"--margin must be in [0, 1), got {args.margin}")
+    if args.out != "-":
+        cli.check_output_file(args.out, overwrite=True, what="--out")  # its folder exists and is writable
+    cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     t0 = time.perf_counter()
     cmd = "python -m benchmarks.model_report --out " + args.out + (f" --margin {args.margin:g}" if args.margin != 0.35 else "")
     text, s = build_report(dj.T3KR(), cmd, args.margin)
     if args.out == "-":
         sys.stdout.write(text)
     else:
-        os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-        with open(args.out, "w") as fh:
+        with cli.atomic_open(args.out) as fh:
             fh.write(text)
     print(f"worst cond(J) {s['cond_J']:.1f}, worst cond(J_t) {s['cond_t']:.2f}, max holding {s['G']:.1f} N m, "
           f"peak joint torque {s['peak42']:.1f} N m @4.2 G / {s['peak9']:.1f} N m @9 G, recommended gear ratio "
@@ -481,4 +490,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

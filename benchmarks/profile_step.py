@@ -12,7 +12,6 @@ Each time is the median of --repeats runs of the compiled executable.
 """
 from __future__ import annotations
 
-import argparse
 import collections
 import json
 import re
@@ -26,7 +25,11 @@ from dcaljax import cli
 from dcaljax.dynamics import cartesian_regressor
 from dcaljax.simulation import CHUNK, _rk4
 
+from . import output
 from ._timing import machine, s1_task, stats, timed
+
+PROG = "python -m benchmarks.profile_step"
+
 
 
 def _rollout_fn(law):
@@ -87,14 +90,18 @@ def rollout_time(law, n_steps, repeats):
     return stats(timed(exe, *args, repeats=repeats))
 
 
-def main(argv=None):
-    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def main(argv=None) -> int:
+    return output.run(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    p = output.parser(PROG, __doc__)
     p.add_argument("--law", default="dcal")
-    p.add_argument("--steps", type=int, default=dj.trajectory.default_horizon())
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--json", default=None)
+    p.add_argument("--steps", type=cli.positive_int, default=dj.trajectory.default_horizon())
+    p.add_argument("--repeats", type=cli.positive_int, default=5)
     a = p.parse_args(argv)
+    json_path = output.check_json(a, PROG)
+    cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     if a.steps < CHUNK or a.repeats < 1:
         p.error(f"--steps must be >= {CHUNK} and --repeats >= 1")
     R = {"machine": machine(), "args": vars(a)}
@@ -109,9 +116,7 @@ def main(argv=None):
           f"{pl['max'] * 1e6:.2f})")
     R["precompute_s"] = pc = precompute_time(a.steps, a.repeats)
     print(f"precomputation: {pc['median'] * 1e3:.2f} ms of the rollout's {ro['median'] * 1e3:.1f} ms")
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(R, f, indent=1, default=float)
+    output.write_json(json_path, R, PROG)
     return 0
 
 

@@ -11,6 +11,10 @@ The kinematics are derived independently of dcaljax/kinematics.py: the loop-clos
 constraint |u_i|^2 = l^2 with u_i = C_i - E_i (forearm vector) differentiated geometrically,
 K_i = u_i^T dC_i/dX / (u_i . dE_i/dq_i). Inputs are plain arrays (the Task, the Scenario and
 the noise samples drawn by dcaljax, so both see the same numbers).
+
+    python -m benchmarks.reference_numpy [--controller dcal] [--n-steps 1500]
+
+prints both loops' RMSEs on the first samples of S1 (Table 2 gains, noise key 0).
 """
 from __future__ import annotations
 
@@ -194,3 +198,44 @@ def simulate(robot, controller: str, gains: dict, scenario, task, noise, exact_s
     rmse_j = math.degrees(math.sqrt(se_joint / cnt))
     return {"rmse_tc": math.nan if diverged else rmse_tc, "rmse_j": math.nan if diverged else rmse_j,
             "diverged": diverged, "n": cnt, "tau_peak": tau_peak, "sat_steps": sat_steps, "m_hat": m_hat}
+
+
+PROG = "python -m benchmarks.reference_numpy"
+
+
+def _main(argv) -> int:
+    from dcaljax import cli
+
+    from . import output
+    p = output.parser(PROG, __doc__, json=False)
+    p.add_argument("--controller", default="dcal", choices=LAWS)
+    p.add_argument("--n-steps", type=cli.positive_int, default=1500, help="first samples of S1's task (default 1500)")
+    a = p.parse_args(argv)
+    if a.n_steps < 2:
+        raise cli.UsageError("--n-steps must be >= 2")
+    cli.use_float64()
+    import jax
+
+    import dcaljax as dj
+    from dcaljax.trajectory import default_horizon
+    robot, sc = dj.T3KR(), dj.scenario("S1")
+    task = dj.pick_and_throw(sc.a_max, robot, n_steps=default_horizon())
+    n = min(a.n_steps, task.t.shape[0])
+    task = jax.tree_util.tree_map(lambda x: x[:n] if x.ndim and x.shape[0] == task.t.shape[0] else x, task)
+    key, g = jax.random.key(0), dj.paper_gains(a.controller)
+    noise = np.asarray(sc.noise_std * jax.random.normal(key, (n, 4), task.X.dtype))  # as simulate draws it
+    out = dj.simulate(robot, a.controller, g, sc, key, task, record=False)
+    r = simulate(robot, a.controller, g, sc, task, noise)
+    print(f"{a.controller}, S1, first {n} samples: RMSE_Tc JAX {float(dj.rmse_cartesian(out)):.12g} mm, NumPy "
+          f"{r['rmse_tc']:.12g} mm; RMSE_J JAX {float(dj.rmse_joint(out)):.12g} deg, NumPy {r['rmse_j']:.12g} deg")
+    return 0
+
+
+def main(argv=None) -> int:
+    from . import output
+    return output.run(PROG, _main, argv)
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())

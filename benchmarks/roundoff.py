@@ -10,8 +10,6 @@
 """
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 
 import jax
@@ -20,8 +18,12 @@ import numpy as np
 import dcaljax as dj
 from dcaljax import cli
 
+from . import output
 from . import reference_numpy as ref
 from ._timing import machine, s1_task
+
+PROG = "python -m benchmarks.roundoff"
+
 
 LAWS = ("dcal", "arise", "rdcal_ag", "dcal_sliding")
 
@@ -47,13 +49,17 @@ def numpy_agreement(law, window):
             "rel_j": abs(tj / r["rmse_j"] - 1)}
 
 
-def main(argv=None):
-    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--perturb", type=float, default=1e-15)
-    p.add_argument("--window", type=int, default=1500)
-    p.add_argument("--json", default=None)
+def main(argv=None) -> int:
+    return output.run(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    p = output.parser(PROG, __doc__)
+    p.add_argument("--perturb", type=cli.finite_float, default=1e-15)
+    p.add_argument("--window", type=cli.positive_int, default=1500)
     a = p.parse_args(argv)
+    json_path = output.check_json(a, PROG)
+    cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     if not a.window >= 2:
         p.error("--window must be >= 2")
     R = {"machine": machine(), "args": vars(a), "sensitivity": {}, "numpy": {}}
@@ -65,9 +71,7 @@ def main(argv=None):
         r = R["numpy"][law] = numpy_agreement(law, a.window)
         print(f"{law}: first {a.window} samples, JAX {r['jax_rmse_tc']:.12g} vs NumPy {r['numpy_rmse_tc']:.12g} mm: "
               f"relative difference RMSE_Tc {r['rel_tc']:.2g}, RMSE_J {r['rel_j']:.2g}", flush=True)
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(R, f, indent=1, default=float)
+    output.write_json(json_path, R, PROG)
     return 0
 
 

@@ -14,12 +14,16 @@ process, interleaved.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
 
 from dcaljax import cli
+
+from . import output
+
+PROG = "python -m benchmarks.sharding"
+
 
 CHILD = r"""
 import json, sys, time
@@ -70,30 +74,30 @@ def _reldiff(a, b):
     return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-300)))
 
 
-def main(argv=None):
-    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
-    p = argparse.ArgumentParser(prog="python -m benchmarks.sharding", description=__doc__.split("\n\n")[0])
+def main(argv=None) -> int:
+    return output.run(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    p = output.parser(PROG, __doc__)
     p.add_argument("--devices", default="1,2,4")
-    p.add_argument("--batch", type=int, default=256)
-    p.add_argument("--mc", type=int, default=1000)
-    p.add_argument("--chunk", type=int, default=256)
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--batch", type=cli.positive_int, default=256)
+    p.add_argument("--mc", type=cli.positive_int, default=1000)
+    p.add_argument("--chunk", type=cli.positive_int, default=256)
+    p.add_argument("--repeats", type=cli.positive_int, default=3)
     p.add_argument("--streamed", action="store_true", help="also time one Monte Carlo chunk streamed vs planned")
-    p.add_argument("--json", default=None)
     a = p.parse_args(argv)
-    try:
-        counts = [int(v) for v in a.devices.split(",")]
-    except ValueError:
-        p.error(f"--devices must be comma-separated ints, got {a.devices!r}")
-    if min(counts) < 1 or min(a.batch, a.mc, a.chunk, a.repeats) < 1:
-        p.error("device counts, --batch, --mc, --chunk and --repeats must be >= 1")
+    json_path = output.check_json(a, PROG)
+    cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
+    counts = output.comma_ints(a.devices, "--devices")
     from benchmarks._timing import fmt_rate, machine
     R = dict(machine=machine(), args=vars(a), runs=[])
     for nd in counts:
         r = subprocess.run([sys.executable, "-c", CHILD, str(nd), str(a.batch), str(a.mc), str(a.chunk),
                             str(a.repeats), str(int(a.streamed))], capture_output=True, text=True)
         if r.returncode != 0:
-            sys.exit(f"{nd} device(s) failed:\n{r.stderr[-3000:]}")
+            print(f"{nd} device(s) failed (exit {r.returncode}):\n{r.stderr[-3000:]}", file=sys.stderr)
+            return 1
         o = json.loads(next(line for line in r.stdout.splitlines() if line.startswith("RESULT "))[7:])
         R["runs"].append(o)
         b, m = o["batch"], o["mc"]
@@ -112,13 +116,12 @@ def main(argv=None):
             print("  max relative difference to {} device(s): ".format(ref["devices"])
                   + ", ".join(f"{k} {v:.1e}" for k, v in d.items()))
     print("load average at the end:", [round(v, 2) for v in __import__("os").getloadavg()])
-    if a.json:
-        for o in R["runs"]:
-            for k in ("batch", "mc"):
-                o[k].pop("rmse", None), o[k].pop("peak", None)
-        with open(a.json, "w") as f:
-            json.dump(R, f, indent=1)
+    for o in R["runs"]:
+        for k in ("batch", "mc"):
+            o[k].pop("rmse", None), o[k].pop("peak", None)
+    output.write_json(json_path, R, PROG)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

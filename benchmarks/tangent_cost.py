@@ -9,7 +9,6 @@ Each median of --reps calls after compilation, as a multiple of the (8-gain) for
 """
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -18,23 +17,33 @@ import numpy as np
 
 from dcaljax import cli
 
+from . import output
+
+PROG = "python -m benchmarks.tangent_cost"
+
+
 
 def main(argv=None) -> int:
-    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
-    p = argparse.ArgumentParser(prog="python -m benchmarks.tangent_cost", allow_abbrev=False,
-                                description=__doc__.split("\n\n")[0])
+    return output.run(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    p = output.parser(PROG, __doc__, json=False)
     p.add_argument("--devices", type=cli.positive_int, default=None, metavar="N",
                    help="host devices the scenarios are sharded over (default: one per core)")
-    p.add_argument("--reps", type=int, default=3)
+    p.add_argument("--reps", type=cli.positive_int, default=3)
     a = p.parse_args(argv)
+    cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     try:
         nd = cli.use_devices(a.devices, a.devices is not None)  # before any JAX computation
     except cli.UsageError as e:
         p.error(str(e))
     import jax
     import jax.numpy as jnp
+
     from tune import Objective, make_space, to_params
     from tune import optimize as opt
+
     from . import _timing
     D = opt.DEFAULTS
 

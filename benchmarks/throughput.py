@@ -15,7 +15,6 @@ Exit code 1 when a target is missed, 2 for bad arguments.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -29,8 +28,11 @@ import numpy as np
 import dcaljax as dj
 from dcaljax import cli
 
-from . import reference_numpy
+from . import output, reference_numpy
 from ._timing import compile_time, fmt_rate, git_rev, machine, rate, s1_task, stats, timed
+
+PROG = "python -m benchmarks.throughput"
+
 
 TARGET_SINGLE = 100e3    # steps/s, one full-task rollout
 TARGET_VS_NUMPY = 20.0   # x the NumPy loop
@@ -142,30 +144,28 @@ def measure_baseline(baseline_dir, law, record, repeats, rounds=3):
     return out
 
 
-def main(argv=None):
-    cli.use_float64()  # the benchmarks measure the programs' precision (DCALJAX_X64=0: float32)
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--batch-steps", type=int, default=2000)
-    p.add_argument("--numpy-steps", type=int, default=1500)
+def main(argv=None) -> int:
+    return output.run(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    p = output.parser(PROG, __doc__)
+    p.add_argument("--repeats", type=cli.positive_int, default=5)
+    p.add_argument("--batch-steps", type=cli.positive_int, default=2000)
+    p.add_argument("--numpy-steps", type=cli.positive_int, default=1500)
     p.add_argument("--batches", type=str, default=",".join(map(str, BATCHES)))
     p.add_argument("--baseline", type=str, default=None, help="directory of another checkout (holds dcaljax/)")
-    p.add_argument("--json", type=str, default=None)
     p.add_argument("--devices", type=cli.positive_int, default=None, metavar="N",
                    help="host devices the batches are sharded over (default: one per core)")
     a = p.parse_args(argv)
-    try:
-        nd = cli.use_devices(a.devices, a.devices is not None)  # before any JAX computation
-    except cli.UsageError as e:
-        p.error(str(e))
-    try:
-        batches = [int(b) for b in a.batches.split(",")]
-    except ValueError:
-        p.error(f"--batches must be comma-separated ints, got {a.batches!r}")
-    if a.repeats < 1 or a.batch_steps < 1 or a.numpy_steps < 2 or any(b < 1 for b in batches):
-        p.error("--repeats, --batch-steps, --batches must be >= 1 and --numpy-steps >= 2")
+    json_path = output.check_json(a, PROG)
+    cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
+    batches = output.comma_ints(a.batches, "--batches")
+    if a.numpy_steps < 2:
+        p.error("--numpy-steps must be >= 2")
     if a.baseline and not os.path.isdir(os.path.join(a.baseline, "dcaljax")):
         p.error(f"--baseline {a.baseline!r} holds no dcaljax/ package")
+    nd = cli.use_devices(a.devices, a.devices is not None)  # before any JAX computation
 
     info = machine()
     info["devices"] = nd
@@ -228,9 +228,7 @@ def main(argv=None):
     R["checks"] = [{"target": t, "pass": bool(ok), "value": v} for t, ok, v in checks]
     for t, ok, v in checks:
         print(f"{'PASS' if ok else 'MISS'}  {t}: {v:,.1f}")
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(R, f, indent=1, default=float)
+    output.write_json(json_path, R, PROG)
     return 0 if all(ok for _, ok, _ in checks) else 1
 
 

@@ -1,33 +1,55 @@
-"""dcaljax: differentiable JAX simulator of the T3KR parallel robot doing pick-and-throw."""
+"""dcaljax: differentiable JAX simulator of the T3KR parallel robot doing pick-and-throw.
+
+The public names below are imported on first use (PEP 562), so `import dcaljax` imports
+no JAX: a program installs its signal handlers and chooses its precision (float64,
+`dcaljax.cli.use_float64`) before JAX is imported.
+"""
 import os as _os
-
-from .version import __version__  # noqa: F401  (package metadata, else pyproject.toml)
-
-import jax as _jax
+import sys as _sys
+from importlib import import_module as _import_module
+from importlib.util import find_spec as _find_spec
 
 if _os.environ.get("DCALJAX_X64", "1") != "0":  # float64 by default; DCALJAX_X64=0 keeps JAX's f32 default
-    _jax.config.update("jax_enable_x64", True)
+    if "jax" in _sys.modules:
+        _sys.modules["jax"].config.update("jax_enable_x64", True)
+    else:  # JAX reads it when it is imported (without importing it now)
+        _os.environ.setdefault("JAX_ENABLE_X64", "1")
 
-from .robot import T3KR  # noqa: E402
-from .kinematics import (inverse_kinematics, forward_kinematics, jacobian, jdot_qdot, ik_jacobian,  # noqa: E402
-                         ik_derivatives, reachable)
-from .dynamics import (forward_dynamics, inverse_dynamics, total_energy, mass_matrix, regressor,  # noqa: E402
-                       cartesian_forward_dynamics, cartesian_energy, cartesian_regressor)
-from .trajectory import Task, TaskPlan, pick_and_throw, task_plan, scurve, scurve_eval, ballistic_flight  # noqa: E402
-from .scenarios import Scenario, scenario, make_scenario  # noqa: E402
-from .controllers import paper_gains, validate_gains  # noqa: E402
-from .simulation import Rollout, Summary, simulate  # noqa: E402
-from .batch import simulate_batch  # noqa: E402
-from .metrics import (rmse_cartesian, rmse_joint, peak_torque, saturation_fraction, landing_error,  # noqa: E402
-                      landing_points)
-from .gainsio import load_gains, load_schedule, save_gains  # noqa: E402
-from .devices import use_cpu_devices, shard_batch  # noqa: E402
-from .fit import PaperFit, paper_fit  # noqa: E402
+_EXPORTS = {
+    "robot": ("T3KR",),
+    "kinematics": ("inverse_kinematics", "forward_kinematics", "jacobian", "jdot_qdot", "ik_jacobian",
+                   "ik_derivatives", "reachable"),
+    "dynamics": ("forward_dynamics", "inverse_dynamics", "total_energy", "mass_matrix", "regressor",
+                 "cartesian_forward_dynamics", "cartesian_energy", "cartesian_regressor"),
+    "trajectory": ("Task", "TaskPlan", "pick_and_throw", "task_plan", "scurve", "scurve_eval", "ballistic_flight"),
+    "scenarios": ("Scenario", "scenario", "make_scenario"),
+    "controllers": ("paper_gains", "validate_gains"),
+    "simulation": ("Rollout", "Summary", "simulate"),
+    "batch": ("simulate_batch",),
+    "metrics": ("rmse_cartesian", "rmse_joint", "peak_torque", "saturation_fraction", "landing_error",
+                "landing_points"),
+    "gainsio": ("load_gains", "load_schedule", "save_gains"),
+    "devices": ("use_cpu_devices", "shard_batch"),
+    "fit": ("PaperFit", "paper_fit"),
+    "montecarlo": ("sample_scenarios", "monte_carlo"),
+}
+_WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
+__all__ = ["__version__", *_WHERE]
 
 
 def __getattr__(name):
-    # Imported lazily, so that `python -m dcaljax.montecarlo` does not find it already imported.
-    if name in ("sample_scenarios", "monte_carlo"):
-        from . import montecarlo
-        return getattr(montecarlo, name)
-    raise AttributeError(f"module 'dcaljax' has no attribute {name!r}")
+    if name == "__version__":
+        from .version import version
+        value = version()
+    elif name in _WHERE:
+        value = getattr(_import_module(f".{_WHERE[name]}", __name__), name)
+    elif not name.startswith("_") and _find_spec(f"{__name__}.{name}") is not None:
+        value = _import_module(f".{name}", __name__)  # a submodule: dj.controllers, dj.trajectory, ...
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted({*globals(), *_WHERE})

@@ -1,14 +1,21 @@
 """Atomic file writes, shared by the gains files and every output of the command-line tools.
 
     with atomic_open(path) as f: ...      # appears at `path` only when the block ends without error
-    write_json(path, obj)                  # a JSON file, atomically
+    write_json(path, obj)                  # strict JSON, atomically: no NaN or Infinity in it
+
+JSON has no NaN or Infinity (Python's json writes them anyway, and other readers refuse
+the file): `strict` writes NaN as null and +-inf as the strings "inf" / "-inf", which
+`dcaljax.cli.config_from_json` reads back as floats.
 """
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from contextlib import contextmanager
+
+TMP_PREFIX = ".dcaljax-tmp-"  # the temporary file of an atomic write (left only by a killed process)
 
 
 def _umask() -> int:
@@ -25,7 +32,7 @@ def atomic_open(path, mode: str = "w", newline=None):
     gets the permissions of a plain `open` (0666 less the umask), not mkstemp's 0600."""
     if mode not in ("w", "wb"):
         raise ValueError(f"atomic_open writes with mode 'w' or 'wb', got {mode!r}")
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), prefix=".tmp-")
+    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), prefix=TMP_PREFIX)
     try:
         os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, mode, newline=newline) if mode == "w" else os.fdopen(fd, mode) as f:
@@ -52,10 +59,29 @@ def check_out_folder(path) -> None:
         raise ValueError(f"output folder {path} is not writable ({anc} is not a writable folder)")
 
 
+def strict(obj):
+    """`obj` with every non-finite float made JSON: NaN -> None, +-inf -> "inf" / "-inf"
+    (numpy scalars and arrays become Python numbers and lists; tuples lists)."""
+    if isinstance(obj, dict):
+        return {k: strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict(v) for v in obj]
+    if hasattr(obj, "tolist") and not isinstance(obj, (str, bytes)):  # numpy / JAX scalars and arrays
+        return strict(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
+    return obj
+
+
+def dumps(obj, indent=1) -> str:
+    """Strict JSON text of `obj` (`strict`), ending with a newline."""
+    return json.dumps(strict(obj), indent=indent, allow_nan=False) + "\n"
+
+
 def write_json(path, obj, indent=1) -> None:
-    """`obj` as a JSON file at `path`, written atomically (`atomic_open`)."""
+    """`obj` as a strict JSON file (`strict`: no NaN or Infinity) at `path`, written atomically."""
+    text = dumps(obj, indent)  # before the file is opened: an unserialisable object leaves nothing
     with atomic_open(path) as f:
-        json.dump(obj, f, indent=indent)
-        f.write("\n")
+        f.write(text)
 
 

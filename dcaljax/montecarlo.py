@@ -22,6 +22,12 @@ process 0 writes files.
 """
 from __future__ import annotations
 
+if __name__ == "__main__":  # `python -m dcaljax.montecarlo`: the command line, before this module imports JAX
+    import sys
+
+    from dcaljax.cli.montecarlo import main
+    sys.exit(main())
+
 import math
 import time
 from functools import partial
@@ -389,10 +395,3 @@ def rank_correlations(sc: Scenario, runs: dict) -> dict:
         out[name] = {k: (float(np.corrcoef(rank(x[ok]), rank(y))[0, 1]) if ok.sum() > 2 and np.ptp(x[ok]) > 0
                          else None) for k, x in f.items()}
     return out
-
-
-if __name__ == "__main__":  # `python -m dcaljax.montecarlo`: the command line of dcaljax.cli.montecarlo
-    import sys
-
-    from dcaljax.cli.montecarlo import main
-    sys.exit(main())

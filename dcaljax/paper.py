@@ -7,6 +7,12 @@ draws). Diverged runs are reported as such, never averaged into a number.
 """
 from __future__ import annotations
 
+if __name__ == "__main__":  # `python -m dcaljax.paper`: the command line, before this module imports JAX
+    import sys
+
+    from dcaljax.cli.paper import main
+    sys.exit(main())
+
 import time
 
 import jax
@@ -41,11 +47,13 @@ def study_gains(laws, gains=None, k_scale=1.0):
 
 
 def run_study(robot, laws, scen_names, n_seeds, gains, log=print, record=True, progress=None, stop=None,
-              scenarios=None, controllers=None):
+              scenarios=None, controllers=None, schedules=None):
     """Simulate every (law, scenario) on n_seeds noise seeds with gains[law]; return (results,
     the recorded rollouts of the first seed for the figures, empty unless `record`).
     scenarios: {name: Scenario} in place of `scenario(name)`; controllers: {law: controller
-    name simulating it} (e.g. a RISE variant; `dj.paper_fit()` gives both).
+    name simulating it} (e.g. a RISE variant; `dj.paper_fit()` gives both); schedules: {law:
+    `simulate` gain schedule} for gains scheduled over the task's phases (e.g. "carry").
+    A run with a NaN or infinite RMSE counts as diverged.
     progress(done, total) is called after each (law, scenario); when stop() is then True the
     study ends early and returns the finished ones (results[law][scenario] holds only those)."""
     results, rollouts = {}, {}
@@ -56,11 +64,11 @@ def run_study(robot, laws, scen_names, n_seeds, gains, log=print, record=True, p
         sc = scenarios[sn] if scenarios else scenario(sn)
         task = pick_and_throw(sc.a_max, robot, n_steps=n)
         for law in laws:
-            g, name = gains[law], (controllers or {}).get(law, law)
+            g, name, sched = gains[law], (controllers or {}).get(law, law), (schedules or {}).get(law)
             t0 = time.time()
-            lean = jax.vmap(lambda k: simulate(robot, name, g, sc, k, task, record=False))(keys)
+            lean = jax.vmap(lambda k: simulate(robot, name, g, sc, k, task, record=False, schedule=sched))(keys)
             tc, tj = np.asarray(rmse_cartesian(lean)), np.asarray(rmse_joint(lean))
-            div = np.asarray(lean.diverged)
+            div = np.asarray(lean.diverged) | ~np.isfinite(tc) | ~np.isfinite(tj)
             pk = np.asarray(jax.vmap(peak_torque)(lean))
             land = np.asarray(jax.vmap(landing_error)(lean))
             ok = ~div
@@ -70,7 +78,7 @@ def run_study(robot, laws, scen_names, n_seeds, gains, log=print, record=True, p
                 "peak_motor_torque_Nm": float(np.max(pk[ok])) if ok.any() else None,
                 "landing_error_mm": stat(land.mean(1)) if ok.any() else None}
             if record:
-                rollouts[(law, sn)] = simulate(robot, name, g, sc, keys[0], task)
+                rollouts[(law, sn)] = simulate(robot, name, g, sc, keys[0], task, schedule=sched)
             log(f"  {sn} {law:13s} {time.time() - t0:6.1f} s  " + _fmt(results[law][sn], "rmse_tc_mm") + " mm")
             k += 1
             if progress is not None:
@@ -137,10 +145,3 @@ def torque_table(res, scen_names, limit=T3KR.tau_max) -> str:
                                                           for p in pk)
                      + " | " + " | ".join("—" if d is None else f"{d[0]:.1f}" for d in ld) + " |")
     return "\n".join(lines)
-
-
-if __name__ == "__main__":  # `python -m dcaljax.paper`: the command line of dcaljax.cli.paper
-    import sys
-
-    from dcaljax.cli.paper import main
-    sys.exit(main())

@@ -1,6 +1,8 @@
-"""`__version__`: the installed package's version, else the one in the checkout's pyproject.toml."""
+"""`version()`: the installed package's version, else the one in the checkout's pyproject.toml
+(`dcaljax.__version__`, computed on first use: reading package metadata takes a while)."""
 from __future__ import annotations
 
+import functools
 import os
 import re
 
@@ -15,12 +17,11 @@ def _from_pyproject() -> str:
     return m.group(1) if m else "unknown"
 
 
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
+@functools.lru_cache(maxsize=None)
+def version() -> str:
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as installed
     try:
-        return version("dcaljax")
+        return installed("dcaljax")
     except PackageNotFoundError:
         return _from_pyproject()
-
-
-__version__ = _version()

@@ -3,8 +3,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 
 from .errors import UsageError
+
+
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+MAX_COUNT = 2**31 - 1  # counts (runs, steps, devices): JAX indexes with int32
+MAX_SEED = 2**63 - 1   # seeds and ids: int64
 
 
 class Parser(argparse.ArgumentParser):
@@ -13,6 +19,8 @@ class Parser(argparse.ArgumentParser):
     def __init__(self, *args, **kw):
         kw.setdefault("allow_abbrev", False)
         super().__init__(*args, **kw)
+        # "-1e-3" (and "-inf", refused by the type with a clear message) is a value, not an option
+        self._negative_number_matcher = NEGATIVE_NUMBER
 
     def error(self, message):
         raise UsageError(message)
@@ -26,16 +34,18 @@ def _number(text, kind):
 
 
 def positive_int(text) -> int:
+    """A count: 1 .. MAX_COUNT."""
     v = _number(text, int)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {v}")
+    if not 0 < v <= MAX_COUNT:
+        raise argparse.ArgumentTypeError(f"must be a positive integer up to {MAX_COUNT}, got {str(text)[:40]}")
     return v
 
 
 def non_negative_int(text) -> int:
+    """A seed or an index: 0 .. MAX_SEED."""
     v = _number(text, int)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {v}")
+    if not 0 <= v <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer up to {MAX_SEED}, got {str(text)[:40]}")
     return v
 
 
@@ -43,6 +53,14 @@ def finite_float(text) -> float:
     v = _number(text, float)
     if not math.isfinite(v):
         raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return v
+
+
+def float_or_inf(text) -> float:
+    """A float that may be infinite (e.g. a rigid joint's stiffness), not NaN."""
+    v = _number(text, float)
+    if math.isnan(v):
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}")
     return v
 
 

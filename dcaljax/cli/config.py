@@ -5,7 +5,10 @@ import dataclasses
 import json
 import typing
 
+from ..io import dumps
 from .errors import UsageError
+
+INF = ("inf", "-inf")  # non-finite floats as strict JSON holds them (dcaljax.io.strict)
 
 
 def read_json(path, remedy: str, what: str = "file"):
@@ -28,7 +31,7 @@ def _is(v, tp) -> bool:
     if tp is type(None):
         return v is None
     if tp is float:
-        return isinstance(v, (int, float)) and not isinstance(v, bool)
+        return (isinstance(v, (int, float)) and not isinstance(v, bool)) or v in INF
     if tp is int:
         return isinstance(v, int) and not isinstance(v, bool)
     if o is tuple:
@@ -42,10 +45,20 @@ def _is(v, tp) -> bool:
     return isinstance(v, tp)
 
 
-def _tupled(v):
+def _tupled(v, tp=typing.Any):
+    """JSON value `v` of type `tp` as the config holds it: lists as tuples, "inf" / "-inf"
+    (how `dcaljax.io.strict` writes them) as floats where a float is expected or the type is
+    open (a dict's values)."""
     if isinstance(v, dict):
         return {k: _tupled(x) for k, x in v.items()}
-    return tuple(_tupled(x) for x in v) if isinstance(v, list) else v
+    if isinstance(v, list):
+        args = typing.get_args(tp) if typing.get_origin(tp) is tuple else ()
+        each = [args[0]] * len(v) if len(args) == 2 and args[1] is Ellipsis else (list(args) or [typing.Any] * len(v))
+        return tuple(_tupled(x, t) for x, t in zip(v, each))
+    if isinstance(v, str) and v in INF:
+        opts = typing.get_args(tp) or (tp,)
+        return float(v) if (tp is typing.Any or float in opts) and str not in opts else v
+    return v
 
 
 def config_from_json(cls, doc, source: str):
@@ -63,7 +76,7 @@ def config_from_json(cls, doc, source: str):
     for k in fields:
         if not _is(doc[k], hints[k]):
             raise UsageError(f"{source}: field {k} has a wrong type or value: {doc[k]!r}")
-    cfg = cls(**{k: _tupled(doc[k]) for k in fields})
+    cfg = cls(**{k: _tupled(doc[k], hints[k]) for k in fields})
     if hasattr(cfg, "check"):
         try:
             cfg.check()
@@ -73,5 +86,5 @@ def config_from_json(cls, doc, source: str):
 
 
 def config_to_json(cfg) -> dict:
-    """The JSON object of a dataclass config (tuples become lists)."""
-    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+    """The strict JSON object of a dataclass config (tuples become lists, +-inf "inf" / "-inf")."""
+    return json.loads(dumps(dataclasses.asdict(cfg)))

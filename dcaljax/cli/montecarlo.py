@@ -20,25 +20,17 @@ share of every chunk; process 0 alone writes OUT (a resumed one must see OUT: a 
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
 import os
 import sys
 from typing import Optional
 
-import numpy as np
-
-from .. import cli
-from .. import controllers as ctl
-from ..gainsio import gains_to_json, load_gains
-from ..montecarlo import (HW_RANGES, METRICS, RANGES, check_ranges, check_scenarios, chunk_size, hw_fixed, monte_carlo,
-                          rank_correlations, sample_scenarios)
-from ..robot import G0, T3KR
+from .. import cli  # the rest (numpy, JAX, the library) inside the functions: after run_main's signal handler
 
 PROG = "python -m dcaljax.montecarlo"
 NAME = "montecarlo"
 DEFAULTS = dict(n=100, controllers="dcal,arise,rdcal_ag", seed=0, out=os.path.join("out", "montecarlo"), chunk=128)
-STATE = "resume"  # OUT.partial/resume/: config.json and one .npz per finished chunk, removed at the end
+STATE = "resume"  # OUT.partial/resume/: config.json and one .npz per finished chunk (montecarlo_files.STATE)
 RUNTIME = ("resume", "devices", "distributed", "coordinator", "num_processes", "process_id")  # not study settings
 
 
@@ -62,6 +54,8 @@ class Config:
     hw: bool = False
 
     def check(self):
+        from .. import controllers as ctl
+        from ..montecarlo import check_ranges
         for k in ("n", "chunk", "devices"):
             if getattr(self, k) <= 0:
                 raise ValueError(f"{k} must be positive, got {getattr(self, k)}")
@@ -79,6 +73,7 @@ class Config:
 
 def _parser():
     from .. import montecarlo
+    from ..montecarlo import HW_RANGES, RANGES
     p = cli.Parser(prog=PROG, description=montecarlo.__doc__.split("\n\n")[0])
     D = DEFAULTS
     p.add_argument("--n", type=cli.positive_int, default=None, help=f"number of runs (default {D['n']})")
@@ -105,7 +100,7 @@ def _parser():
     p.add_argument("--hw", action="store_true", default=None,
                    help="the hardware plant of S1-hw, joint stiffness and delay drawn per run (docs/MODEL.md)")
     for name, (lo, hi) in HW_RANGES.items():
-        p.add_argument("--" + name.replace("_", "-"), type=float, nargs=2, metavar=("LO", "HI"), default=None,
+        p.add_argument("--" + name.replace("_", "-"), type=cli.float_or_inf, nargs=2, metavar=("LO", "HI"), default=None,
                        help=f"with --hw: range of {name} (default {lo:g} {hi:g}"
                             + (" N m/rad; inf inf: rigid joints)" if name == "joint_stiffness" else ", integers)"))
     return p
@@ -117,11 +112,18 @@ def _study_options(a):
 
 def config_from_args(a) -> Config:
     """The Config of a fresh study (devices filled in later); UsageError on bad input."""
+    from .. import controllers as ctl
+    from ..gainsio import gains_to_json, load_schedule
+    from ..montecarlo import HW_RANGES, RANGES, check_ranges
     names = cli.names(a.controllers if a.controllers is not None else DEFAULTS["controllers"], ctl.NAMES,
                       "--controllers", "controller")
     gains = {}
     for path in a.gains or ():
-        c, g = load_gains(path)  # ValueError naming the file
+        c, g, schedule = load_schedule(path)  # ValueError naming the file
+        if schedule is not None:
+            raise cli.UsageError(f"gains file {path} holds gains scheduled over the task's phases ({schedule!r}); a "
+                                 "Monte Carlo study runs constant gains: give a file of constant gains, or run the "
+                                 f"schedule on the paper's scenarios with python -m dcaljax.paper --gains {path}")
         if c not in names:
             raise cli.UsageError(f"gains file {path} is for {c!r}, which is not in --controllers {','.join(names)}")
         if c in gains:
@@ -141,84 +143,6 @@ def config_from_args(a) -> Config:
     return cfg
 
 
-def _scenario_columns(sc):
-    cols = {"a_max_g": np.asarray(sc.a_max) / G0}
-    cols.update({f"payload_{j + 1}_kg": np.asarray(sc.payloads)[:, j] for j in range(8)})
-    cols["I_arm_error"], cols["noise_std_rad"] = np.asarray(sc.I_arm_error), np.asarray(sc.noise_std)
-    for f, unit in (("viscous", "Nms"), ("coulomb", "Nm"), ("tau_dist", "Nm")):
-        cols.update({f"{f}_{j + 1}_{unit}": np.asarray(getattr(sc, f))[:, j] for j in range(4)})
-    if sc.joint_stiffness is not None:  # the hardware factors of a --hw study
-        cols["joint_stiffness_Nm_per_rad"] = np.asarray(sc.joint_stiffness)
-        cols["delay_steps"] = np.asarray(sc.delay_steps)
-    return cols
-
-
-def _metric_columns(name, r):
-    land = r["landing_error"]
-    fin = np.isfinite(land)
-    mean = np.where(fin.any(1), np.nansum(np.where(fin, land, 0), 1) / np.maximum(fin.sum(1), 1), np.nan)
-    worst = np.where(fin.any(1), np.max(np.where(fin, land, -np.inf), 1), np.nan)
-    return {f"{name}_rmse_cartesian_mm": r["rmse_cartesian"], f"{name}_rmse_joint_deg": r["rmse_joint"],
-            f"{name}_peak_motor_torque_Nm": np.max(r["peak_torque"], 1),
-            f"{name}_saturation_fraction": r["saturation_fraction"], f"{name}_landing_mean_mm": mean,
-            f"{name}_landing_worst_mm": worst, f"{name}_diverged": r["diverged"].astype(int)}
-
-
-def _chunk_file(name, start):
-    return f"{STATE}/{name}-{start:07d}.npz"
-
-
-def _load_done(folder, cfg) -> dict:
-    """The chunks an interrupted study of `cfg` left in `folder` (its OUT.partial)."""
-    done = {}
-    d = os.path.join(folder, STATE)
-    c = chunk_size(cfg.n, cfg.chunk, cfg.devices)
-    fix = "delete it and resume again (that chunk is recomputed)"
-    for law in cfg.controllers:
-        for f in sorted(os.listdir(d)) if os.path.isdir(d) else ():
-            if not (f.startswith(law + "-") and f.endswith(".npz") and f[len(law) + 1:-4].isdigit()):
-                continue
-            path, start = os.path.join(d, f), int(f[len(law) + 1:-4])
-            try:
-                with np.load(path) as z:
-                    m = {k: z[k] for k in z.files}
-            except Exception as e:  # noqa: BLE001 -- whatever is wrong with the file, it is named (BadZipFile ...)
-                raise cli.UsageError(f"chunk file {path} is damaged ({e}); {fix}") from None
-            if start % c or start >= cfg.n or set(m) != set(METRICS) or any(
-                    len(v) != min(c, cfg.n - start) for v in m.values()):
-                raise cli.UsageError(f"chunk file {path} does not belong to this study ({cfg.n} runs in chunks "
-                                     f"of {c}); {fix}")
-            done.setdefault(law, {})[start] = m
-    return done
-
-
-def write_outputs(out: cli.OutputFolder, cfg: Config, sc, res, jax_version, platform, processes: int = 1) -> None:
-    """results.json, samples.csv and the figures of a finished study into OUT.partial
-    (`processes`: how many ran it; `res.devices` are those of all of them)."""
-    results = {
-        "config": dict(n=cfg.n, seed=cfg.seed, controllers=list(cfg.controllers), gains=cfg.gains,
-                       gains_files=list(cfg.gains_files), ranges={k: list(v) for k, v in cfg.ranges.items()},
-                       saturate=cfg.saturate, n_steps=cfg.n_steps, chunk=res.chunk, devices=res.devices,
-                       processes=processes, jax=jax_version, platform=platform, tau_max_Nm=float(T3KR().tau_max),
-                       hw=cfg.hw, **(dict(hw_fixed=hw_fixed()) if cfg.hw else {})),
-        "summary": res.summary, "timing": res.timing, "rank_correlation_rmse_tc": rank_correlations(sc, res.runs),
-        "provenance": cli.provenance(cli.config_to_json(cfg)),
-    }
-    out.write_json("results.json", results)
-    cols = {"run": np.arange(cfg.n), **_scenario_columns(sc)}
-    for c in cfg.controllers:
-        cols.update(_metric_columns(c, res.runs[c]))
-    with out.open("samples.csv", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(cols)
-        for i in range(cfg.n):
-            w.writerow([f"{float(v[i]):.10g}" if np.issubdtype(v.dtype, np.floating) else int(v[i])
-                        for v in cols.values()])
-    if cfg.plots:
-        from ..plots import mc_figures
-        mc_figures(sc, res.runs, out.path_of)
-
-
 def _resume_devices(a, doc, dist):
     """(n, explicit, what) of `cli.use_devices` for --resume: --devices, else the study's own
     count (split over --num-processes), else one per core."""
@@ -232,20 +156,20 @@ def _resume_devices(a, doc, dist):
     return (nd_run // k, True, f"{what} split over {k} processes") if k and nd_run % k == 0 else (None, False, what)
 
 
-def _agree(flag: int) -> np.ndarray:
+def _agree(flag: int):
     """flag of every process (one process: [flag]); a collective, so every process calls it."""
     import jax
+    import numpy as np
     if jax.process_count() == 1:
         return np.array([flag])
     from jax.experimental import multihost_utils
     return np.asarray(multihost_utils.process_allgather(np.int32(flag))).ravel()
 
 
-def _main(argv) -> int:
-    a = _parser().parse_args(argv)
-    dist = cli.distributed_from_args(a)
-    # JAX's backend must not start before cli.use_devices (device count, distributed runtime):
-    # the checks before it are pure Python; those that compute (the ranges) come after it.
+def _setup(a, dist):
+    """(OutputFolder, Config, devices, the folder's name) of a fresh or a resumed study, every
+    input checked; the devices (and the distributed runtime) are started here, before any JAX
+    computation: the checks before it are pure Python, those that compute come after it."""
     if a.resume is not None:
         given = _study_options(a)
         if given:
@@ -253,8 +177,7 @@ def _main(argv) -> int:
             raise cli.UsageError(f"--resume takes every setting from the study's folder; do not pass {opts}")
         out = cli.OutputFolder(a.resume, PROG, resume=True, option="--resume")
         if not os.path.isdir(out.partial):
-            print(f"{a.resume} is already finished; nothing to do")
-            return 0
+            return out, None, 0, a.resume
         src = os.path.join(out.partial, STATE, "config.json")
         remedy = f"the study cannot be resumed; delete {out.partial} and start it again"
         doc = cli.read_json(src, remedy, "study configuration")
@@ -263,60 +186,28 @@ def _main(argv) -> int:
         if cfg.devices != nd:
             raise cli.UsageError(f"--resume {a.resume}: the study ran on {cfg.devices} device(s), this run has {nd}; "
                                  "resume it on as many (chunks must be computed alike)")
-        target = a.resume
-    else:
-        out = cli.OutputFolder(a.out or DEFAULTS["out"], PROG, overwrite=a.overwrite, resumable=True)
-        nd = cli.use_devices(a.devices, a.devices is not None, distributed=dist)
-        cfg = dataclasses.replace(config_from_args(a), devices=nd)
-        target = a.out or DEFAULTS["out"]
+        return out, cfg, nd, a.resume
+    out = cli.OutputFolder(a.out or DEFAULTS["out"], PROG, overwrite=a.overwrite, resumable=True)
+    nd = cli.use_devices(a.devices, a.devices is not None, distributed=dist)
+    return out, dataclasses.replace(config_from_args(a), devices=nd), nd, a.out or DEFAULTS["out"]
 
+
+def _main(argv) -> int:
+    a = _parser().parse_args(argv)
+    out, cfg, nd, target = _setup(a, cli.distributed_from_args(a))
+    if cfg is None:
+        print(f"{a.resume} is already finished; nothing to do")
+        return 0
     import jax
-    lead, n_proc = jax.process_index() == 0, jax.process_count()
+
+    from ..montecarlo import check_scenarios, sample_scenarios
     root = jax.random.key(cfg.seed)
     sc = sample_scenarios(jax.random.fold_in(root, 0), cfg.n, saturate=cfg.saturate, hw=cfg.hw, **cfg.ranges)
     check_scenarios(sc)
-    hint = f"continue with: {PROG} --resume {target}"
     with cli.Stop(NAME) as stop:
-        if lead:
-            out.begin()
-            if a.resume is None:
-                out.write_json(f"{STATE}/config.json", cli.config_to_json(cfg))
-        done = _load_done(out.partial, cfg) if a.resume is not None else {}
-        n_chunks = len(cfg.controllers) * -(-cfg.n // chunk_size(cfg.n, cfg.chunk, nd))
-        kept = [sum(len(v) for v in done.values())]
-        seen = _agree(kept[0])
-        if len(set(seen.tolist())) > 1:
-            raise cli.UsageError(f"--resume {target}: the processes found {', '.join(map(str, seen))} finished "
-                                 f"chunk(s) in {out.partial}; every process must see that folder (a shared filesystem)")
-        if kept[0] and lead:
-            print(f"resuming {target}: {kept[0]} chunk(s) already done", file=sys.stderr, flush=True)
-        stop.check(hint)
-        bars = {}
-
-        def progress(name, k, total, elapsed):
-            if not lead:
-                return
-            if name not in bars:
-                bars[name] = cli.Progress(name, total, "runs", done=sum(len(m["diverged"]) for m in
-                                                                       done.get(name, {}).values()))
-            bars[name].update(k, elapsed)
-
-        def on_chunk(name, start, metrics):
-            if lead:
-                with out.open(_chunk_file(name, start), "wb") as f:
-                    np.savez(f, **metrics)
-            kept[0] += 1
-            stop.requested = bool(_agree(int(stop.requested)).any())  # every process stops at the same chunk
-            stop.check(f"{kept[0]} of {n_chunks} chunks kept {'' if lead else 'by process 0 '}in {out.partial}; {hint}")
-
-        res = monte_carlo(list(cfg.controllers), cfg.gains, sc, jax.random.fold_in(root, 1), cfg.chunk,
-                          n_steps=cfg.n_steps, progress=progress, done=done, on_chunk=on_chunk)
-        if not lead:
-            print(f"process {jax.process_index()} of {n_proc}: ran its share of the runs; process 0 writes {target}")
-            return 0
-        write_outputs(out, cfg, sc, res, jax.__version__, jax.devices()[0].platform, n_proc)
-        out.forget(STATE)
-        out.commit()
+        res = _run(a, out, cfg, nd, target, sc, jax.random.fold_in(root, 1), stop)
+    if res is None:
+        return 0
     if stop.requested:
         print(f"{NAME}: the interrupt came after the last safe point; the run is finished", file=sys.stderr)
     for c in cfg.controllers:
@@ -324,8 +215,62 @@ def _main(argv) -> int:
         fmt = lambda d: "n/a" if d["mean"] is None else f"{d['mean']:.3g}/{d['median']:.3g}/{d['p95']:.3g}/{d['max']:.3g}"
         print(f"{c}: diverged {s['n_diverged']}/{s['n_runs']}; RMSE_Tc mm mean/median/p95/max "
               f"{fmt(s['rmse_cartesian_mm'])}; RMSE_J deg {fmt(s['rmse_joint_deg'])}")
+    n_proc = jax.process_count()
     print(f"wrote {target}" + (f" ({n_proc} processes, {nd} devices)" if n_proc > 1 else ""))
     return 0
+
+
+def _run(a, out, cfg, nd, target, sc, key, stop):
+    """The study inside `stop`: OUT.partial, the chunks (each kept as it finishes), the files;
+    the MonteCarlo result (None in a process other than 0)."""
+    import jax
+    import numpy as np
+
+    from ..montecarlo import chunk_size, monte_carlo
+    from . import montecarlo_files as files
+    lead, n_proc = jax.process_index() == 0, jax.process_count()
+    hint = f"continue with: {PROG} --resume {target}"
+    if lead:
+        out.begin()
+        if a.resume is None:
+            out.write_json(f"{STATE}/config.json", cli.config_to_json(cfg))
+    done = files.load_done(out.partial, cfg) if a.resume is not None else {}
+    n_chunks = len(cfg.controllers) * -(-cfg.n // chunk_size(cfg.n, cfg.chunk, nd))
+    kept = [sum(len(v) for v in done.values())]
+    seen = _agree(kept[0])
+    if len(set(seen.tolist())) > 1:
+        raise cli.UsageError(f"--resume {target}: the processes found {', '.join(map(str, seen))} finished "
+                             f"chunk(s) in {out.partial}; every process must see that folder (a shared filesystem)")
+    if kept[0] and lead:
+        print(f"resuming {target}: {kept[0]} chunk(s) already done", file=sys.stderr, flush=True)
+    stop.check(hint)
+    bars = {}
+
+    def progress(name, k, total, elapsed):
+        if not lead:
+            return
+        if name not in bars:
+            bars[name] = cli.Progress(name, total, "runs", done=sum(len(m["diverged"]) for m in
+                                                                   done.get(name, {}).values()))
+        bars[name].update(k, elapsed)
+
+    def on_chunk(name, start, metrics):
+        if lead:
+            with out.open(files.chunk_file(name, start), "wb") as f:
+                np.savez(f, **metrics)
+        kept[0] += 1
+        stop.requested = bool(_agree(int(stop.requested)).any())  # every process stops at the same chunk
+        stop.check(f"{kept[0]} of {n_chunks} chunks kept {'' if lead else 'by process 0 '}in {out.partial}; {hint}")
+
+    res = monte_carlo(list(cfg.controllers), cfg.gains, sc, key, cfg.chunk, n_steps=cfg.n_steps,
+                      progress=progress, done=done, on_chunk=on_chunk)
+    if not lead:
+        print(f"process {jax.process_index()} of {n_proc}: ran its share of the runs; process 0 writes {target}")
+        return None
+    files.write_outputs(out, cfg, sc, res, jax.__version__, jax.devices()[0].platform, n_proc)
+    out.forget(STATE)
+    out.commit()
+    return res
 
 
 def main(argv=None) -> int:

@@ -5,7 +5,9 @@
 Writes OUT/table3.json (or --json FILE) and the figures, working in OUT.partial. Ctrl-C or
 SIGTERM stops after the current (law, scenario); the finished ones are then written to
 OUT.partial/table3.json (marked "interrupted") and the run can be started again with
---overwrite.
+--overwrite. A gains file scheduled over the task's phases (tune.optimize --schedule carry)
+runs with its schedule. Every JSON file it writes says "program": "python -m dcaljax.paper",
+and `--json FILE --overwrite` replaces only such a file.
 """
 from __future__ import annotations
 
@@ -13,11 +15,7 @@ import dataclasses
 import os
 import sys
 
-from .. import cli
-from .. import controllers as ctl
-from ..gainsio import gains_to_json, load_gains, write_json
-from ..paper import LABELS, LAWS, PAPER, run_study, study_gains, table3, torque_table
-from ..scenarios import NAMES as SCENARIOS
+from .. import cli  # the rest (numpy, JAX, the library) inside the functions: after run_main's signal handler
 
 PROG = "python -m dcaljax.paper"
 NAME = "paper"
@@ -34,18 +32,20 @@ class Config:
     k_scale: float
     figures: bool
     model: str = "default"
+    schedules: dict = dataclasses.field(default_factory=dict)  # {law: gain schedule} of scheduled gains files
 
 
 def _parser():
+    from ..paper import LAWS
     p = cli.Parser(prog=PROG, description="Reproduce the paper's Table 3 and Figs. 2-11")
     p.add_argument("--scenarios", default="S1,S2")
     p.add_argument("--controllers", default=",".join(LAWS))
-    p.add_argument("--seeds", type=int, default=3, help="noise seeds per (law, scenario)")
+    p.add_argument("--seeds", type=cli.positive_int, default=3, help="noise seeds per (law, scenario)")
     p.add_argument("--out", type=cli.non_empty, default="out/paper", help="folder for the figures and the JSON")
     p.add_argument("--json", default=None, help="Table 3 as JSON (default OUT/table3.json)")
     p.add_argument("--gains", action="append", default=[],
                    help="gains.json from tune.optimize (repeatable, at most one per law run)")
-    p.add_argument("--k-scale", type=float, default=1.0,
+    p.add_argument("--k-scale", type=cli.positive_float, default=1.0,
                    help="multiply every law's adaptation gain K (a deviation from Table 2; docs/RESULTS.md)")
     p.add_argument("--model", choices=("default", "fit"), default="default",
                    help="fit: the model calibrated against Table 3 (dj.paper_fit(), docs/RESULTS.md section 8)")
@@ -59,6 +59,10 @@ def _parser():
 
 def config_from_args(a) -> tuple[Config, dict]:
     """(Config, {law: gains}) of the command line; UsageError on bad input."""
+    from .. import controllers as ctl
+    from ..gainsio import load_schedule
+    from ..paper import LAWS
+    from ..scenarios import NAMES as SCENARIOS
     scen = cli.names(a.scenarios, SCENARIOS, "--scenarios", "scenario")
     laws = cli.names(a.controllers, ctl.NAMES, "--controllers", "controller")
     if a.model == "fit":
@@ -71,37 +75,44 @@ def config_from_args(a) -> tuple[Config, dict]:
                                  "no --gains, no --k-scale" + (f", not {', '.join(bad)}" if bad else ""))
         if any(x not in ("S1", "S2") for x in scen):
             raise cli.UsageError("--model fit has the scenarios S1 and S2 only")
-    if a.seeds < 1:
-        raise cli.UsageError("--seeds must be >= 1")
-    if not (a.k_scale == a.k_scale and abs(a.k_scale) != float("inf") and a.k_scale > 0):
-        raise cli.UsageError(f"--k-scale must be finite and positive, got {a.k_scale}")
-    files, gains = {}, {}
+    files, gains, schedules = {}, {}, {}
     for path in a.gains:
-        name, g = load_gains(path)  # ValueError naming the file
+        name, g, schedule = load_schedule(path)  # ValueError naming the file
         if name not in laws:
             raise cli.UsageError(f"gains file {path} is for {name!r}, which is not in --controllers {','.join(laws)}")
         if name in files:
             raise cli.UsageError(f"two gains files for {name!r}: {files[name]} and {path}")
         files[name], gains[name] = path, g
-    return Config(scen, laws, a.seeds, files, a.k_scale, not a.no_figures, a.model), gains
+        if schedule is not None:
+            schedules[name] = schedule
+    return Config(scen, laws, a.seeds, files, a.k_scale, not a.no_figures, a.model, schedules), gains
+
+
+def _json_target(a, out):
+    """(name inside OUT or None, path outside OUT or None) of --json, checked now."""
+    if a.json is None:
+        return "table3.json", None
+    j = os.path.realpath(os.path.abspath(a.json)) if a.json.strip() else ""
+    for folder in (out.path, out.partial):
+        if j == folder or j.startswith(folder + os.sep):
+            rel = os.path.relpath(j, out.path) if folder == out.path else None
+            if rel is None or not cli.check_name(rel) or not rel.endswith(".json"):
+                raise cli.UsageError(f"--json {a.json}: inside {a.out} name a .json file that is not "
+                                     f"{cli.MANIFEST}" + ("" if rel is not None else f", and not in {out.partial}"))
+            return rel, None
+    return "table3.json", cli.check_output_file(a.json, a.overwrite, "--json", prog=PROG)
 
 
 def _main(argv) -> int:
     a = _parser().parse_args(argv)
     cfg, gains = config_from_args(a)
     out = cli.OutputFolder(a.out, PROG, overwrite=a.overwrite)
-    json_in_out, json_path = "table3.json", None
-    if a.json is not None:
-        j = os.path.realpath(os.path.abspath(a.json)) if a.json.strip() else ""
-        if j.startswith(out.path + os.sep):
-            json_in_out = os.path.relpath(j, out.path)
-        else:
-            json_path = cli.check_output_file(a.json, a.overwrite, "--json")
-
+    json_in_out, json_path = _json_target(a, out)
     nd = cli.use_devices(a.devices, a.devices is not None)  # before any JAX computation
     import jax
     import jax.numpy as jnp
 
+    from ..paper import study_gains
     from ..robot import T3KR
     robot, kw = T3KR(), {}
     print(f"dcaljax paper reproduction: {', '.join(cfg.laws)} on {', '.join(cfg.scenarios)}, {cfg.seeds} noise seed(s) "
@@ -112,32 +123,9 @@ def _main(argv) -> int:
         from ..fit import paper_fit
         fit = paper_fit()
         robot, g = fit.robot, {law: fit.gains[law] for law in cfg.laws}
-        kw = dict(scenarios=fit.scenarios, controllers=fit.laws)
-    bar = cli.Progress(NAME, len(cfg.laws) * len(cfg.scenarios), "runs")
+        kw = {"scenarios": fit.scenarios, "controllers": fit.laws}
     with cli.Stop(NAME) as stop:
-        out.begin()
-        res, rollouts = run_study(robot, list(cfg.laws), list(cfg.scenarios), cfg.seeds, g, record=cfg.figures,
-                                  progress=lambda k, n: bar.update(k), stop=lambda: stop.requested, **kw)
-        doc = {"results": res, "paper": PAPER, "seeds": cfg.seeds, "k_scale": cfg.k_scale, "model": cfg.model, "devices": nd,
-               **({"controllers": dict(kw["controllers"])} if kw else {}),
-               "gains": {law: gains_to_json(v) for law, v in g.items()}, "provenance": cli.provenance(cli.config_to_json(cfg))}
-        if stop.requested:
-            n_done = sum(len(v) for v in res.values())
-            p = out.write_json("table3.json", {**doc, "interrupted": True}, indent=2)
-            stop.check(f"{n_done} of {bar.total} (law, scenario) runs written to {p}; start again with "
-                       f"{PROG} ... --overwrite")
-        t3, tq = table3(res, list(cfg.scenarios)), torque_table(res, list(cfg.scenarios), float(robot.tau_max))
-        print("\nTable 3 (ours: mean ± std over noise seeds; paper beside)\n" + t3 + "\n\n" + tq)
-        written = [out.write_json(json_in_out, doc, indent=2)]
-        if cfg.figures:
-            from ..scenarios import scenario
-            from ..trajectory import default_horizon, pick_and_throw
-            from ..plots import paper_figures
-            task = pick_and_throw(scenario(cfg.scenarios[0]).a_max, robot, n_steps=default_horizon())
-            written += paper_figures(robot, task, rollouts, list(cfg.scenarios), list(cfg.laws), LABELS, out.path_of)
-        if json_path is not None:
-            write_json(json_path, doc, indent=2)
-        out.commit()
+        written = _run(a, cfg, out, robot, g, kw, nd, json_in_out, json_path, stop)
     if stop.requested:
         print(f"{NAME}: the interrupt came after the last safe point; the run is finished", file=sys.stderr)
     final = lambda p: os.path.join(a.out, os.path.relpath(p, out.partial))
@@ -145,6 +133,44 @@ def _main(argv) -> int:
     for p in written[1:]:
         print(f"wrote {final(p)}")
     return 0
+
+
+def _run(a, cfg, out, robot, g, kw, nd, json_in_out, json_path, stop) -> list:
+    """The study inside `stop`, its Table 3 printed, the files written; their paths in OUT.partial."""
+    from ..gainsio import gains_to_json
+    from ..paper import LABELS, PAPER, run_study, table3, torque_table
+    bar = cli.Progress(NAME, len(cfg.laws) * len(cfg.scenarios), "runs")
+    out.begin()
+    res, rollouts = run_study(robot, list(cfg.laws), list(cfg.scenarios), cfg.seeds, g, record=cfg.figures,
+                              progress=lambda k, n: bar.update(k), stop=lambda: stop.requested,
+                              schedules=cfg.schedules, **kw)
+    doc = {"program": PROG, "results": res, "paper": PAPER, "seeds": cfg.seeds, "k_scale": cfg.k_scale,
+           "model": cfg.model, "devices": nd, **({"controllers": dict(kw["controllers"])} if kw else {}),
+           **({"schedules": cfg.schedules} if cfg.schedules else {}),
+           "gains": {law: gains_to_json(v) for law, v in g.items()},
+           "provenance": cli.provenance(cli.config_to_json(cfg))}
+    if stop.requested:
+        n_done = sum(len(v) for v in res.values())
+        p = out.write_json("table3.json", {**doc, "interrupted": True}, indent=2)
+        stop.check(f"{n_done} of {bar.total} (law, scenario) runs written to {p}; start again with "
+                   f"{PROG} ... --overwrite")
+    t3, tq = table3(res, list(cfg.scenarios)), torque_table(res, list(cfg.scenarios), float(robot.tau_max))
+    print("\nTable 3 (ours: mean ± std over noise seeds; paper beside)\n" + t3 + "\n\n" + tq)
+    written = [out.write_json(json_in_out, doc, indent=2)]
+    if cfg.figures:
+        from ..plots import paper_figures
+        from ..scenarios import scenario
+        from ..trajectory import default_horizon, pick_and_throw
+        task = pick_and_throw(scenario(cfg.scenarios[0]).a_max, robot, n_steps=default_horizon())
+        written += paper_figures(robot, task, rollouts, list(cfg.scenarios), list(cfg.laws), LABELS, out.path_of)
+    out.commit()
+    if json_path is not None:
+        try:  # again: a file may have appeared there during the run
+            cli.check_output_file(json_path, a.overwrite, "--json", prog=PROG)
+        except cli.UsageError as e:
+            raise cli.UsageError(f"{e} (it appeared during the run; Table 3 is in {a.out})") from None
+        cli.write_json(json_path, doc, indent=2)
+    return written
 
 
 def main(argv=None) -> int:

@@ -4,10 +4,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import time
 
 from .args import non_negative_int, positive_int
 from .errors import UsageError
+from .rendezvous import rendezvous
 
 
 _OPTION = {"coordinator_address": "--coordinator", "num_processes": "--num-processes", "process_id": "--process-id"}
@@ -41,7 +41,11 @@ def use_devices(n: int | None = None, explicit: bool = False, what: str = "--dev
     process) with another count, an explicit n is refused (UsageError naming `what`: where n
     came from) and a default one takes what there is. A runtime that cannot start (no
     coordinator, a cluster not detected) is a UsageError naming the options."""
+    if distributed and "coordinator_address" in distributed:  # every process there within 20 s, or a refusal;
+        rendezvous(distributed["coordinator_address"], distributed["num_processes"],  # before JAX is imported
+                   distributed["process_id"])
     import jax
+
     from ..devices import use_cpu_devices
     use_float64()
     compile_cache()
@@ -53,10 +57,8 @@ def use_devices(n: int | None = None, explicit: bool = False, what: str = "--dev
     if distributed is not None:
         if getattr(jax.config, "jax_cpu_collectives_implementation", "") is None:  # CPU collectives (jax 0.10: gloo)
             jax.config.update("jax_cpu_collectives_implementation", "gloo")
-        if "coordinator_address" in distributed:
-            _reach_coordinator(distributed["coordinator_address"], distributed["process_id"])
         try:
-            jax.distributed.initialize(**distributed)
+            jax.distributed.initialize(**distributed, initialization_timeout=60)
         except Exception as e:  # noqa: BLE001 -- XLA's runtime errors have no common type
             opts = " ".join(f"{_OPTION[k]} {v}" for k, v in distributed.items()) or "--distributed"
             first = (str(e).strip().splitlines() or [type(e).__name__])[0]
@@ -64,35 +66,6 @@ def use_devices(n: int | None = None, explicit: bool = False, what: str = "--dev
                                           "HOST:PORT --num-processes N --process-id I")
             raise UsageError(f"{opts}: JAX's distributed runtime did not start ({first}){how}") from None
     return len(jax.devices())
-
-
-def _reach_coordinator(address: str, process_id: int, timeout: float = 300.0) -> None:
-    """UsageError now for what would make XLA's runtime abort the process later (a C++ trace
-    after its 300 s): process 0's port already taken, or no coordinator reachable at `address`
-    within `timeout` seconds from another process (it waits for process 0 to start)."""
-    import socket
-    host, _, port = address.rpartition(":")
-    host, port = host.strip("[]"), int(port)
-    if process_id == 0:
-        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
-            try:
-                s.bind(("", port))
-            except OSError as e:
-                raise UsageError(f"--coordinator {address}: port {port} cannot be opened on this machine "
-                                 f"({e.strerror or e}); choose another port") from None
-        return
-    end = time.monotonic() + timeout
-    while True:
-        try:
-            socket.create_connection((host, port), timeout=5).close()
-            return
-        except socket.gaierror as e:
-            raise UsageError(f"--coordinator {address}: unknown host {host} ({e.strerror or e})") from None
-        except OSError as e:
-            if time.monotonic() > end:
-                raise UsageError(f"--coordinator {address}: no coordinator answered in {timeout:.0f} s "
-                                 f"({e.strerror or e}); start process 0 there, or check the address") from None
-            time.sleep(0.5)
 
 
 def distributed_args(p: argparse.ArgumentParser) -> None:
@@ -170,7 +143,7 @@ def provenance(config=None) -> dict:
     if dataclasses.is_dataclass(config) and not isinstance(config, type):
         config = dataclasses.asdict(config)
     devs = jax.devices()
-    return {"dcaljax": version.__version__, "jax": jax.__version__, "jaxlib": jaxlib.__version__,
+    return {"dcaljax": version.version(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,
             "numpy": np.__version__, "python": platform.python_version(), "commit": git_commit(),
             "x64": bool(jax.config.jax_enable_x64), "platform": devs[0].platform, "devices": len(devs),
             "device_kind": devs[0].device_kind, "processes": jax.process_count(), "config": config}

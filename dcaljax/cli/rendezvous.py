@@ -1,0 +1,91 @@
+"""Every process of a multi-process run meets at the coordinator's address before JAX's
+distributed runtime starts, within a timeout: XLA's runtime, left to find a missing process
+itself, waits 300 s and then aborts the process with a C++ stack trace (SIGABRT).
+
+Process 0 listens on the coordinator's port; each other process connects (retrying while
+process 0 starts) and says `dcaljax-rendezvous ID N`; when all N - 1 have come, process 0
+answers `go` to each and closes the port, which XLA's coordination service then opens."""
+from __future__ import annotations
+
+import socket
+import time
+
+from .errors import UsageError
+
+HELLO = b"dcaljax-rendezvous"
+TIMEOUT = 20.0  # seconds: a refusal within 30 s of the start
+
+
+def _split(address):
+    host, _, port = address.rpartition(":")
+    return host.strip("[]"), int(port)
+
+
+def rendezvous(address: str, num_processes: int, process_id: int, timeout: float = TIMEOUT) -> None:
+    """Return once every process of the run has reached the coordinator; UsageError within
+    `timeout` seconds otherwise (port taken, unknown host, no coordinator, a process missing)."""
+    if num_processes > 1:
+        (_serve if process_id == 0 else _join)(address, num_processes, process_id, time.monotonic() + timeout)
+
+
+def _serve(address, n, _, end):
+    host, port = _split(address)
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("", port))
+        except OSError as e:
+            raise UsageError(f"--coordinator {address}: port {port} cannot be opened on this machine "
+                             f"({e.strerror or e}); choose another port") from None
+        s.listen(n)
+        peers = {}
+        try:
+            while len(peers) < n - 1:
+                left = end - time.monotonic()
+                if left <= 0:
+                    missing = sorted(set(range(1, n)) - set(peers))
+                    raise UsageError(f"--coordinator {address}: process(es) {', '.join(map(str, missing))} of {n} "
+                                     f"did not join within {TIMEOUT:.0f} s; start every process with the same "
+                                     "--coordinator and --num-processes, each with its own --process-id")
+                s.settimeout(left)
+                try:
+                    c, _addr = s.accept()
+                except socket.timeout:
+                    continue
+                c.settimeout(max(0.1, min(5.0, end - time.monotonic())))
+                try:
+                    words = c.recv(256).split()
+                except OSError:
+                    c.close()
+                    continue
+                ok = len(words) == 3 and words[0] == HELLO and words[1].isdigit() and words[2] == str(n).encode()
+                pid = int(words[1]) if ok else -1
+                if not ok or not 0 < pid < n or pid in peers:
+                    c.close()  # not one of ours, or a repeated id: that process is refused (its own message)
+                    continue
+                peers[pid] = c
+            for c in peers.values():
+                c.sendall(b"go\n")
+        finally:
+            for c in peers.values():
+                c.close()
+
+
+def _join(address, n, pid, end):
+    host, port = _split(address)
+    last = "connection refused"
+    while time.monotonic() < end:
+        try:
+            with socket.create_connection((host, port), timeout=max(0.1, min(5.0, end - time.monotonic()))) as c:
+                c.sendall(HELLO + f" {pid} {n}\n".encode())
+                c.settimeout(max(0.1, end - time.monotonic()))
+                if c.recv(16).startswith(b"go"):
+                    return
+                last = "the coordinator refused this process (another --num-processes, or --process-id taken)"
+        except socket.gaierror as e:
+            raise UsageError(f"--coordinator {address}: unknown host {host} ({e.strerror or e})") from None
+        except OSError as e:
+            last = e.strerror or str(e)
+        time.sleep(0.3)
+    raise UsageError(f"--coordinator {address}: the run did not gather within {TIMEOUT:.0f} s ({last}); start "
+                     "process 0 there with the same --num-processes, or check the address")
