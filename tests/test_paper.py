@@ -9,8 +9,8 @@ from dcaljax import paper
 
 @pytest.mark.parametrize("args, msg", [(["--controllers", "pid"], "unknown controller 'pid'"),
                                        (["--scenarios", "S3"], "unknown scenario 'S3'"),
-                                       (["--seeds", "0"], "--seeds must be >= 1"),
-                                       (["--k-scale", "-1"], "--k-scale must be finite and positive")])
+                                       (["--seeds", "0"], "--seeds: must be a positive integer"),
+                                       (["--k-scale", "-1"], "--k-scale: must be finite and positive")])
 def test_bad_input_exits_2(tmp_path, args, msg):
     r = subprocess.run([sys.executable, "-m", "dcaljax.paper", "--out", str(tmp_path / "o"), *args],
                        capture_output=True, text=True)

@@ -6,7 +6,7 @@ three through this module, in this order:
     from dcaljax import cli
 
     def main(argv=None) -> int:
-        return cli.run_main(PROG, _main, argv)     # UsageError -> exit 2, Interrupted -> 130
+        return cli.run_main(PROG, _main, argv)     # UsageError -> exit 2, Interrupted -> 130 / 143
 
     def _main(argv):
         a = _parser().parse_args(argv)             # cli.Parser: no abbreviations, errors raise UsageError
@@ -33,7 +33,9 @@ Pieces, one module per concern (all re-exported here: `cli.OutputFolder` etc.):
   empty item, no repeat, only known names).
 - `UsageError` (a ValueError): bad input. `run_main` prints it as ONE line
   `PROG: error: MESSAGE` on stderr and returns 2; it does the same for any ValueError, returns 1
-  with one line for an OSError (a file that cannot be written) and 130 for `Interrupted`.
+  with one line for an OSError (a file that cannot be written) and 128 + signum for
+  `Interrupted` (130 SIGINT, 143 SIGTERM). Its handler is in place before the program imports
+  JAX (import the library inside `_main`): a signal outside `Stop` ends the process at once.
 - `OutputFolder(path, prog, overwrite, resume, resumable)`: the output-folder policy, checked
   in the constructor before any work. A new or empty folder is accepted. A non-empty one is
   refused unless `overwrite`, and `overwrite` replaces only a folder that `prog` wrote: one
@@ -45,8 +47,9 @@ Pieces, one module per concern (all re-exported here: `cli.OutputFolder` etc.):
   interrupted run is refused unless `resume` (continue in it, when `prog` wrote it) or
   `overwrite` (start again); `resumable` makes the refusal advise `--resume PATH`.
   `finished()` tells whether PATH holds a finished run of `prog` (`--resume` of a finished run).
-- `check_output_file(path, overwrite)`: an output file outside the folder (e.g. `--json`):
-  not a folder, in an existing writable folder, an existing file only with `overwrite`.
+- `check_output_file(path, overwrite, what, prog)`: an output file outside the folder (e.g.
+  `--json`): not a folder, in an existing writable folder, an existing file only with
+  `overwrite` and, given `prog`, only a JSON file whose "program" is `prog` (`written_by`).
 - `read_json(path, remedy)`: a JSON file or a UsageError naming the file, the problem and
   `remedy` (what to do); `config_from_json(cls, doc, source)`: a frozen dataclass from a JSON
   object, every field present and of its annotated type (int, float, bool, str, tuple,
@@ -69,8 +72,8 @@ Pieces, one module per concern (all re-exported here: `cli.OutputFolder` etc.):
   the keyword arguments of `jax.distributed.initialize` (None: one process).
 - `Stop(prog)`: a context manager that turns SIGINT and SIGTERM into a request
   (`stop.requested`), honoured at the program's next safe point by `stop.check(hint)`, which
-  raises `Interrupted(hint)`; `run_main` prints `PROG: interrupted; HINT` and returns 130. A
-  second signal ends the process at once (exit 130; atomic writes leave no torn file).
+  raises `Interrupted(hint)`; `run_main` prints `PROG: interrupted; HINT` and returns 130
+  (143 for SIGTERM). A second signal ends the process at once (atomic writes leave no torn file).
   No exception is ever raised inside JAX, which is what crashed the programs before.
 """
 from __future__ import annotations

@@ -1,0 +1,318 @@
+"""What a new user breaks (issue 23), per class: data loss, signals, hangs, tracebacks, invalid
+JSON, late refusals, a NaN chunk on resume, provenance, friction. The subprocess tests are few
+and short (a refusal or a signal before any computation)."""
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import dcaljax as dj
+from dcaljax import cli
+from dcaljax.io import strict, write_json
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+MC, PAPER = "python -m dcaljax.montecarlo", "python -m dcaljax.paper"
+
+
+def _strict_load(path):
+    """JSON that a strict reader accepts (no NaN / Infinity)."""
+    def refuse(c):
+        raise ValueError(f"non-standard JSON constant {c}")
+    with open(path) as f:
+        return json.load(f, parse_constant=refuse)
+
+
+def _own_folder(d, prog, files=("r.json",)):
+    d.mkdir()
+    for f in files:
+        (d / f).write_text("{}")
+    (d / cli.MANIFEST).write_text(json.dumps({"program": prog, "files": list(files)}))
+
+
+# ------------------------------------------------------------------------- data loss
+
+def test_overwrite_refuses_the_users_empty_folder_in_its_own(tmp_path):
+    d = tmp_path / "out"
+    _own_folder(d, "prog")
+    (d / "mine").mkdir()  # the user's, empty
+    with pytest.raises(cli.UsageError, match="mine"):
+        cli.OutputFolder(d, "prog", overwrite=True)
+    assert (d / "mine").is_dir()
+
+
+def test_commit_removes_only_the_files_of_the_old_run(tmp_path):
+    d = tmp_path / "out"
+    _own_folder(d, "prog")
+    out = cli.OutputFolder(d, "prog", overwrite=True)
+    out.begin()
+    out.write_json("new.json", {"a": 1})
+    (d / "late.txt").write_text("the user's, written during the run")
+    with pytest.raises(cli.UsageError, match="did not write"):
+        out.commit()  # checked again at the end: refused, nothing moved
+    assert (d / "late.txt").read_text().startswith("the user's") and (d / "r.json").exists()
+    os.unlink(d / "late.txt")
+    out.commit()
+    assert sorted(os.listdir(d)) == sorted([cli.MANIFEST, "new.json"])
+    assert not [p for p in os.listdir(tmp_path) if ".old-" in p]
+
+
+def test_forget_keeps_a_users_file(tmp_path):
+    out = cli.OutputFolder(tmp_path / "out", "prog")
+    out.begin()
+    out.write_json("state/a.json", {})
+    (tmp_path / "out.partial" / "state" / "note.txt").write_text("x")
+    out.forget("state")
+    assert (tmp_path / "out.partial" / "state" / "note.txt").read_text() == "x"
+
+
+def test_resumed_overwrite_run_may_replace_its_old_folder(tmp_path):
+    d = tmp_path / "out"
+    _own_folder(d, "prog")
+    first = cli.OutputFolder(d, "prog", overwrite=True)
+    first.begin()
+    first.write_json("part.json", {})  # then interrupted
+    again = cli.OutputFolder(d, "prog", resume=True)
+    assert again.overwrite  # as the run was started
+    again.commit()
+    assert sorted(os.listdir(d)) == sorted([cli.MANIFEST, "part.json"])
+
+
+def test_refusal_names_the_other_program(tmp_path):
+    d = tmp_path / "out"
+    _own_folder(d, "python -m tune.optimize")
+    with pytest.raises(cli.UsageError, match="written by python -m tune.optimize"):
+        cli.OutputFolder(d, MC, overwrite=True)
+
+
+def test_output_file_overwrite_only_of_the_programs_own(tmp_path):
+    f = tmp_path / "t.json"
+    for text, ok in (('{"a": 1}', False), ("not json", False), (json.dumps({"program": "other"}), False),
+                     (json.dumps({"program": PAPER}), True)):
+        f.write_text(text)
+        if ok:
+            assert cli.check_output_file(f, True, "--json", prog=PAPER) == str(f)
+        else:
+            with pytest.raises(cli.UsageError, match="not written by"):
+                cli.check_output_file(f, True, "--json", prog=PAPER)
+
+
+@pytest.mark.parametrize("prog, args", [
+    ("montecarlo", ["--n", "2", "--out", "{d}", "--overwrite"]),
+    ("paper", ["--out", "{d}", "--overwrite"]),
+    ("paper", ["--out", "{o}", "--json", "{d}/thesis.txt", "--overwrite"]),
+    ("paper", ["--out", "{d}", "--json", "{d}/.dcaljax-output.json"])])
+def test_a_foreign_file_under_every_write_path_is_kept(tmp_path, capsys, prog, args):
+    import importlib
+    d = tmp_path / "precious"
+    d.mkdir()
+    (d / "thesis.txt").write_text("x")
+    (tmp_path / "precious.partial").mkdir()  # an OUT.partial the program did not write
+    (tmp_path / "precious.partial" / "x").write_text("x")
+    argv = [a.format(d=d, o=tmp_path / "o") for a in args]
+    assert importlib.import_module(f"dcaljax.cli.{prog}").main(argv) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert (d / "thesis.txt").read_text() == "x" and (tmp_path / "precious.partial" / "x").exists()
+    assert not (tmp_path / "o").exists()
+
+
+# --------------------------------------------------------------------------- signals
+
+def _signal_at(args, sig, delay):
+    p = subprocess.Popen([sys.executable, *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(delay)
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=300)
+    return p.returncode, err
+
+
+@pytest.mark.parametrize("sig, delay, code", [(signal.SIGINT, 0.3, 130), (signal.SIGINT, 1.0, 130),
+                                              (signal.SIGTERM, 1.0, 143)])
+def test_early_signal_exits_at_once_without_traceback(tmp_path, sig, delay, code):
+    rc, err = _signal_at(["-m", "dcaljax.montecarlo", "--n", "4", "--out", str(tmp_path / "o")], sig, delay)
+    assert rc == code, err
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_sigterm_at_a_safe_point_exits_143(capsys):
+    def fn(argv):
+        with cli.Stop("p") as stop:
+            os.kill(os.getpid(), signal.SIGTERM)
+            stop.check("continue later")
+    assert cli.run_main("p", fn) == 143
+    assert "continue later" in capsys.readouterr().err
+
+
+def test_montecarlo_signal_during_the_final_write(tmp_path, monkeypatch, capsys):
+    """SIGINT while the results are written: the run finishes, every file complete, strict JSON
+    with the versions of the provenance."""
+    commit = cli.OutputFolder.commit
+
+    def interrupted_commit(self):
+        os.kill(os.getpid(), signal.SIGINT)
+        return commit(self)
+    monkeypatch.setattr(cli.OutputFolder, "commit", interrupted_commit)
+    from dcaljax.cli.montecarlo import main
+    rc = main(["--n", "2", "--chunk", "2", "--n-steps", "30", "--controllers", "dcal", "--no-plots", "--devices",
+               "1", "--hw", "--joint-stiffness", "inf", "inf", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 0 and "after the last safe point" in err, err
+    r = _strict_load(tmp_path / "o" / "results.json")
+    assert r["config"]["ranges"]["joint_stiffness"] == ["inf", "inf"]
+    prov = r["provenance"]
+    assert prov["dcaljax"] == dj.__version__ and prov["jax"] and prov["jaxlib"] and prov["numpy"] == np.__version__
+    assert prov["config"]["n"] == 2 and prov["devices"] >= 1
+    assert (tmp_path / "o" / "samples.csv").read_text().count("\n") == 3
+
+
+# ----------------------------------------------------------------------------- hangs
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_closed_coordinator_port_and_missing_peer_are_refused():
+    from dcaljax.cli.rendezvous import rendezvous
+    addr = f"127.0.0.1:{_free_port()}"
+    with pytest.raises(cli.UsageError, match="did not gather"):
+        rendezvous(addr, 2, 1, timeout=1.0)  # nobody listens there
+    with pytest.raises(cli.UsageError, match="process\\(es\\) 1 of 2 did not join"):
+        rendezvous(addr, 2, 0, timeout=1.0)  # process 0 alone
+
+
+def test_rendezvous_gathers_every_process():
+    from dcaljax.cli.rendezvous import rendezvous
+    addr, errors = f"127.0.0.1:{_free_port()}", []
+    peers = [threading.Thread(target=lambda i=i: errors.append(rendezvous(addr, 3, i, timeout=20))) for i in (1, 2)]
+    for t in peers:
+        t.start()
+    rendezvous(addr, 3, 0, timeout=20)
+    for t in peers:
+        t.join()
+    assert errors == [None, None]
+
+
+def test_program_refuses_a_closed_coordinator_port(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "dcaljax.montecarlo", "--n", "4", "--out", str(tmp_path / "o"),
+                        "--coordinator", f"127.0.0.1:{_free_port()}", "--num-processes", "2", "--process-id", "1"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 2 and "did not gather" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+# ------------------------------------------------------------------------ tracebacks
+
+@pytest.mark.parametrize("args, msg", [(["--n", "99999999999999999999"], "positive integer up to"),
+                                       (["--seed", "9" * 30], "non-negative integer up to"),
+                                       (["--tau-dist", "-1e-3", "1e-3", "--n", "0"], "--n"),
+                                       (["--hw", "--joint-stiffness", "nan", "1"], "must be a number")])
+def test_montecarlo_refuses_in_one_line(tmp_path, capsys, args, msg):
+    from dcaljax.cli.montecarlo import main
+    assert main([*args, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert msg in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_negative_scientific_notation_is_a_value():
+    p = cli.Parser()
+    p.add_argument("--tau-dist", type=cli.finite_float, nargs=2)
+    assert p.parse_args(["--tau-dist", "-1e-3", "1E-3"]).tau_dist == [-1e-3, 1e-3]
+    with pytest.raises(cli.UsageError, match="must be finite"):
+        p.parse_args(["--tau-dist", "-inf", "1"])
+
+
+@pytest.mark.parametrize("module, args, code, text", [
+    ("ablations", ["--help"], 0, "usage: python -m benchmarks.ablations"),
+    ("reference_numpy", ["--help"], 0, "usage: python -m benchmarks.reference_numpy"),
+    ("gradients", ["--controller", "foo"], 2, "invalid choice: 'foo'"),
+    ("throughput", ["--json", "missing/x.json"], 2, "does not exist"),
+    ("compute_limit", ["--batch", "0"], 2, "positive integer")])
+def test_benchmarks_command_lines(tmp_path, monkeypatch, capsys, module, args, code, text):
+    import importlib
+    monkeypatch.chdir(tmp_path)
+    main = importlib.import_module(f"benchmarks.{module}").main
+    try:
+        rc = main(args)
+    except SystemExit as e:  # --help
+        rc = e.code
+    out = capsys.readouterr()
+    assert rc == code and text in out.out + out.err and "Traceback" not in out.err, out
+    if code == 2:
+        assert len(out.err.strip().splitlines()) == 1
+
+
+# ---------------------------------------------------------------------- strict JSON
+
+def test_strict_json_has_no_nan_or_infinity(tmp_path):
+    write_json(tmp_path / "r.json", {"a": float("nan"), "b": [float("inf"), -np.inf], "c": np.float32(1.5),
+                                     "d": np.arange(2)})
+    assert _strict_load(tmp_path / "r.json") == {"a": None, "b": ["inf", "-inf"], "c": 1.5, "d": [0, 1]}
+    assert strict((1.0, {"x": float("-inf")})) == [1.0, {"x": "-inf"}]
+
+
+def test_config_with_infinite_range_round_trips():
+    from dcaljax.cli.montecarlo import Config
+    cfg = Config(n=2, controllers=("dcal",), gains={"dcal": dict(dj.paper_gains("dcal"))}, gains_files=(), seed=0,
+                 chunk=2, n_steps=None, saturate=False, ranges={"joint_stiffness": (float("inf"), float("inf"))},
+                 plots=False, devices=1, hw=True)
+    doc = json.loads(json.dumps(cli.config_to_json(cfg), allow_nan=False))
+    assert doc["ranges"]["joint_stiffness"] == ["inf", "inf"]
+    back = cli.config_from_json(Config, doc, "config.json")
+    assert back.ranges["joint_stiffness"] == (float("inf"), float("inf")) and back.n == cfg.n
+
+
+# -------------------------------------------------------------------- a NaN on resume
+
+def test_chunk_with_a_nan_metric_counts_as_diverged(tmp_path):
+    from dcaljax.cli import montecarlo_files as files
+    from dcaljax.cli.montecarlo import Config
+    from dcaljax.montecarlo import summarize
+    cfg = Config(n=3, controllers=("dcal",), gains={}, gains_files=(), seed=0, chunk=3, n_steps=None, saturate=False,
+                 ranges={}, plots=False, devices=1)
+    m = {"rmse_cartesian": np.array([1.0, np.nan, 3.0]), "rmse_joint": np.array([0.1, 0.2, 0.3]),
+         "peak_torque": np.ones((3, 4)), "saturation_fraction": np.zeros(3), "landing_error": np.ones((3, 8)),
+         "diverged": np.zeros(3, bool)}
+    (tmp_path / files.STATE).mkdir()
+    np.savez(tmp_path / files.chunk_file("dcal", 0), **m)
+    done = files.load_done(str(tmp_path), cfg)
+    s = summarize(done["dcal"][0])
+    assert s["n_diverged"] == 1 and s["diverged_runs"] == [1]
+    assert s["rmse_cartesian_mm"]["mean"] == pytest.approx(2.0)  # (1 + 3) / 2, not over n - 1 with a NaN
+
+
+# ------------------------------------------------------------------------ provenance
+
+def test_provenance_and_benchmark_results(tmp_path):
+    from benchmarks import output
+    from benchmarks._timing import machine
+    p = cli.provenance({"x": 1})
+    for k in ("dcaljax", "jax", "jaxlib", "numpy", "python", "commit", "devices", "platform", "config"):
+        assert k in p
+    assert p["config"] == {"x": 1} and p["dcaljax"] == dj.__version__
+    m = machine()
+    assert m["dcaljax"] == dj.__version__ and m["jaxlib"]
+    output.write_json(str(tmp_path / "b.json"), {"machine": m}, "python -m benchmarks.x")
+    assert cli.written_by(tmp_path / "b.json") == "python -m benchmarks.x"
+
+
+# -------------------------------------------------------------------------- friction
+
+def test_scheduled_gains_file(tmp_path, capsys):
+    from dcaljax.cli import paper as cli_paper
+    from dcaljax.cli.montecarlo import main
+    g = {k: [v, v] for k, v in dj.paper_gains("dcal").items()}
+    f = tmp_path / "g.json"
+    dj.save_gains(f, "dcal", g, schedule="carry")
+    assert main(["--gains", str(f), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "scheduled" in err and "dcaljax.paper --gains" in err and len(err.strip().splitlines()) == 1
+    cfg, gains = cli_paper.config_from_args(cli_paper._parser().parse_args(["--gains", str(f)]))
+    assert cfg.schedules == {"dcal": "carry"} and np.shape(gains["dcal"]["K"]) == (2,)
