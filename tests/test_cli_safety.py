@@ -124,14 +124,30 @@ def test_a_foreign_file_under_every_write_path_is_kept(tmp_path, capsys, prog, a
 
 # --------------------------------------------------------------------------- signals
 
+def _started(pid) -> bool:
+    """Whether process `pid` runs the program's own code: it has begun loading NumPy's C code
+    (the program imports NumPy and JAX only after run_main's handler is in place). Python's own
+    start-up comes before any line of the program and can outlast 0.3 s on a loaded machine."""
+    try:
+        with open(f"/proc/{pid}/maps") as f:
+            return "numpy" in f.read()
+    except OSError:
+        return False
+
+
 def _signal_at(args, sig, delay):
+    """Send `sig` `delay` seconds after the program's code started (`_started`): inside its
+    imports of NumPy / JAX for 0.3 s, around the backend's start for 1 s."""
     p = subprocess.Popen([sys.executable, *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    while not _started(p.pid) and p.poll() is None:
+        time.sleep(0.01)
     time.sleep(delay)
     p.send_signal(sig)
     _, err = p.communicate(timeout=300)
     return p.returncode, err
 
 
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc to see the program start")
 @pytest.mark.parametrize("sig, delay, code", [(signal.SIGINT, 0.3, 130), (signal.SIGINT, 1.0, 130),
                                               (signal.SIGTERM, 1.0, 143)])
 def test_early_signal_exits_at_once_without_traceback(tmp_path, sig, delay, code):
