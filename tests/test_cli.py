@@ -361,6 +361,8 @@ def test_paper_interrupt_leaves_usable_partial(tmp_path):
     assert "--overwrite" in err.strip().splitlines()[-1]
     doc = json.loads((tmp_path / "paper.partial" / "table3.json").read_text())
     assert doc["interrupted"] and 1 <= len(doc["results"]) < 3 and doc["results"]["dcal"]["S1"]["rmse_tc_mm"]
+    assert doc["program"] == "python -m dcaljax.paper" and doc["provenance"]["dcaljax"] == dj.__version__
+    assert doc["provenance"]["jax"] and doc["provenance"]["config"]["seeds"] == 1
     assert not out.exists()
     assert "interrupted run left" in _one_line_error(_run(PAPER + ["--out", str(out)]))
 

@@ -250,10 +250,12 @@ def test_negative_scientific_notation_is_a_value():
     ("reference_numpy", ["--help"], 0, "usage: python -m benchmarks.reference_numpy"),
     ("gradients", ["--controller", "foo"], 2, "invalid choice: 'foo'"),
     ("throughput", ["--json", "missing/x.json"], 2, "does not exist"),
-    ("compute_limit", ["--batch", "0"], 2, "positive integer")])
+    ("compute_limit", ["--batch", "0"], 2, "positive integer"),
+    ("roundoff", ["--json", "foreign.json", "--overwrite"], 2, "not written by")])
 def test_benchmarks_command_lines(tmp_path, monkeypatch, capsys, module, args, code, text):
     import importlib
     monkeypatch.chdir(tmp_path)
+    (tmp_path / "foreign.json").write_text('{"mine": true}')  # a results file of the user's: never replaced
     main = importlib.import_module(f"benchmarks.{module}").main
     try:
         rc = main(args)
@@ -263,6 +265,7 @@ def test_benchmarks_command_lines(tmp_path, monkeypatch, capsys, module, args, c
     assert rc == code and text in out.out + out.err and "Traceback" not in out.err, out
     if code == 2:
         assert len(out.err.strip().splitlines()) == 1
+    assert json.loads((tmp_path / "foreign.json").read_text()) == {"mine": True}
 
 
 # ---------------------------------------------------------------------- strict JSON

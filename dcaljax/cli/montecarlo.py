@@ -100,7 +100,8 @@ def _parser():
     p.add_argument("--hw", action="store_true", default=None,
                    help="the hardware plant of S1-hw, joint stiffness and delay drawn per run (docs/MODEL.md)")
     for name, (lo, hi) in HW_RANGES.items():
-        p.add_argument("--" + name.replace("_", "-"), type=cli.float_or_inf, nargs=2, metavar=("LO", "HI"), default=None,
+        p.add_argument("--" + name.replace("_", "-"), type=cli.float_or_inf, nargs=2, metavar=("LO", "HI"),
+                       default=None,
                        help=f"with --hw: range of {name} (default {lo:g} {hi:g}"
                             + (" N m/rad; inf inf: rigid joints)" if name == "joint_stiffness" else ", integers)"))
     return p

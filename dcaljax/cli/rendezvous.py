@@ -7,13 +7,26 @@ process 0 starts) and says `dcaljax-rendezvous ID N`; when all N - 1 have come, 
 answers `go` to each and closes the port, which XLA's coordination service then opens."""
 from __future__ import annotations
 
+import os
 import socket
 import time
 
 from .errors import UsageError
 
 HELLO = b"dcaljax-rendezvous"
-TIMEOUT = 20.0  # seconds: a refusal within 30 s of the start
+TIMEOUT = 28.0  # seconds from the process's start: a refusal within 30 s
+MIN_WAIT = 10.0  # but at least this long from the call (a slow start still waits for the others)
+
+
+def _age() -> float:
+    """Seconds since this process started (Linux: /proc; elsewhere 0)."""
+    try:
+        with open("/proc/self/stat") as f:
+            start = int(f.read().rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
+        with open("/proc/uptime") as f:
+            return max(0.0, float(f.read().split()[0]) - start)
+    except (OSError, ValueError, IndexError):
+        return 0.0
 
 
 def _split(address):
@@ -21,9 +34,12 @@ def _split(address):
     return host.strip("[]"), int(port)
 
 
-def rendezvous(address: str, num_processes: int, process_id: int, timeout: float = TIMEOUT) -> None:
-    """Return once every process of the run has reached the coordinator; UsageError within
-    `timeout` seconds otherwise (port taken, unknown host, no coordinator, a process missing)."""
+def rendezvous(address: str, num_processes: int, process_id: int, timeout: float | None = None) -> None:
+    """Return once every process of the run has reached the coordinator; UsageError otherwise
+    (port taken, unknown host, no coordinator, a process missing) within `timeout` seconds
+    (default: TIMEOUT after the process started, at least MIN_WAIT from now)."""
+    if timeout is None:
+        timeout = max(MIN_WAIT, TIMEOUT - _age())
     if num_processes > 1:
         (_serve if process_id == 0 else _join)(address, num_processes, process_id, time.monotonic() + timeout)
 
@@ -45,8 +61,8 @@ def _serve(address, n, _, end):
                 if left <= 0:
                     missing = sorted(set(range(1, n)) - set(peers))
                     raise UsageError(f"--coordinator {address}: process(es) {', '.join(map(str, missing))} of {n} "
-                                     f"did not join within {TIMEOUT:.0f} s; start every process with the same "
-                                     "--coordinator and --num-processes, each with its own --process-id")
+                                     f"did not join within {TIMEOUT:.0f} s of the start; start every process with "
+                                     "the same --coordinator and --num-processes, each with its own --process-id")
                 s.settimeout(left)
                 try:
                     c, _addr = s.accept()
@@ -87,5 +103,5 @@ def _join(address, n, pid, end):
         except OSError as e:
             last = e.strerror or str(e)
         time.sleep(0.3)
-    raise UsageError(f"--coordinator {address}: the run did not gather within {TIMEOUT:.0f} s ({last}); start "
-                     "process 0 there with the same --num-processes, or check the address")
+    raise UsageError(f"--coordinator {address}: the run did not gather within {TIMEOUT:.0f} s of the start "
+                     f"({last}); start process 0 there with the same --num-processes, or check the address")
