@@ -148,10 +148,13 @@ def _signal_at(args, sig, delay):
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc to see the program start")
-@pytest.mark.parametrize("sig, delay, code", [(signal.SIGINT, 0.3, 130), (signal.SIGINT, 1.0, 130),
-                                              (signal.SIGTERM, 1.0, 143)])
-def test_early_signal_exits_at_once_without_traceback(tmp_path, sig, delay, code):
-    rc, err = _signal_at(["-m", "dcaljax.montecarlo", "--n", "4", "--out", str(tmp_path / "o")], sig, delay)
+@pytest.mark.parametrize("module, sig, delay, code", [("dcaljax.montecarlo", signal.SIGINT, 0.3, 130),
+                                                      ("dcaljax.montecarlo", signal.SIGINT, 1.0, 130),
+                                                      ("dcaljax.montecarlo", signal.SIGTERM, 1.0, 143),
+                                                      ("benchmarks.ablations", signal.SIGINT, 0.3, 130)])
+def test_early_signal_exits_at_once_without_traceback(tmp_path, module, sig, delay, code):
+    rc, err = _signal_at(["-m", module, *(["--n", "4", "--out", str(tmp_path / "o")] if "montecarlo" in module else [])],
+                         sig, delay)
     assert rc == code, err
     assert "Traceback" not in err and "Exception ignored" not in err, err
     assert not (tmp_path / "o").exists()

@@ -73,6 +73,13 @@ def _quit_early(prog):
     return handle
 
 
+def quit_on_signal(prog: str) -> dict:
+    """Until a `Stop` block or `run_main` takes over, SIGINT / SIGTERM end the process at once
+    (exit 130 / 143, one line): for a program's first moments, before it imports JAX. Returns
+    the previous handlers."""
+    return _install(_quit_early(prog))
+
+
 def _one_line(e) -> str:
     return " ".join(str(e).split())
 
@@ -82,7 +89,7 @@ def run_main(prog: str, fn, argv=None) -> int:
     Interrupted -> 128 + signum, each as one line on stderr. SIGINT / SIGTERM outside a `Stop`
     block end the process at once with 130 / 143 (nothing is saved there). A program's module
     imports JAX only inside `fn`, after this handler is in place."""
-    old = _install(_quit_early(prog))
+    old = quit_on_signal(prog)
     try:
         return int(fn(argv) or 0)
     except Interrupted as e:
