@@ -79,7 +79,7 @@ def _main(argv) -> int:
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for sn in ("S1", "S2"):
         w2, m_eff = mode(robot, dj.scenario(sn))
-        for law in ("dcal", "arise", "rdcal_ag", "dcal_sliding"):
+        for law in dj.controllers.PAPER:
             g = dj.paper_gains(law)
             for f in scales:
                 k, c = f * g["K"], damping(law, g)

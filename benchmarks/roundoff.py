@@ -25,7 +25,7 @@ from ._timing import machine, s1_task
 PROG = "python -m benchmarks.roundoff"
 
 
-LAWS = ("dcal", "arise", "rdcal_ag", "dcal_sliding")
+LAWS = dj.controllers.PAPER
 
 
 def sensitivity(law, perturb):

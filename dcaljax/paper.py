@@ -26,7 +26,7 @@ from .scenarios import scenario
 from .simulation import simulate
 from .trajectory import default_horizon, pick_and_throw
 
-LAWS = ("dcal", "arise", "rdcal_ag", "dcal_sliding")
+LAWS = ctl.PAPER  # the paper's three laws and the Fig. 11 ablation
 LABELS = {"dcal": "Standard DCAL", "arise": "Adaptive RISE", "rdcal_ag": "Proposed RDCAL-AG",
           "dcal_sliding": "DCAL + sliding"}
 # Table 3 of the paper: RMSE_Tc (mm) and RMSE_J (deg) for S1, S2.

@@ -66,7 +66,7 @@ def config_from_args(a) -> tuple[Config, dict]:
     scen = cli.names(a.scenarios, SCENARIOS, "--scenarios", "scenario")
     laws = cli.names(a.controllers, ctl.NAMES, "--controllers", "controller")
     if a.model == "fit":
-        fit_laws = ("dcal", "arise", "rdcal_ag")
+        fit_laws = ctl.PAPER_LAWS
         if a.controllers == ",".join(LAWS):
             laws = fit_laws
         bad = [x for x in laws if x not in fit_laws]
