@@ -319,6 +319,8 @@ def test_provenance_and_benchmark_results(tmp_path):
     for k in ("dcaljax", "jax", "jaxlib", "numpy", "python", "commit", "devices", "platform", "config"):
         assert k in p
     assert p["config"] == {"x": 1} and p["dcaljax"] == dj.__version__
+    assert p["commit"] is None or len(p["commit"].split("-")[0]) == 40  # this checkout's commit, when one
+    assert cli.git_commit(str(tmp_path)) is None  # a folder that is not a checkout's top: no commit
     m = machine()
     assert m["dcaljax"] == dj.__version__ and m["jaxlib"]
     output.write_json(str(tmp_path / "b.json"), {"machine": m}, "python -m benchmarks.x")

@@ -114,17 +114,20 @@ def use_float64() -> bool:
 
 
 def git_commit(folder: str | None = None) -> str | None:
-    """The commit of the git checkout holding `folder` (default: this package), with "-dirty"
-    when tracked files differ from it; None outside a checkout or without git."""
+    """The commit of the git checkout whose top folder is `folder` (default: the one holding
+    this package, not an installed copy inside some other checkout), with "-dirty" when
+    tracked files differ from it; None otherwise or without git."""
     import subprocess
-    folder = folder or os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    here = os.path.abspath(__file__)  # <checkout>/dcaljax/cli/runtime.py
+    folder = os.path.realpath(folder or os.path.dirname(os.path.dirname(os.path.dirname(here))))
+    run = lambda *a: subprocess.run(["git", "-C", folder, *a], capture_output=True, text=True, timeout=10)
     try:
-        run = lambda *a: subprocess.run(["git", "-C", folder, *a], capture_output=True, text=True, timeout=10)
-        head = run("rev-parse", "HEAD")
-        if head.returncode:
+        head = run("rev-parse", "--show-toplevel", "HEAD")
+        lines = head.stdout.split()
+        if head.returncode or len(lines) != 2 or os.path.realpath(lines[0]) != folder:
             return None
         dirty = run("status", "--porcelain", "--untracked-files=no").stdout.strip()
-        return head.stdout.strip() + ("-dirty" if dirty else "")
+        return lines[1] + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return None
 
