@@ -78,6 +78,7 @@ def test_resumed_overwrite_run_may_replace_its_old_folder(tmp_path):
     first = cli.OutputFolder(d, "prog", overwrite=True)
     first.begin()
     first.write_json("part.json", {})  # then interrupted
+    (tmp_path / "out.partial" / ".dcaljax-tmp-x").write_text("")  # a write the interrupt cut short
     again = cli.OutputFolder(d, "prog", resume=True)
     assert again.overwrite  # as the run was started
     again.commit()

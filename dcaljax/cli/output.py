@@ -247,6 +247,10 @@ class OutputFolder:
         old PATH only the files its manifest lists are removed."""
         self._files = [f for f in self._files if os.path.lexists(os.path.join(self.partial, f))]
         self._save_manifest()
+        for root, _, names in os.walk(self.partial):  # what a killed earlier process left of an atomic write
+            for n in names:
+                if n.startswith(TMP_PREFIX):
+                    os.unlink(os.path.join(root, n))
         if os.path.isdir(self.path):
             if os.listdir(self.path):
                 if not self.overwrite:
