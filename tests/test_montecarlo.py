@@ -317,5 +317,6 @@ def test_cli_hw_flag_and_bad_hw_ranges(tmp_path):
         p = _run(["-m", "dcaljax.montecarlo", "--n", "2", *args, "--out", str(tmp_path / "o")])
         assert p.returncode == 2, (args, p.stderr)
         err = p.stderr.strip().splitlines()
-        assert len(err) == 1 and ("joint_stiffness" in err[0] or "delay_steps" in err[0]), (args, err)
+        named = err[0].replace("-", "_") if err else ""  # the range, or the option (NaN: refused by its type)
+        assert len(err) == 1 and ("joint_stiffness" in named or "delay_steps" in named), (args, err)
     assert not (tmp_path / "o").exists()
