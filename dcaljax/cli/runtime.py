@@ -58,7 +58,7 @@ def use_devices(n: int | None = None, explicit: bool = False, what: str = "--dev
         if getattr(jax.config, "jax_cpu_collectives_implementation", "") is None:  # CPU collectives (jax 0.10: gloo)
             jax.config.update("jax_cpu_collectives_implementation", "gloo")
         try:
-            jax.distributed.initialize(**distributed, initialization_timeout=60)
+            jax.distributed.initialize(**distributed)
         except Exception as e:  # noqa: BLE001 -- XLA's runtime errors have no common type
             opts = " ".join(f"{_OPTION[k]} {v}" for k, v in distributed.items()) or "--distributed"
             first = (str(e).strip().splitlines() or [type(e).__name__])[0]
