@@ -78,8 +78,9 @@ def test_two_processes_equal_one(tmp_path):
     two, one = _results(tmp_path / "p0" / "mc"), _results(tmp_path / "one" / "mc")
     assert (two["config"]["devices"], two["config"]["processes"]) == (2, 2)
     assert (one["config"]["devices"], one["config"]["processes"]) == (2, 1)
+    assert (two["provenance"]["processes"], one["provenance"]["processes"]) == (2, 1)
     for r in (one, two):
-        del r["config"]["processes"]
+        del r["config"]["processes"], r["provenance"]["processes"]
     # the same per-device programs on the same runs: equal to the last bit, every statistic
     assert two == one
     assert (tmp_path / "p0" / "mc" / "samples.csv").read_bytes() == (tmp_path / "one" / "mc" / "samples.csv").read_bytes()
