@@ -18,10 +18,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from . import controllers as ctl
-from .devices import batch_sharding
+from .devices import batch_sharding, pad_index, put_batch
 from .robot import T3KR
 from .scenarios import Scenario, validate
-from .simulation import Rollout, _simulate, substeps_for
+from .plant import substeps_for
+from .simulation import Rollout, _simulate
 from .trajectory import Task, TaskPlan, default_horizon, task_plan
 
 
@@ -87,9 +88,8 @@ def simulate_batch(robot: T3KR, controller: str, gains: dict, scenarios: Scenari
         substeps = substeps_for(robot, scenarios, None if task is None else task.dt)
     devices = list(devices or jax.devices())
     Bp = -(-B // len(devices)) * len(devices)  # padded to a multiple of the device count: sharded over all
-    sh = batch_sharding(Bp, devices)
-    pad = lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], Bp - B, 0)]) if Bp > B else a
-    put = lambda tree: jax.tree_util.tree_map(lambda a: jax.device_put(pad(jnp.asarray(a)), sh), tree)
+    sh, idx = batch_sharding(Bp, devices), pad_index(B, Bp)
+    put = lambda tree: put_batch(jax.tree_util.tree_map(lambda a: jnp.asarray(a)[idx] if Bp > B else a, tree), sh)
     sc_b = put(scenarios) if ns is not None else scenarios
     keys_b = put(keys)
     g = {k: jnp.asarray(v, float) for k, v in gains.items()}

@@ -66,3 +66,19 @@ def shard_batch(tree, n: int, devices=None):
             return a
         return jax.device_put(a, sh if a.ndim and a.shape[0] == n else rep)
     return jax.tree_util.tree_map(put, tree)
+
+
+def pad_index(n: int, size: int, start: int = 0) -> np.ndarray:
+    """Indices start .. start + size - 1 into a batch of n runs, those past its end repeating the
+    last run: the padding that makes a batch a multiple of the device count (dropped after)."""
+    return np.minimum(np.arange(start, start + size), n - 1)
+
+
+def put_batch(tree, sharding: NamedSharding | None):
+    """tree's leaves (leading batch axis) placed along `sharding` (None: the default device).
+    Host (numpy) leaves are placed shard by shard, which also works across processes."""
+    def put(a):
+        if sharding is not None and isinstance(a, np.ndarray):
+            return jax.make_array_from_callback(a.shape, sharding, lambda ix: a[ix])
+        return jax.device_put(a, sharding)
+    return jax.tree_util.tree_map(put, tree)

@@ -4,7 +4,8 @@ The session compiles through JAX's persistent compilation cache in .pytest_cache
 program, however quick its compile), and so do the programs the tests start: the settings
 travel in the environment. A second run loads most programs instead of compiling them; the
 cached executables are the same programs, so every number is the same. A cache directory the
-caller set is kept; JAX_ENABLE_COMPILATION_CACHE=false turns it off.
+caller set is kept; JAX_ENABLE_COMPILATION_CACHE=false turns it off. The tests run in float64
+(x64 on here, and through JAX_ENABLE_X64 in the programs they start).
 """
 import os
 
@@ -12,6 +13,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(ROOT, ".pytest_cache", "jax"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
+# The tests check float64 numbers: x64 on here and in the programs the tests start (JAX reads
+# the variable when it is imported); `import dcaljax` leaves JAX's configuration alone.
+os.environ["JAX_ENABLE_X64"] = "1"
 
 import jax  # noqa: E402  (after the cache settings: JAX reads them when it is imported)
 import jax.numpy as jnp  # noqa: E402
@@ -21,6 +25,7 @@ import pytest  # noqa: E402
 import dcaljax as dj  # noqa: E402
 
 # The same values in this process, should JAX have been imported before this file (a plugin).
+dj.use_x64()
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs",
                   float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
