@@ -166,15 +166,36 @@ def plant_init(P: Plant, X0, Xd0, m_tp0) -> tuple[PlantState, jax.Array]:
     return PlantState(**s), div0
 
 
+def _counts(x, counts, ratio):
+    """x in whole counts of an encoder of `counts` per revolution behind `ratio` (0 counts: x);
+    gradients pass straight through (docs/MODEL.md)."""
+    on = counts > 0
+    quantum = 2 * jnp.pi / (jnp.where(on, counts, 1.0) * ratio)
+    return jnp.where(on, x + jax.lax.stop_gradient(quantum * jnp.round(x / quantum) - x), x)
+
+
 def measure(P: Plant, q, s: PlantState, noise):
     """Measured joint position: encoder on the rotor (two-mass joints) or on q, noise, counts."""
     qm = (jnp.where(P.rigid, q, s.theta) if P.flex else q) + noise
-    if P.quant:  # whole counts of the motor encoder; gradients pass straight through (docs/MODEL.md)
-        counts = P.sc.encoder_counts
-        on = counts > 0
-        quantum = 2 * jnp.pi / (jnp.where(on, counts, 1.0) * P.robot.gear_ratio)
-        qm = jnp.where(on, qm + jax.lax.stop_gradient(quantum * jnp.round(qm / quantum) - qm), qm)
+    if P.quant:  # whole counts of the motor encoder, read behind the gear ratio
+        qm = _counts(qm, P.sc.encoder_counts, P.robot.gear_ratio)
     return qm
+
+
+def read(P: Plant, q, s: PlantState, noise):
+    """(position, velocity source) readings of the joints. The rotor encoder alone (sensing
+    None): `measure` for both. Else noise (8,) = [rotor, link] noise and by sc.sensing: 0 the
+    rotor for both, 1 the link encoder (q, its own noise and counts, no gear) for both, 2 the
+    link for the position, the rotor for the velocity."""
+    if P.sc.sensing is None:
+        qm = measure(P, q, s, noise)
+        return qm, qm
+    sc = P.sc
+    rotor = measure(P, q, s, noise[:4])
+    link = q + noise[4:]
+    if sc.link_counts is not None:
+        link = _counts(link, sc.link_counts, 1.0)
+    return jnp.where(sc.sensing >= 1, link, rotor), jnp.where(sc.sensing == 1, link, rotor)
 
 
 def _drive(P: Plant, s: PlantState, tau_app):

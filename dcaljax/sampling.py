@@ -41,6 +41,12 @@ HW_RANGES = {
 }
 
 
+# Largest a_max of a study: the rigid-body torque of the P&T reference itself (W_u m + I_arm qdd
+# + g M_r cos q, 0.2 kg object) peaks at 490 N m at 15 G and 631 N m at 20 G, past the
+# joint-side limit N tau_max = 578 N m.
+A_MAX_G_MAX = 20.0
+
+
 def min_a_max_g() -> float:
     """Smallest a_max (in G) of the default task: below it (4.1958 G) the S-curve cannot reach
     a throw's release speed before its release point, so `pick_and_throw` raises ValueError
@@ -83,6 +89,9 @@ def check_ranges(*, hw: bool = False, **ranges) -> dict:
     if out["a_max_g"][0] < a_min - 1e-9:
         raise ValueError(f"range a_max_g starts at {out['a_max_g'][0]} G, below the task's minimum {a_min:.4f} G "
                          "(the S-curve cannot reach the release speeds before the release points)")
+    if out["a_max_g"][1] > A_MAX_G_MAX:
+        raise ValueError(f"range a_max_g ends at {out['a_max_g'][1]} G, above {A_MAX_G_MAX:g} G, where the "
+                         "reference's own rigid-body torque passes the drives' limit")
     if hw:
         if out["joint_stiffness"][0] <= 0:
             raise ValueError(f"range joint_stiffness must be positive (N m/rad), got {out['joint_stiffness']}")
@@ -99,7 +108,7 @@ def sample_scenarios(key, n: int, *, saturate: bool = False, vel_tau: float = 0.
     """n random scenarios as one batched Scenario (leading axis n).
 
     Ranges (lo, hi) override RANGES (uniform draws, scalar = fixed): payload (kg, each of
-    the 8 objects), a_max_g (G, >= 4.1958), I_arm_error (relative, > -1), noise_std (rad),
+    the 8 objects), a_max_g (G, 4.1958 .. A_MAX_G_MAX = 20), I_arm_error (relative, > -1), noise_std (rad),
     viscous (N m s/rad), coulomb (N m), tau_dist (N m) -- the last three are Gamma_d of
     eq. (1), drawn per joint. Scenario i depends only on fold_in(key, i), not on n.
     saturate, vel_tau (s), m_hat0 (kg) are fixed for every run. ValueError for n <= 0, bad

@@ -24,12 +24,12 @@ from .dynamics import _M_ip
 from .kinematics import chain_angles, chain_constants, chain_state, inverse_kinematics
 from .metrics import DIVERGENCE_RAD, Summary, summary_init, summary_update  # noqa: F401
 from .precision import check_dtype
-from .plant import (OMEGA_H, OMEGA_H_MAX, PlantState, make_plant, measure, plant_init, plant_step,  # noqa: F401
+from .plant import (OMEGA_H, OMEGA_H_MAX, PlantState, make_plant, measure, plant_init, plant_step, read,  # noqa: F401
                     substeps_for)
 from .plant import hold_torque as _hold_torque, motor_link as _motor_link, rk4 as _rk4, rk4_t as _rk4_t  # noqa: F401
 from .reference import reference
 from .robot import T3KR
-from .scenarios import Scenario, validate
+from .scenarios import Scenario, out_of_domain, validate
 from .trajectory import Task, TaskPlan, default_horizon, pick_and_throw, sample_plan
 
 
@@ -122,7 +122,9 @@ def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key,
     Jittable (controller, exact_sign, record, checkpoint, unroll, substeps static) and vmappable
     over gains, scenarios (which hardware fields are None is part of the structure: stack with
     `scenarios.stack`), keys and tasks. Bad names, gains or scenario fields raise ValueError
-    (concrete values).
+    (concrete values); traced ones (under jax.jit) that `validate` would refuse (a negative
+    payload or gain, I_arm_error <= -1, a negative delay ...) flag the run as diverged, so its
+    metrics are NaN. Shapes are checked either way.
     """
     ctl.check_name(controller)
     ctl.validate_gains(controller, gains, phases=schedule_phases(schedule))
@@ -175,10 +177,14 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
     lim = jnp.asarray(robot.tau_limit, dtype)
     alpha = sc.vel_tau / (sc.vel_tau + dt)
     noise = sc.noise_std * jax.random.normal(key, (n, 4), dtype)
+    if sc.sensing is not None:  # the link encoder's own noise, [rotor, link] per step
+        std = 0.0 if sc.link_noise_std is None else sc.link_noise_std
+        noise = jnp.concatenate([noise, std * jax.random.normal(jax.random.fold_in(key, 1), (n, 4), dtype)], -1)
     src = reference(task, robot, model, sc.payloads, noise, P.grav, bool(schedule))
     X0 = src.first.X
     p0, div0 = plant_init(P, X0, src.Xd0, src.first.m_tp)
-    e0 = src.first.ref.q - measure(P, inverse_kinematics(robot, X0), p0, src.first.noise)
+    div0 = div0 | out_of_domain(sc) | ctl.gains_out_of_domain(gains)  # traced bad input: flagged, not computed
+    e0 = src.first.ref.q - read(P, inverse_kinematics(robot, X0), p0, src.first.noise)[1]
     # A gain schedule picks each step's gains by phase (static: absent, the graph is unchanged).
     phase_gains = lambda held: jax.tree_util.tree_map(lambda a: jnp.where(held, a[1], a[0]), gains)
     carry0 = Carry(X0, src.Xd0, law.init(phase_gains(False) if schedule else gains, model, src.first.ref), e0,
@@ -190,10 +196,10 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
         log = law.log(g, c.law) if record else None  # state used at this step
         cs = chain_state(ch, c.X)
         q = chain_angles(cs)
-        qm = measure(P, q, c.plant, st.noise)
+        qm, qv = read(P, q, c.plant, st.noise)  # position reading, velocity source (the same one encoder)
         # de/dt by backward difference of the error signal e = q_d - q_m (optionally low-pass
         # filtered), as a digital PD differentiates it; meas.qd = qd_d - de/dt.
-        de = alpha * c.de_f + (1 - alpha) * ((st.ref.q - qm) - c.e_prev) / dt
+        de = alpha * c.de_f + (1 - alpha) * ((st.ref.q - qv) - c.e_prev) / dt
         tau, law_state = law.step(g, c.law, ctl.Meas(qm, st.ref.qd - de), st.ref, model, dt)
         tau_app = jnp.where(sc.saturate > 0, jnp.clip(tau, -lim, lim), tau)
         Xn, Xdn, p, tau_j = plant_step(P, c.X, c.Xd, cs, c.plant, tau_app, _M_ip(robot, st.m_tp, dtype))
@@ -201,7 +207,7 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
         s = summary_update(c.summary, st.mask, c.X, c.Xd, st.X, q, st.ref.q, tau, c.tau_prev, lim, st.k,
                            task.release_index, dt, bad)
         out = (q, c.X, c.Xd, tau, log, tau_j if P.hw else None) if record else None
-        return Carry(Xn, Xdn, law_state, st.ref.q - qm, de, tau, s, p, cur), out
+        return Carry(Xn, Xdn, law_state, st.ref.q - qv, de, tau, s, p, cur), out
 
     end, ys = _chunked_scan(jax.checkpoint(body) if checkpoint else body, carry0, src.xs, n, unroll)
     summ, traj, tau_applied = end.summary, [None] * 12, None

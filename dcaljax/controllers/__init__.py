@@ -3,17 +3,21 @@ from __future__ import annotations
 
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from . import arise, arise_r, dcal, dcal_sliding, normalised, rdcal_ag
+from . import arise, arise_r, dcal, dcal_sliding, deflection, normalised, rdcal_ag
 from .base import Controller, Meas, Model, Ref, sgn
 
 _LAWS = {"dcal": dcal, "arise": arise, "rdcal_ag": rdcal_ag, "dcal_sliding": dcal_sliding,
          **arise_r.VARIANTS, **normalised.VARIANTS}  # adaptation-law options (docs/MODEL.md)
+_LAWS.update({f"{n}_defl": deflection.wrap(m) for n, m in list(_LAWS.items())})  # deflection feedforward
 NAMES = tuple(_LAWS)
 PAPER_LAWS = ("dcal", "arise", "rdcal_ag")  # the paper's three laws (Table 3)
 PAPER = (*PAPER_LAWS, "dcal_sliding")  # and the Fig. 11 ablation
 
+POSITIVE = ("eps", "k_hat")  # gains that must be > 0 (the others >= 0)
+INF_OK = ("k_hat",)  # gains that may be inf (k_hat = inf: no deflection feedforward)
 EPS_SIGN = 0.05  # width of the smooth sign tanh(x/eps), in the units of e_v (rad/s); docs/MODEL.md
 
 # Table 2 of the paper (SI units: N m/rad, N m s/rad, 1/s, kg/(N m s)...). beta of the
@@ -29,6 +33,7 @@ _TABLE2 = {
 # The adaptation-law options (docs/MODEL.md) keep the gains of the law they vary.
 _TABLE2.update({n: _TABLE2["arise" if n.startswith("arise") else n[:-len("_nrm")]]
                 for n in (*arise_r.VARIANTS, *normalised.VARIANTS)})
+_TABLE2.update({f"{n}_defl": {**g, "k_hat": deflection.K_HAT0} for n, g in list(_TABLE2.items())})
 
 
 def check_name(name: str) -> str:
@@ -48,7 +53,8 @@ def paper_gains(name: str) -> dict:
 
 def validate_gains(name: str, gains, phases: int = 1) -> dict:
     """Check that `gains` has exactly the law's keys, each a real number: a scalar or a per-joint
-    array of shape (4,) (never a bool or a string), finite and non-negative (when concrete;
+    array of shape (4,) (never a bool or a string), finite (k_hat may be inf) and non-negative,
+    eps and k_hat positive (when concrete;
     a tracer's shape and dtype are checked too). phases > 1 (a gain schedule of `simulate`):
     each gain has a leading axis of that length, (phases,) or (phases, 4). ValueError naming the
     gain otherwise."""
@@ -82,11 +88,20 @@ def validate_gains(name: str, gains, phases: int = 1) -> dict:
             raise ValueError(f"gain {k} of {name} must be a real number, got {v!r}") from None
         if isinstance(v, (list, tuple)) and any(isinstance(x, (bool, np.bool_, str)) for x in v):
             raise ValueError(f"gain {k} of {name} must be a real number, got {v!r}")
-        if not np.all(np.isfinite(a)):
+        if np.any(np.isnan(a)) or (k not in INF_OK and not np.all(np.isfinite(a))):
             raise ValueError(f"gain {k} of {name} is not finite: {v!r}")
-        if np.any(a < 0) or (k == "eps" and np.any(a <= 0)):
-            raise ValueError(f"gain {k} of {name} must be {'positive' if k == 'eps' else 'non-negative'}, got {v!r}")
+        if np.any(a < 0) or (k in POSITIVE and np.any(a <= 0)):
+            raise ValueError(f"gain {k} of {name} must be {'positive' if k in POSITIVE else 'non-negative'}, got {v!r}")
     return gains
+
+
+def gains_out_of_domain(gains: dict):
+    """The jitted path's `validate_gains`: True where a gain is not finite (inf allowed for
+    k_hat), negative, or eps, k_hat <= 0, so that `simulate` flags the run as diverged instead
+    of returning a plausible number."""
+    bad = [jnp.any((jnp.isnan(v) if k in INF_OK else ~jnp.isfinite(v)) | (v < 0) | ((k in POSITIVE) & (v <= 0)))
+           for k, v in ((k, jnp.asarray(v)) for k, v in gains.items())]
+    return jnp.any(jnp.stack(bad)) if bad else jnp.zeros((), bool)
 
 
 def get(name: str, exact_sign: bool = False) -> Controller:
@@ -95,4 +110,4 @@ def get(name: str, exact_sign: bool = False) -> Controller:
 
 
 __all__ = ["Controller", "Meas", "Model", "Ref", "sgn", "NAMES", "paper_gains", "validate_gains", "get",
-           "gain_names", "check_name"]
+           "gain_names", "check_name", "gains_out_of_domain"]
