@@ -1,0 +1,88 @@
+"""Deflection feedforward and link-side sensing on the hardware plant (docs/RESULTS.md, section 9).
+
+    python -m benchmarks.deflection [--n 64] [--seed 1] [--json FILE]
+
+Every row runs on the same held-out hardware Monte Carlo draws (`sample_scenarios(hw=True)`,
+joint stiffness 3.5e4..6.5e4 N m/rad, delay 0..2 samples) with the same noise keys: each gains
+set with the rotor encoder (off), with the deflection feedforward `<law>_defl` (k_hat = 5e4,
+the nominal stiffness, so up to 30 % off the draw's own), with k_hat 30 % low and high, with a
+link encoder (20 bits, 1e-5 rad noise) and with both encoders (position from the link, velocity
+from the rotor). Prints a markdown table: mean / p95 RMSE_Tc, diverged runs, runs within the
+motor torque limit.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import jax
+import numpy as np
+
+import dcaljax as dj
+from dcaljax.controllers.deflection import K_HAT0
+from dcaljax.montecarlo import monte_carlo
+
+# RDCAL-AG tuned on S1-hw + S2-hw, nominal and perturbed (docs/RESULTS.md section 7, `tune --robust`):
+# its multipliers of Table 2 as printed there.
+ROBUST = {"Lambda_pm": 5.06, "Lambda_p_bar": 0.35, "Lambda_vm": 4.31, "Lambda_v_bar": 552.0, "lam": 0.011,
+          "sigma": 1.29, "K": 0.22, "beta": 0.53}
+LINK = {"link_counts": 2.0**20, "link_noise_std": 1e-5}
+
+
+def gains_sets():
+    k01 = lambda law: {**dj.paper_gains(law), "K": 0.1 * dj.paper_gains(law)["K"]}
+    robust = {k: v * ROBUST.get(k, 1.0) for k, v in dj.paper_gains("rdcal_ag").items()}
+    return {"DCAL, Table 2 K x 0.1": ("dcal", k01("dcal")), "RDCAL-AG, Table 2 K x 0.1": ("rdcal_ag", k01("rdcal_ag")),
+            "RDCAL-AG, hw-robust": ("rdcal_ag", robust)}
+
+
+def rows(label, law, g, sc):
+    yield label, "off", law, g, sc
+    for f, name in ((1.0, "feedforward"), (0.7, "feedforward, k_hat -30 %"), (1.3, "feedforward, k_hat +30 %")):
+        yield label, name, law + "_defl", {**g, "k_hat": f * K_HAT0}, sc
+    yield label, "link encoder", law, g, sc._replace(sensing=np.full(np.shape(sc.a_max), 1, np.int32), **{
+        k: np.full(np.shape(sc.a_max), v) for k, v in LINK.items()})
+    yield label, "both encoders", law, g, sc._replace(sensing=np.full(np.shape(sc.a_max), 2, np.int32), **{
+        k: np.full(np.shape(sc.a_max), v) for k, v in LINK.items()})
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m benchmarks.deflection")
+    p.add_argument("--n", type=int, default=64)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--json", default=None)
+    a = p.parse_args(argv)
+    dj.use_x64()
+    dj.use_cpu_devices()
+    jax.config.update("jax_compilation_cache_dir", os.path.join(".pytest_cache", "jax"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    sc = dj.sample_scenarios(jax.random.key(a.seed), a.n, hw=True)
+    key = jax.random.key(a.seed + 1000)
+    limit = dj.T3KR().tau_max
+    out = []
+    print(f"{a.n} hardware draws, seed {a.seed}; load {os.getloadavg()[0]:.1f}", flush=True)
+    print("| gains | sensing / compensation | mean RMSE_Tc [mm] | p95 | diverged | within torque limit |")
+    print("|---|---|---|---|---|---|")
+    for label, law, g in ((k, *v) for k, v in gains_sets().items()):
+        for label, variant, name, gv, s in rows(label, law, g, sc):
+            t0 = time.perf_counter()
+            r = monte_carlo(name, {name: gv}, s, key, chunk=a.n).runs[name]
+            ok = ~np.asarray(r["diverged"])
+            within = ok & (np.max(np.asarray(r["peak_torque"]), -1) <= limit)
+            rc = np.asarray(r["rmse_cartesian"])[ok]
+            row = dict(gains=label, variant=variant, law=name, mean=float(np.mean(rc)) if rc.size else None,
+                       p95=float(np.percentile(rc, 95)) if rc.size else None, diverged=int((~ok).sum()),
+                       within=float(within.mean()), seconds=time.perf_counter() - t0)
+            out.append(row)
+            f = lambda v: "—" if v is None else f"{v:.3f}"
+            print(f"| {label} | {variant} | {f(row['mean'])} | {f(row['p95'])} | {row['diverged']}/{a.n} | "
+                  f"{100 * row['within']:.1f} % |", flush=True)
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(dict(n=a.n, seed=a.seed, rows=out), fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
