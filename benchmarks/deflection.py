@@ -34,14 +34,14 @@ LINK = {"link_counts": 2.0**20, "link_noise_std": 1e-5}
 def gains_sets():
     k01 = lambda law: {**dj.paper_gains(law), "K": 0.1 * dj.paper_gains(law)["K"]}
     robust = {k: v * ROBUST.get(k, 1.0) for k, v in dj.paper_gains("rdcal_ag").items()}
-    return {"DCAL, Table 2 K x 0.1": ("dcal", k01("dcal")), "RDCAL-AG, Table 2 K x 0.1": ("rdcal_ag", k01("rdcal_ag")),
-            "RDCAL-AG, hw-robust": ("rdcal_ag", robust)}
+    return {"robust": ("RDCAL-AG, hw-robust", "rdcal_ag", robust), "dcal": ("DCAL, Table 2 K x 0.1", "dcal", k01("dcal")),
+            "rdcal": ("RDCAL-AG, Table 2 K x 0.1", "rdcal_ag", k01("rdcal_ag"))}
 
 
-def rows(label, law, g, sc):
+def rows(label, law, g, sc, k_hat=K_HAT0):
     yield label, "off", law, g, sc
     for f, name in ((1.0, "feedforward"), (0.7, "feedforward, k_hat -30 %"), (1.3, "feedforward, k_hat +30 %")):
-        yield label, name, law + "_defl", {**g, "k_hat": f * K_HAT0}, sc
+        yield label, name, law + "_defl", {**g, "k_hat": f * k_hat}, sc
     yield label, "link encoder", law, g, sc._replace(sensing=np.full(np.shape(sc.a_max), 1, np.int32), **{
         k: np.full(np.shape(sc.a_max), v) for k, v in LINK.items()})
     yield label, "both encoders", law, g, sc._replace(sensing=np.full(np.shape(sc.a_max), 2, np.int32), **{
@@ -53,6 +53,9 @@ def main(argv=None):
     p.add_argument("--n", type=int, default=64)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", default=None)
+    p.add_argument("--sets", default="robust,dcal,rdcal", help="gains sets, in order: robust, dcal, rdcal")
+    p.add_argument("--only", default=None, help="run only the variants whose name starts with one of these (comma)")
+    p.add_argument("--gains", default=None, help="a gains file of a <law>_defl law: its rows (feedforward) too")
     a = p.parse_args(argv)
     dj.use_x64()
     dj.use_cpu_devices()
@@ -65,8 +68,16 @@ def main(argv=None):
     print(f"{a.n} hardware draws, seed {a.seed}; load {os.getloadavg()[0]:.1f}", flush=True)
     print("| gains | sensing / compensation | mean RMSE_Tc [mm] | p95 | diverged | within torque limit |")
     print("|---|---|---|---|---|---|")
-    for label, law, g in ((k, *v) for k, v in gains_sets().items()):
-        for label, variant, name, gv, s in rows(label, law, g, sc):
+    sets = gains_sets()
+    todo = [sets[k] for k in a.sets.split(",") if k]
+    if a.gains:
+        law, g = dj.load_gains(a.gains)
+        todo.append((f"tuned with k_hat ({os.path.basename(os.path.dirname(a.gains))})", law[:-len("_defl")],
+                     {k: v for k, v in g.items() if k != "k_hat"}, g["k_hat"]))
+    for label, law, g, *k_hat in todo:
+        for label, variant, name, gv, s in rows(label, law, g, sc, *k_hat):
+            if a.only and not variant.startswith(tuple(a.only.split(","))):
+                continue
             t0 = time.perf_counter()
             r = monte_carlo(name, {name: gv}, s, key, chunk=a.n).runs[name]
             ok = ~np.asarray(r["diverged"])
