@@ -1,21 +1,15 @@
 """dcaljax: differentiable JAX simulator of the T3KR parallel robot doing pick-and-throw.
 
-The public names below are imported on first use (PEP 562), so `import dcaljax` imports
-no JAX: a program installs its signal handlers and chooses its precision (float64,
-`dcaljax.cli.use_float64`) before JAX is imported.
+The public names below are imported on first use (PEP 562), so `import dcaljax` imports no
+JAX and changes nothing in its configuration: a program installs its signal handlers, then
+chooses its precision (the project's numbers are float64 ones: `dcaljax.use_x64()`, which the
+command-line programs call through `dcaljax.cli.use_float64`) before JAX computes anything.
 """
-import os as _os
-import sys as _sys
 from importlib import import_module as _import_module
 from importlib.util import find_spec as _find_spec
 
-if _os.environ.get("DCALJAX_X64", "1") != "0":  # float64 by default; DCALJAX_X64=0 keeps JAX's f32 default
-    if "jax" in _sys.modules:
-        _sys.modules["jax"].config.update("jax_enable_x64", True)
-    else:  # JAX reads it when it is imported (without importing it now)
-        _os.environ.setdefault("JAX_ENABLE_X64", "1")
-
 _EXPORTS = {
+    "precision": ("use_x64", "x64"),
     "robot": ("T3KR",),
     "kinematics": ("inverse_kinematics", "forward_kinematics", "jacobian", "jdot_qdot", "ik_jacobian",
                    "ik_derivatives", "reachable"),

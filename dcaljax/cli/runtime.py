@@ -107,10 +107,8 @@ def distributed_from_args(a) -> dict | None:
 def use_float64() -> bool:
     """Compute in float64 (the programs' precision), before any JAX array exists;
     DCALJAX_X64=0 keeps JAX's float32 default. Returns whether float64 is on."""
-    import jax
-    if os.environ.get("DCALJAX_X64", "1") != "0":
-        jax.config.update("jax_enable_x64", True)
-    return bool(jax.config.jax_enable_x64)
+    from ..precision import use_x64, x64
+    return use_x64() if os.environ.get("DCALJAX_X64", "1") != "0" else x64()
 
 
 def git_commit(folder: str | None = None) -> str | None:
