@@ -59,6 +59,9 @@ HW_RANGES = {
     "joint_stiffness": (3.5e4, 6.5e4),  # N m/rad, joint side: S1-hw's 5e4 +- 30 %
     "delay_steps": (0, 2),              # whole control periods, each integer lo..hi equally likely
 }
+# Hardware fields that stay S1-hw's unless a range is given (drawn from a stream of their own,
+# so the default draws do not change): e.g. torque_bw_hz=(700, 1300), the current loop's bandwidth.
+HW_OPTIONAL = ("torque_bw_hz",)
 METRICS = ("rmse_cartesian", "rmse_joint", "peak_torque", "saturation_fraction", "landing_error", "diverged")
 
 
@@ -84,8 +87,10 @@ def check_ranges(*, hw: bool = False, **ranges) -> dict:
     for name, r in ranges.items():
         if name in HW_RANGES and not hw:
             raise ValueError(f"range {name} belongs to the hardware plant: sample it with hw=True (--hw)")
-        if name not in out:
-            raise ValueError(f"unknown range {name!r}; choose from {', '.join((*RANGES, *HW_RANGES))}")
+        if name in HW_OPTIONAL and not hw:
+            raise ValueError(f"range {name} belongs to the hardware plant: sample it with hw=True (--hw)")
+        if name not in out and name not in HW_OPTIONAL:
+            raise ValueError(f"unknown range {name!r}; choose from {', '.join((*RANGES, *HW_RANGES, *HW_OPTIONAL))}")
         lo, hi = (r, r) if np.ndim(r) == 0 else tuple(r)
         lo, hi = float(lo), float(hi)
         rigid = name == "joint_stiffness" and lo == hi == math.inf
@@ -112,6 +117,8 @@ def check_ranges(*, hw: bool = False, **ranges) -> dict:
             raise ValueError(f"range delay_steps must be whole numbers of control periods in 0..{DELAY_MAX}, "
                              f"got {d}")
         out["delay_steps"] = (int(d[0]), int(d[1]))
+        if "torque_bw_hz" in out and out["torque_bw_hz"][0] <= 0:
+            raise ValueError(f"range torque_bw_hz must be positive (Hz), got {out['torque_bw_hz']}")
     return out
 
 
@@ -130,7 +137,8 @@ def sample_scenarios(key, n: int, *, saturate: bool = False, vel_tau: float = 0.
     plant of S1-hw (`hw_fixed`: current loop, encoder, joint damping, rotor reading) with
     joint_stiffness (N m/rad, one per run, uniform) and delay_steps (int32, uniform over the
     integers lo..hi) drawn from HW_RANGES; the other fields are the same numbers as with
-    hw=False for the same key (paired studies).
+    hw=False for the same key (paired studies). A range for a field of HW_OPTIONAL (torque_bw_hz,
+    Hz) draws it too, from a stream of its own: the other draws stay the same numbers.
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
         raise ValueError(f"n must be a positive integer, got {n!r}")
@@ -165,8 +173,14 @@ def _sample(key, n, ranges, saturate, vel_tau, m_hat0, dtype, hw_fixed=None):
         kk, kd = jax.random.split(jax.random.fold_in(ki, 1))  # a stream of its own: the draws above stay
         (k_lo, k_hi), (d_lo, d_hi) = r["joint_stiffness"], r["delay_steps"]
         k = z + k_lo if k_lo == k_hi else k_lo + (k_hi - k_lo) * jax.random.uniform(kk, (), dtype)
-        return sc._replace(joint_stiffness=k, delay_steps=jax.random.randint(kd, (), d_lo, d_hi + 1, jnp.int32),
-                           **{name: z + val for name, val in hw_fixed})
+        sc = sc._replace(joint_stiffness=k, delay_steps=jax.random.randint(kd, (), d_lo, d_hi + 1, jnp.int32),
+                         **{name: z + val for name, val in hw_fixed})
+        for j, name in enumerate(HW_OPTIONAL):  # opt-in draws, each from a stream of its own
+            if name in r:
+                b_lo, b_hi = r[name]
+                kb = jax.random.fold_in(ki, 2 + j)
+                sc = sc._replace(**{name: b_lo + (b_hi - b_lo) * jax.random.uniform(kb, (), dtype)})
+        return sc
 
     return jax.vmap(one)(jnp.arange(n))
 

@@ -2,7 +2,9 @@
 
 For log-gain parameters u (see `parameterization`) and training scenarios i = 1..S,
 
-    loss(u) = mean_i [ m_i + w_tau P_i + w_tv C_i ]
+    loss(u) = R_i [ l_i ],   l_i = m_i + w_tau P_i + w_tv C_i
+
+    R        the risk over the scenarios (`risk`: mean, CVaR_alpha of the worst alpha fraction, max)
 
     m_i  RMSE_Tc = 1e3 sqrt(se_cart / n) (mm, eq. 15), or RMSE_J (deg, eq. 16), or MSE (mm^2)
     P_i  = over2 / (tau_lim^2 n dt): mean square of the torque above the joint-side limit,
@@ -10,8 +12,12 @@ For log-gain parameters u (see `parameterization`) and training scenarios i = 1.
     C_i  = tv / (tau_lim n): mean |tau_k - tau_k-1| per step as a fraction of the limit (chattering)
 
 each from the Summary of one vmapped record=False rollout with a fixed (training) noise key:
-common random numbers. A diverged rollout makes its m_i NaN, so the loss is non-finite and
-the optimiser rejects the step. Gradients: forward mode (jax.jacfwd, one tangent per log-gain,
+common random numbers. A diverged rollout makes its m_i NaN, so the loss is NaN whatever the
+risk and the optimiser rejects the step. With tau_cap (the torque constraint) the loss is +inf
+wherever the peak motor torque of any training scenario exceeds tau_cap: an extreme barrier, the
+feasible set's indicator, which no short spike can beat (the peak itself is tested, not a mean
+square); the smooth penalty P_i, from (1 - tau_margin) x the limit, steers the gradient and the
+Gauss-Newton model away from the boundary before the barrier is met. Gradients: forward mode (jax.jacfwd, one tangent per log-gain,
 the DiffTune approach) or reverse mode (jax.grad through the scan).
 """
 from __future__ import annotations
@@ -27,6 +33,7 @@ import dcaljax as dj
 from dcaljax.scenarios import Scenario, stack
 from dcaljax.trajectory import Task, default_horizon
 
+from . import risk as _risk
 from .parameterization import GainSpace, from_params
 
 METRICS = ("rmse_tc", "rmse_j", "mse")
@@ -72,6 +79,8 @@ class _Cfg(NamedTuple):
     w_tau: float
     w_tv: float
     exact_sign: bool
+    alpha: float = 1.0              # risk: 1 mean, 0 max, else CVaR_alpha (`risk.parse`)
+    tau_cap: float | None = None    # motor-side torque constraint (N m) on every scenario, None: off
 
 
 def _summaries(cfg: _Cfg, data, gains, keys, **sim_kw):
@@ -98,9 +107,18 @@ def _terms(cfg: _Cfg, data, s):
             "peak_motor": nan(jnp.max(s.tau_peak, -1) / robot.gear_ratio), "diverged": bad}
 
 
+def _aggregate(cfg: _Cfg, t):
+    """The risk of the per-scenario totals; +inf where the torque constraint is violated."""
+    loss = _risk.aggregate(t["total"], cfg.alpha)
+    if cfg.tau_cap is None:
+        return loss
+    over = jnp.any(jnp.where(t["diverged"], False, t["peak_motor"] > cfg.tau_cap))
+    return jnp.where(over & jnp.isfinite(loss), jnp.inf, loss)
+
+
 def _loss(cfg: _Cfg, data, keys, u, sim_kw=()):
     t = _terms(cfg, data, _summaries(cfg, data, from_params(cfg.space, u), keys, **dict(sim_kw)))
-    return jnp.mean(t["total"]), t
+    return _aggregate(cfg, t), t
 
 
 _loss_jit = jax.jit(_loss, static_argnums=(0, 4))
@@ -156,11 +174,18 @@ def _gauss_newton(cfg: _Cfg, data, keys, u):
         wr, gr = 1.0 / m, rho / m[:, None]
     ad = jnp.maximum(jnp.abs(d), jnp.mean(jnp.abs(d), axis=1, keepdims=True))
     ein = jnp.einsum
-    g = (ein("skn,sk->n", Jr, gr) + 2 * cfg.w_tau * ein("skn,sk->n", Jp, pi)
-         + cfg.w_tv * ein("skn,sk->n", Jd, jnp.sign(d))) / m.size
-    H = (ein("skn,skm,s->nm", Jr, Jr, wr) + 2 * cfg.w_tau * ein("skn,skm->nm", Jp, Jp)
-         + cfg.w_tv * ein("skn,skm,sk->nm", Jd, Jd, 1.0 / ad)) / m.size
-    return jnp.mean(t["total"]), g, H, t
+    if cfg.alpha >= 1:  # the mean: 1/S on every scenario (the arithmetic of the original mean loss)
+        g = (ein("skn,sk->n", Jr, gr) + 2 * cfg.w_tau * ein("skn,sk->n", Jp, pi)
+             + cfg.w_tv * ein("skn,sk->n", Jd, jnp.sign(d))) / m.size
+        H = (ein("skn,skm,s->nm", Jr, Jr, wr) + 2 * cfg.w_tau * ein("skn,skm->nm", Jp, Jp)
+             + cfg.w_tv * ein("skn,skm,sk->nm", Jd, Jd, 1.0 / ad)) / m.size
+        return _aggregate(cfg, t), g, H, t
+    w = _risk.weights(t["total"], cfg.alpha)  # per-scenario weights of the risk, held fixed
+    g = (ein("skn,sk,s->n", Jr, gr, w) + 2 * cfg.w_tau * ein("skn,sk,s->n", Jp, pi, w)
+         + cfg.w_tv * ein("skn,sk,s->n", Jd, jnp.sign(d), w))
+    H = (ein("skn,skm,s->nm", Jr, Jr, wr * w) + 2 * cfg.w_tau * ein("skn,skm,s->nm", Jp, Jp, w)
+         + cfg.w_tv * ein("skn,skm,sk,s->nm", Jd, Jd, 1.0 / ad, w))
+    return _aggregate(cfg, t), g, H, t
 
 
 @partial(jax.jit, static_argnums=0)
@@ -187,11 +212,14 @@ class Objective:
     the task (tests, short benchmarks); seed: training keys; metric: one of METRICS.
     tau_margin: penalise torque above (1 - tau_margin) times the limit (a safety margin; the
     reported peak torques and `evaluate` always use the true limit).
+    risk: 'mean', 'cvar:ALPHA' or 'max' over the scenarios (`risk.parse`). constrain_torque: the
+    peak motor torque of every scenario must stay within the robot's limit (loss +inf outside).
     """
 
     def __init__(self, space: GainSpace, scenarios: Sequence = ("S1", "S2"), *, robot=None, n_steps=None,
                  seed: int = 0, metric: str = "rmse_tc", w_tau: float = W_TAU, w_tv: float = 0.0,
-                 exact_sign: bool = False, keys=None, tau_margin: float = 0.0, names: Sequence | None = None):
+                 exact_sign: bool = False, keys=None, tau_margin: float = 0.0, names: Sequence | None = None,
+                 risk: str = "mean", constrain_torque: bool = False):
         if metric not in METRICS:
             raise ValueError(f"unknown metric {metric!r}; choose one of {', '.join(METRICS)}")
         for name, w in (("w_tau", w_tau), ("w_tv", w_tv)):
@@ -211,7 +239,9 @@ class Objective:
         self.n_steps = int(self.tasks.t.shape[-1])
         self.keys = training_keys(seed, len(self.names)) if keys is None else keys
         self.lim = float(self.robot.tau_limit)
-        self.cfg = _Cfg(space, metric, float(w_tau), float(w_tv), bool(exact_sign))
+        self.risk, self.alpha = _risk.label(_risk.parse(risk)), _risk.parse(risk)
+        self.tau_cap = float(self.robot.tau_max) if constrain_torque else None
+        self.cfg = _Cfg(space, metric, float(w_tau), float(w_tv), bool(exact_sign), self.alpha, self.tau_cap)
         train_robot = self.robot.replace(tau_max=self.robot.tau_max * (1 - tau_margin)) if tau_margin else self.robot
         # Scenarios (and their keys) sharded over the host devices: S rollouts on S cores.
         S = len(self.names)

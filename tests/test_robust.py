@@ -1,0 +1,144 @@
+"""Robust tuning: risk measures by hand, divergence and the torque constraint in the loss, the
+margin bisection, the held-out summary, and the hardware sampler's opt-in draws."""
+import jax
+import numpy as np
+import pytest
+
+import dcaljax as dj
+from dcaljax.montecarlo import sample_scenarios
+from tune import Objective, loop, make_space, to_params
+from tune import margins as mg
+from tune import optimize as opt
+from tune import risk, validate
+from tune.methods import get
+
+N_SHORT = 400  # task samples: short rollouts, as tests/test_tune.py
+
+
+# ------------------------------------------------------------------------------ risk
+
+def test_risk_specs():
+    assert risk.parse("mean") == 1.0 and risk.parse("max") == 0.0 and risk.parse("cvar:0.25") == 0.25
+    for bad in ("cvar:0", "cvar:1.5", "cvar:x", "median", "cvar"):
+        with pytest.raises(ValueError, match="risk"):
+            risk.parse(bad)
+
+
+def test_cvar_of_a_known_vector_by_hand():
+    v = np.array([1.0, 5.0, 3.0, 2.0])
+    assert float(risk.aggregate(v, 1.0)) == pytest.approx(11 / 4)             # mean
+    assert float(risk.aggregate(v, 0.0)) == pytest.approx(5.0)                # max
+    assert float(risk.aggregate(v, 0.5)) == pytest.approx((5 + 3) / 2)        # the worst 2 of 4
+    # alpha S = 1.2: the worst with weight 1/1.2, the next with 0.2/1.2
+    assert float(risk.aggregate(v, 0.3)) == pytest.approx((5 + 0.2 * 3) / 1.2)
+    assert float(risk.aggregate(v, 0.25)) == pytest.approx(5.0)               # alpha S = 1: the worst alone
+    w = np.asarray(risk.weights(v, 0.3))
+    assert w.sum() == pytest.approx(1.0) and w[0] == 0 and w[3] == 0
+
+
+@pytest.mark.parametrize("alpha", [1.0, 0.5, 0.0])
+def test_a_non_finite_scenario_makes_every_risk_nan(alpha):
+    assert np.isnan(float(risk.aggregate(np.array([1.0, np.nan, 0.5]), alpha)))
+
+
+def test_risk_gradient_is_the_weighted_scenario_gradient():
+    """d CVaR / dv = the weights (the subgradient the Gauss-Newton model uses)."""
+    v = np.array([1.0, 5.0, 3.0, 2.0])
+    g = np.asarray(jax.grad(lambda x: risk.aggregate(x, 0.3))(v))
+    np.testing.assert_allclose(g, np.asarray(risk.weights(v, 0.3)), atol=1e-15)
+
+
+# ------------------------------------------------------------------ the robust objective
+
+@pytest.fixture(scope="module")
+def rigid_pair():
+    space = make_space("rdcal_ag", tune=opt.default_tuned("rdcal_ag"))
+    return space, np.asarray(to_params(space, space.base_gains()))
+
+
+def test_a_diverged_training_scenario_rejects_the_step(rigid_pair):
+    """S1 with Table 2 is stable, S1 with 4 samples of delay diverges: the loss is NaN for every
+    risk (the worst-case ranking must not drop it), and an LM step whose candidates all land
+    there is refused even though it would lower S1's error and the loss it compares with is huge."""
+    space, u = rigid_pair
+    scs = (dj.scenario("S1"), dj.scenario("S1", delay_steps=4))
+    for r in ("mean", "cvar:0.5", "max"):
+        obj = Objective(space, scs, names=("S1", "S1-delay4"), n_steps=N_SHORT, risk=r)
+        loss, t = obj.loss(u)
+        assert list(np.asarray(t["diverged"])) == [False, True], "the planted divergence did not happen"
+        assert np.isfinite(float(t["total"][0])) and np.isnan(float(loss))
+        assert np.isnan(np.asarray(obj.batch_loss(u[None]))).all()
+    m = get("lm")
+    opts = dict(m.defaults, warmup=0, popsize=4, max_step=1e-3)
+    st = dict(u=u.tolist(), loss=1e9, g=np.full(u.size, 1e-3).tolist(), H=np.eye(u.size).tolist(), mu=1.0,
+              sigma=1.0, warmup_left=0, terms={})
+    st2, ev = m.step(obj, st, opts)
+    assert ev.rejected and not ev.accepted and st2["u"] == st["u"]
+
+
+def test_torque_constraint_holds_on_every_training_scenario(rigid_pair):
+    """A short LM run with the torque limit lowered to 1.02 x the start's peak: every accepted
+    point keeps every training scenario within it; the same run without the constraint (the
+    penalty alone, weight 1) leaves it, so the check can fail."""
+    space, u = rigid_pair
+    obj0 = Objective(space, ("S1", "S2"), n_steps=N_SHORT, w_tau=1.0)
+    peak0 = float(np.max(np.asarray(obj0.loss(u)[1]["peak_motor"])))
+    robot = dj.T3KR().replace(tau_max=1.02 * peak0)
+    m = get("lm")
+    opts = dict(m.defaults, warmup=1, popsize=8)
+
+    def run(constrain):
+        obj = Objective(space, ("S1", "S2"), robot=robot, n_steps=N_SHORT, w_tau=1.0, constrain_torque=constrain)
+        st = loop.start("lm", m, obj, u, opts, log=lambda s: None)
+        st = loop.run(m, obj, st, 6, opts=opts, log=lambda s: None)
+        pts = [np.asarray(st["best_u"])] + [np.asarray(st["m"]["u"])]
+        return [np.asarray(obj.loss(p)[1]["peak_motor"]) for p in pts], st
+    peaks, st = run(True)
+    assert st["best_step"] > 0, "the constrained run made no progress"
+    for p in peaks:
+        assert np.all(p <= robot.tau_max), p
+    free, _ = run(False)
+    assert np.max(free[0]) > robot.tau_max, "without the constraint the limit was not reached: the test is vacuous"
+
+
+# ------------------------------------------------------------------------ the margins
+
+def test_bisection_finds_a_planted_threshold():
+    x = mg.bisect(lambda v: v > 0.37, 1.0, 0.0, 1e-4)
+    assert 0.37 <= x <= 0.37 + 1e-4
+    a = mg.bisect(lambda v: v < 2.5, 1.0, 16.0, 1e-3, log=True)
+    assert 2.5 * np.exp(-1e-3) <= a < 2.5
+    assert mg.bisect_int(lambda d: d <= 3, 1, 8) == 3
+    assert mg.bisect_int(lambda d: d <= 1, 1, 8) == 1
+    calls = []
+    mg.bisect_int(lambda d: calls.append(d) or d <= 5, 1, 8)
+    assert len(calls) <= 3  # a bisection, not a scan
+
+
+def test_feedback_gains_leave_out_the_adaptation_and_the_filter():
+    assert mg.feedback_names("rdcal_ag") == ("Lambda_pm", "Lambda_p_bar", "Lambda_vm", "Lambda_v_bar", "sigma", "beta")
+
+
+# ------------------------------------------------------------------------ validation
+
+def test_held_out_summary_by_hand():
+    runs = {"rmse_tc": np.array([1.0, 2.0, np.nan, 4.0]), "peak_motor": np.array([10.0, 30.0, np.nan, 20.0]),
+            "diverged": np.array([False, False, True, False])}
+    s = validate.summarize(runs, 28.9)
+    assert s["n_diverged"] == 1 and s["rmse_tc_mean"] == pytest.approx(7 / 3)
+    assert s["rmse_tc_max"] == 4.0 and s["rmse_tc_p95"] == pytest.approx(np.percentile([1, 2, 4], 95))
+    assert s["within_limit"] == pytest.approx(2 / 4)  # the diverged run is not within the limit
+
+
+def test_sampler_bandwidth_draws_are_opt_in_and_leave_the_default_draws():
+    k = jax.random.key(3)
+    base = sample_scenarios(k, 5, hw=True)
+    bw = sample_scenarios(k, 5, hw=True, torque_bw_hz=(700.0, 1300.0))
+    for f in base._fields:
+        if f != "torque_bw_hz":
+            np.testing.assert_array_equal(np.asarray(getattr(base, f)), np.asarray(getattr(bw, f)), err_msg=f)
+    b = np.asarray(bw.torque_bw_hz)
+    assert np.all((b >= 700) & (b <= 1300)) and np.ptp(b) > 0
+    assert np.all(np.asarray(base.torque_bw_hz) == float(dj.scenario("S1-hw").torque_bw_hz))
+    with pytest.raises(ValueError, match="hardware"):
+        sample_scenarios(k, 2, torque_bw_hz=(700.0, 1300.0))
