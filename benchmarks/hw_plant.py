@@ -3,21 +3,17 @@
     python -m benchmarks.hw_plant modes                  first joint modes, damping, omega dt
     python -m benchmarks.hw_plant speed                  steps/s, rigid vs hw plant, one process
     python -m benchmarks.hw_plant evaluate [NAME=FILE ...]   RMSE_Tc, peak torque on S1, S2, S1-hw, S2-hw
-    python -m benchmarks.hw_plant tune --out DIR [--steps N] [--controller LAW] [--init FILE] [--w-tau W] [--robust]
     python -m benchmarks.hw_plant robustness FILE        perturbed S1-hw / S2-hw for one gains file
     python -m benchmarks.hw_plant deflection FILE        RMSE_Tc against the joint deflection tau / k
 
 evaluate always includes Table 2 and Table 2 with K x 0.1 (the law of each file is read from
-it; rdcal_ag for the built-in ones). tune runs Adam on log-gains through S1-hw + S2-hw with
-the loss of `tune.optimize` (mean RMSE_Tc + torque penalty + 0.1 x chattering, 2 % torque
-margin), forward-mode gradients, and writes DIR/gains.json and DIR/history.csv.
+it; rdcal_ag for the built-in ones). Gains for the hardware plant are tuned by the tuner itself:
+`python -m tune.optimize` (its default plant is S1-hw / S2-hw with training draws, tune/plant.py).
 """
 from __future__ import annotations
 
 import argparse
-import csv
 import os
-import sys
 import time
 
 import jax
@@ -226,74 +222,6 @@ def cmd_deflection(a):
         print(f"  {s}: RMSE_Tc {float(dj.rmse_cartesian(out)):.4f} mm, deflection RMS {rms:.4f} mm")
 
 
-# ------------------------------------------------------------------------------ tune
-
-def cmd_tune(a):
-    import optax
-    from tune import Objective, make_space, to_params
-    law = a.controller
-    init = load(a.init)[2] if a.init else _gains_k01(law)
-    tuned = tuple(k for k in dj.controllers.gain_names(law) if k != "eps")
-    space = make_space(law, base=init, tune=tuned)
-    names = ["S1-hw", "S2-hw"]
-    scs = [dj.scenario(n) for n in names]
-    if a.robust:  # also train on both scenarios with the robustness table's four perturbations at once
-        worst = perturbations()["all four at once"]
-        scs += [dj.scenario(n, **worst) for n in names]
-        names += [f"{n}-worst" for n in names]
-    obj = Objective(space, scs, names=tuple(names), seed=0, w_tau=a.w_tau, w_tv=0.1, tau_margin=0.02)
-    vg = obj.value_and_grad("forward")
-    tx = optax.chain(optax.clip_by_global_norm(1.0), optax.scale_by_adam(b2=0.99))
-    u = jnp.asarray(to_params(space, space.base_gains()), jnp.float64)
-    t0 = time.perf_counter()
-    loss, g, terms = vg(u)
-    loss = float(loss)
-    if not np.isfinite(loss):
-        sys.exit("the starting gains diverge on S1-hw/S2-hw; give --init")
-    print(f"step 0 loss {loss:.5g} ({time.perf_counter() - t0:.0f} s with compilation)", flush=True)
-    opt, lr, best = tx.init(u), a.lr, (loss, u, 0)
-    hist = [dict(step=0, loss=loss, accepted=1, lr=lr, **_rm(terms))]
-    for step in range(1, a.steps + 1):
-        upd, opt_new = tx.update(g, opt, u)
-        u_new = u - lr * upd
-        l_new, g_new, t_new = vg(u_new)
-        l_new = float(l_new)
-        ok = np.isfinite(l_new) and np.all(np.isfinite(np.asarray(g_new))) and l_new <= 10 * loss
-        if ok:
-            u, g, opt, loss = u_new, g_new, opt_new, l_new
-            if loss < best[0]:
-                best = (loss, u, step)
-        else:
-            lr *= 0.5  # as tune.optimize: reject the step, halve the rate
-        hist.append(dict(step=step, loss=l_new, accepted=int(ok), lr=lr, **(_rm(t_new) if ok else {})))
-        print(f"step {step}/{a.steps} loss {l_new:.5g}{'' if ok else ' REJECTED'} "
-              + " ".join(f"{k} {v:.4f}" for k, v in hist[-1].items() if k.startswith("rmse"))
-              + f" | {time.perf_counter() - t0:.0f} s", flush=True)
-        if step % 10 == 0 or step == a.steps:
-            gains = _write(a.out, law, space, best, hist)
-    ref = dict(dj.paper_gains(law))
-    print(f"best step {best[2]}, loss {best[0]:.5g}, {time.perf_counter() - t0:.0f} s; gains / Table 2:")
-    for k in tuned:
-        print(f"  {k:13s} {gains[k]:.6g}  x {gains[k] / ref[k]:.3g}")
-
-
-def _write(out, law, space, best, hist):
-    """DIR/gains.json (the best step so far) and DIR/history.csv."""
-    from tune import from_params
-    os.makedirs(out, exist_ok=True)
-    gains = {k: float(v) for k, v in from_params(space, np.asarray(best[1])).items()}
-    dj.save_gains(os.path.join(out, "gains.json"), law, gains, best_step=best[2], best_loss=best[0])
-    with open(os.path.join(out, "history.csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, sorted({k for h in hist for k in h}, key=lambda k: (k != "step", k)), restval="")
-        w.writeheader()
-        w.writerows(hist)
-    return gains
-
-
-def _rm(terms):
-    return {f"rmse_tc_{i}": float(v) for i, v in enumerate(np.asarray(terms["rmse_tc"]))}
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m benchmarks.hw_plant", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -302,21 +230,12 @@ def main(argv=None):
     sp.add_argument("--repeats", type=int, default=7)
     ev = sub.add_parser("evaluate")
     ev.add_argument("gains", nargs="*", help="NAME=path/gains.json (or a path)")
-    tu = sub.add_parser("tune")
-    tu.add_argument("--out", required=True)
-    tu.add_argument("--steps", type=int, default=150)
-    tu.add_argument("--lr", type=float, default=0.3)
-    tu.add_argument("--controller", default="rdcal_ag")
-    tu.add_argument("--w-tau", type=float, default=1e3, help="torque-penalty weight (tune.optimize: 1000)")
-    tu.add_argument("--robust", action="store_true",
-                    help="train on S1-hw, S2-hw and both with all four robustness perturbations at once")
-    tu.add_argument("--init", default=None, help="gains file to start from (default Table 2 with K x 0.1)")
     ro = sub.add_parser("robustness")
     ro.add_argument("gains")
     de = sub.add_parser("deflection")
     de.add_argument("gains")
     a = p.parse_args(argv)
-    {"modes": cmd_modes, "speed": cmd_speed, "evaluate": cmd_evaluate, "tune": cmd_tune,
+    {"modes": cmd_modes, "speed": cmd_speed, "evaluate": cmd_evaluate,
      "robustness": cmd_robustness, "deflection": cmd_deflection}[a.cmd](a)
 
 
