@@ -3,12 +3,18 @@
     python -m benchmarks.tuning [--time 30,45] [--methods lm,adam,cmaes,random] [--starts 4]
                                 [--sizes 8,32] [--eval-seeds 4] [--json FILE] [--fig FILE]
 
-RDCAL-AG, the default loss of `python -m tune.optimize` on S1+S2, every method run by the same
+RDCAL-AG, the default problem of `python -m tune.optimize` (`--plant hw`: S1-hw, S2-hw and
+`--draws` hardware training draws, risk `--risk`, the torque limit as a constraint on every
+training scenario; `--plant rigid`: today's S1+S2 loss, its mean, no constraint), every method run by the same
 loop (tune/loop.py) in this one process on the same cores, each for the same wall time
 (`--time`: seconds per run, one value per size). Problems (`--sizes`): the 8 shared log-gains,
 the 32 per-joint ones (`--per-joint`), and each scheduled over the task's two phases
-(`--schedule carry`: 16 and 64). Starts: Table 2 and `--starts - 1` others, Table 2 scaled by
-log-normal factors (sigma 0.5 in log-gain units, seeds 1, 2, ...). Every jitted function a method
+(`--schedule carry`: 16 and 64). Starts: the tuner's default start (Table 2; on the hardware
+plant Table 2 with K x 0.1, where Table 2 diverges) and `--starts - 1` others, that start scaled by
+log-normal factors (sigma 0.5 in log-gain units, seeds 1, 2, ...). Judged held out: on the
+hardware plant the final gains of each run on `--validate` draws of the held-out hardware Monte
+Carlo (tune/validate.py: mean RMSE_Tc, diverged, fraction within the torque limit); on the rigid
+plant on `--eval-seeds` noise seeds of S1 and S2. Every jitted function a method
 uses is compiled before its timed run (compilation is reported separately). Wall time
 counts everything the method does after that: its rollouts, Jacobians and bookkeeping.
 Prints a markdown section for benchmarks/RESULTS.md, writes the traces (--json) and a plot of
@@ -101,6 +107,10 @@ def main(argv=None) -> int:
                                                   "scheduled over the task's two phases)")
     p.add_argument("--eval-seeds", type=int, default=4, help="held-out noise seeds for the final gains")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--plant", default="hw", choices=("hw", "rigid"), help="the problem (default hw)")
+    p.add_argument("--draws", type=int, default=None, help="hw: training draws besides S1-hw, S2-hw (default 6)")
+    p.add_argument("--risk", default=None, help="hw: mean, cvar:ALPHA or max (default: the tuner's)")
+    p.add_argument("--validate", type=int, default=64, help="hw: held-out Monte Carlo draws per final (default 64)")
     p.add_argument("--json", default=None, help="write every trace to this JSON file")
     p.add_argument("--fig", default=os.path.join(HERE, "figures", "tuning.png"))
     p.add_argument("--n-steps", type=int, default=None, help=argparse.SUPPRESS)
@@ -119,7 +129,7 @@ def main(argv=None) -> int:
         p.error("--starts >= 1; --sizes from 8, 16, 32, 64; --time positive, one value or one per size")
 
     import jax
-    from tune import Objective, eval_keys, from_params, make_space, to_params
+    from tune import eval_keys, from_params, to_params
     from tune import optimize as opt
     from tune.methods import NAMES
     bad = [m for m in methods if m not in NAMES and m not in VARIANTS]
@@ -130,10 +140,7 @@ def main(argv=None) -> int:
     keys = eval_keys(a.seed, a.eval_seeds, 2)
     results = []
     for size, seconds in zip(sizes, times):
-        space = make_space("rdcal_ag", tune=opt.default_tuned("rdcal_ag"), **SIZES[size])
-        obj = Objective(space, ["S1", "S2"], n_steps=a.n_steps, seed=a.seed, w_tau=D["w_tau"], w_tv=D["w_tv"],
-                        tau_margin=D["tau_margin"])
-        ev = Objective(space, ["S1", "S2"], n_steps=a.n_steps, seed=a.seed)
+        obj, ev, space = _problem(a, size, D)
         u_t2 = to_params(space, space.base_gains())
         rng = np.random.default_rng(a.seed + 1)
         starts = [("Table 2", u_t2)] + [(f"perturbed {i}", u_t2 + 0.5 * rng.standard_normal(u_t2.size))
@@ -141,6 +148,12 @@ def main(argv=None) -> int:
         for sname, u0 in starts:
             for m in methods:
                 tr, ub = run_one(obj, m, u0, seconds, a.seed)
+                if a.plant == "hw":
+                    tr.update(size=size, start=sname, seconds=seconds, **_validate(a, space, ub))
+                    results.append(tr)
+                    log(f"{size} gains, {sname}, {m}: best loss {tr['final']:.5g} after {tr['steps']} steps in "
+                        f"{tr['t'][-1]:.0f} s (compile {tr['compile_s']:.0f} s); validation {tr['validation']}")
+                    continue
                 e = ev.evaluate(from_params(space, ub), keys)
                 ok = ~np.asarray(e["diverged"], bool)
                 tr.update(size=size, start=sname, seconds=seconds,
@@ -158,6 +171,37 @@ def main(argv=None) -> int:
     _plot(results, sizes, a.fig)
     print(_markdown(results, sizes, methods, a, jax))
     return 0
+
+
+def _problem(a, size, D):
+    """(training Objective, held-out Objective or None, GainSpace) of --plant at `size` parameters."""
+    from tune import Objective, make_space
+    from tune import optimize as opt
+    from tune import plant
+    law = "rdcal_ag"
+    if a.plant == "rigid":
+        space = make_space(law, tune=opt.default_tuned(law), **SIZES[size])
+        obj = Objective(space, ["S1", "S2"], n_steps=a.n_steps, seed=a.seed, w_tau=D["w_tau"], w_tv=D["w_tv"],
+                        tau_margin=D["tau_margin"])
+        return obj, Objective(space, ["S1", "S2"], n_steps=a.n_steps, seed=a.seed), space
+    from tune.robust import RISK_HW
+    space = make_space(law, base=plant.start_gains(law, "hw"), tune=opt.default_tuned(law), **SIZES[size])
+    scs, names = plant.training_set("hw", a.seed, plant.N_DRAWS if a.draws is None else a.draws)
+    obj = Objective(space, scs, names=names, n_steps=a.n_steps, seed=a.seed, w_tau=D["w_tau"], w_tv=D["w_tv"],
+                    tau_margin=D["tau_margin"], risk=a.risk or RISK_HW, constrain_torque=True)
+    return obj, None, space
+
+
+def _validate(a, space, u):
+    """The held-out hardware Monte Carlo summary of the gains at u (tune/validate.py)."""
+    import dcaljax as dj
+    from tune import from_params, plant, validate
+    scs, key = plant.validation_draws(a.seed, a.validate)
+    g = {k: np.asarray(v, float) for k, v in from_params(space, u).items()}
+    runs = validate.held_out(dj.T3KR(), space.controller, g, scs, key, n_steps=a.n_steps, schedule=space.schedule)
+    s = validate.summarize(runs, float(dj.T3KR().tau_max))
+    return dict(validation=s, heldout_rmse_tc=[s["rmse_tc_mean"]], diverged=s["n_diverged"],
+                peak_motor=s["peak_motor_max"] or float("nan"), chatter=[float("nan")] * 2)
 
 
 def _plot(results, sizes, path):
@@ -178,7 +222,7 @@ def _plot(results, sizes, path):
         ax.set_ylabel("best training loss")
         ax.set_title(f"{size} log-gains ({_kind(size)}); thick: Table 2 start")
         ax.legend()
-    fig.suptitle("RDCAL-AG tuning on S1+S2: every method for the same wall time, same cores")
+    fig.suptitle("RDCAL-AG tuning: every method for the same wall time, same cores")
     fig.tight_layout()
     os.makedirs(os.path.dirname(path), exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -189,14 +233,22 @@ def _markdown(results, sizes, methods, a, jax):
     L = ["## Tuning: methods head to head", "",
          f"`python -m benchmarks.tuning --time {a.time} --methods {a.methods} --starts {a.starts} --sizes {a.sizes}`"
          + (f" (task truncated to {a.n_steps} samples)" if a.n_steps else "")
-         + f" — RDCAL-AG, the default loss of `tune.optimize` on S1+S2, {jax.devices()[0].platform.upper()}, "
-         f"{len(jax.devices())} device(s), load {os.getloadavg()[0]:.1f} at the end. Held-out RMSE_Tc on "
-         f"{a.eval_seeds} noise seeds the tuner never saw.", ""]
+         + f" --plant {a.plant}"
+         + (f" — RDCAL-AG, the robust problem of `tune.optimize` (S1-hw, S2-hw + hardware draws, risk "
+            f"{a.risk or 'default'}, torque constraint), {jax.devices()[0].platform.upper()}, "
+            f"{len(jax.devices())} device(s), load {os.getloadavg()[0]:.1f} at the end. Held out: {a.validate} draws "
+            "of the hardware Monte Carlo the tuner never saw." if a.plant == "hw" else
+            f" — RDCAL-AG, the default loss of `tune.optimize` on S1+S2, {jax.devices()[0].platform.upper()}, "
+            f"{len(jax.devices())} device(s), load {os.getloadavg()[0]:.1f} at the end. Held-out RMSE_Tc on "
+            f"{a.eval_seeds} noise seeds the tuner never saw."), ""]
     fmt = lambda v, d=4: "—" if v is None else f"{v:.{d}g}"
     for size in sizes:
         rs = [r for r in results if r["size"] == size]
-        L += [f"### {size} log-gains ({_kind(size)}), {rs[0]['seconds']:g} s per run", "",
-              "| start | method | steps | best loss | time to CMA-ES's best (s) | held-out RMSE_Tc S1 / S2 (mm) "
+        L += [f"### {size} log-gains ({_kind(size)}), {rs[0]['seconds']:g} s per run", ""]
+        L += ["| start | method | steps | best training loss | time to CMA-ES's best loss (s) | held-out MC RMSE_Tc "
+              "mean / p95 (mm) | diverged | within the torque limit | compile (s) |",
+              "|---|---|---:|---:|---:|---|---:|---:|---:|"] if a.plant == "hw" else \
+             ["| start | method | steps | best loss | time to CMA-ES's best (s) | held-out RMSE_Tc S1 / S2 (mm) "
               "| peak motor torque (N m) | chattering S1 / S2 (N m) | compile (s) |", "|---|---|---:|---:|---:|---|---:|---|---:|"]
         for start in dict.fromkeys(r["start"] for r in rs):
             grp = [r for r in rs if r["start"] == start]
@@ -206,6 +258,12 @@ def _markdown(results, sizes, methods, a, jax):
                 reach = first_reaching(r["t"], r["best"], target) if target is not None else None
                 r["reach_cmaes_best_s"] = reach
                 h = r["heldout_rmse_tc"]
+                if "validation" in r:  # the hardware plant: judged on the held-out Monte Carlo
+                    v = r["validation"]
+                    L.append(f"| {start} | {r['method']} | {r['steps']} | {r['final']:.5g} | {fmt(reach, 3)} "
+                             f"| {fmt(v['rmse_tc_mean'])} / {fmt(v['rmse_tc_p95'])} | {v['n_diverged']}/{v['n']} "
+                             f"| {100 * v['within_limit']:.1f} % | {r['compile_s']:.0f} |")
+                    continue
                 L.append(f"| {start} | {r['method']} | {r['steps']} | {r['final']:.5g} | {fmt(reach, 3)} "
                          f"| {fmt(h[0])} / {fmt(h[1])} | {r['peak_motor']:.1f} | "
                          f"{r['chatter'][0]:.2f} / {r['chatter'][1]:.2f} | {r['compile_s']:.0f} |")

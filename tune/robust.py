@@ -1,0 +1,108 @@
+"""The tuner's robust default in one place: what a run trains on, and the held-out proof.
+
+    scs, names = training(cfg)                 the plant's training family (tune/plant.py)
+    v = validation(cfg, law, start, best)      held-out hardware Monte Carlo and margins of the
+                                               tuned gains, the start and Table 2 with K x 0.1
+
+`cfg` is a `tune.config.Config` (fields scenarios, draws, seed, validate, n_steps, schedule);
+nothing here writes a file.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+import dcaljax as dj
+
+from . import margins, plant, validate
+
+RISK_HW = "cvar:0.5"  # the default risk on the hardware plant (docs/RESULTS.md section 5)
+
+
+def training(cfg) -> tuple[list, tuple]:
+    """(scenarios, names): cfg.scenarios by name, plus cfg.draws hardware training draws."""
+    names = list(cfg.scenarios)
+    if not getattr(cfg, "draws", 0):
+        return names, tuple(names)
+    scs, drawn = plant.training_set("hw", cfg.seed, cfg.draws)
+    return [dj.scenario(s) for s in names] + scs[2:], tuple(names) + drawn[2:]
+
+
+def _sets(name, start, best) -> dict:
+    """The gain sets validated: tuned, start, Table 2 with K x 0.1 (the start left out when it is that)."""
+    k01 = validate.k01(name)
+    same = set(start) == set(k01) and all(np.allclose(start[k], k01[k]) for k in k01)
+    return {"tuned": best, **({} if same else {"start": start}), "table2_k01": k01}
+
+
+def validation(cfg, name, start, best, log=print, should_stop=lambda: False) -> dict | None:
+    """Held-out hardware Monte Carlo (cfg.validate draws of `plant.validation_draws`, a stream the
+    training never sees; the full task unless cfg.n_steps) and the margins (`margins.margins`)
+    of each gain set; {"n", "sets": {label: summary}, "margins": {label: margins}, "runs":
+    {label: per-draw arrays as lists}, "elapsed_s"}. None when should_stop() turns true."""
+    robot = dj.T3KR()
+    t0 = time.perf_counter()
+    scs, key = plant.validation_draws(cfg.seed, cfg.validate)
+    schedule = "carry" if cfg.schedule else None
+    out = {"n": cfg.validate, "seed": cfg.seed, "sets": {}, "margins": {}, "runs": {}}
+    for lab, g in _sets(name, start, best).items():
+        sch = schedule if lab == "tuned" else None
+        prog = lambda d, n, lab=lab: log(f"validation {lab}: {d}/{n} draws, {time.perf_counter() - t0:.0f} s")
+        runs = validate.held_out(robot, name, g, scs, key, n_steps=cfg.n_steps, schedule=sch, progress=prog)
+        out["sets"][lab] = validate.summarize(runs, float(robot.tau_max))
+        out["runs"][lab] = {k: np.asarray(v, float).tolist() for k, v in runs.items()}
+        if should_stop():
+            return None
+        out["margins"][lab] = margins.margins(robot, name, g, schedule=sch, log=lambda s, lab=lab: log(f"{lab} {s}"))
+        if should_stop():
+            return None
+    out["elapsed_s"] = time.perf_counter() - t0
+    return out
+
+
+TARGETS = "0 diverged, >= 99.5 % within the torque limit, mean <= 0.6 x Table 2 K x 0.1, p95 <= 1.5 x mean"
+
+
+def verdict(v: dict) -> dict:
+    """The issue's targets checked on a validation: {target: bool}."""
+    t, ref = v["sets"]["tuned"], v["sets"]["table2_k01"]
+    m = v["margins"]["tuned"]
+    ok = lambda x: x is not None
+    return {"0 diverged": t["n_diverged"] == 0, ">= 99.5 % within the limit": t["within_limit"] >= 0.995,
+            "mean <= 0.6 x K x 0.1": ok(t["rmse_tc_mean"]) and ok(ref["rmse_tc_mean"])
+            and t["rmse_tc_mean"] <= 0.6 * ref["rmse_tc_mean"],
+            "p95 <= 1.5 x mean": ok(t["p95_over_mean"]) and t["p95_over_mean"] <= 1.5,
+            "delay >= 3 samples": ok(m["delay"]) and m["delay"] >= 3,
+            "stiffness x 0.6": ok(m["stiffness"]) and m["stiffness"] <= 0.6,
+            "feedback x 0.5 and x 2": ok(m["alpha_lo"]) and m["alpha_lo"] <= 0.5 and m["alpha_hi"] >= 2}
+
+
+def draw(v: dict, path: str, tau_max: float) -> None:
+    """validation.png: held-out RMSE_Tc (histogram) and peak motor torque against RMSE_Tc per set."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axs = plt.subplots(1, 2, figsize=(11, 4))
+    for lab, r in v["runs"].items():
+        rm, pk = np.asarray(r["rmse_tc"], float), np.asarray(r["peak_motor"], float)
+        s, m = v["sets"][lab], v["margins"][lab]
+        txt = f"{lab}: {s['n_diverged']} diverged, margins delay {m['delay']}, k x {_f(m['stiffness'])}, " \
+              f"alpha [{_f(m['alpha_lo'])}, {_f(m['alpha_hi'])}]"
+        axs[0].hist(rm[np.isfinite(rm)], bins=30, alpha=0.55, label=txt)
+        axs[1].plot(rm, pk, ".", ms=3, label=lab)
+    axs[0].set_xlabel("held-out RMSE_Tc [mm]")
+    axs[0].set_ylabel("draws")
+    axs[0].legend(fontsize=7)
+    axs[1].axhline(tau_max, color="k", ls=":", label=f"limit {tau_max:g} N m")
+    axs[1].set_xlabel("RMSE_Tc [mm]")
+    axs[1].set_ylabel("peak motor torque [N m]")
+    axs[1].legend(fontsize=7)
+    fig.suptitle(f"held-out hardware Monte Carlo, {v['n']} draws")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _f(x):
+    return "n/a" if x is None else f"{x:.2f}"
