@@ -49,7 +49,7 @@ def feedback_names(controller: str) -> tuple:
     return tuple(k for k in dj.controllers.gain_names(controller) if k not in NOT_FEEDBACK)
 
 
-def _probe(robot, controller, gains, schedule, n_keys, nominal):
+def _probe(robot, controller, gains, schedule, n_keys, nominal, n_steps=None):
     """stable(alpha, **changes): no run of the nominal scenarios x n_keys noise keys diverges, with
     every feedback gain x alpha and each scenario field k replaced by changes[k](old value)."""
     fb = feedback_names(controller)
@@ -58,19 +58,22 @@ def _probe(robot, controller, gains, schedule, n_keys, nominal):
         g = {k: (alpha * np.asarray(v, float) if k in fb else v) for k, v in gains.items()}
         scs = stack([s._replace(**{k: np.asarray(f(getattr(s, k)), np.asarray(getattr(s, k)).dtype)
                                    for k, f in changes.items()}) for s in nominal for _ in range(n_keys)])
-        runs = held_out(robot, controller, g, scs, jax.random.key(KEY), schedule=schedule, substeps=substeps)
+        runs = held_out(robot, controller, g, scs, jax.random.key(KEY), schedule=schedule, substeps=substeps,
+                        n_steps=n_steps)
         return not bool(np.any(runs["diverged"]))
     substeps = dj.simulation.substeps_for(robot, stack(nominal))
     return stable
 
 
 def margins(robot, controller: str, gains: dict, *, schedule: str | None = None, n_keys: int = 2,
-            scenarios=("S1-hw", "S2-hw"), tol: float = 0.02, alpha_range: float = 16.0, log=None) -> dict:
+            scenarios=("S1-hw", "S2-hw"), tol: float = 0.02, alpha_range: float = 16.0, n_steps: int | None = None,
+            log=None) -> dict:
     """The margins of `gains` (module doc): delay (int; DELAY_MAX when stable up to the buffer),
     stiffness (ratio; its lowest probe 0.05 when stable there), alpha_lo, alpha_hi (bounded by
-    1/alpha_range, alpha_range), and `stable_nominal`; all None where the nominal plant is not."""
+    1/alpha_range, alpha_range), and `stable_nominal`; all None where the nominal plant is not.
+    n_steps: the task's first samples only (tests); default the full task."""
     nominal = [dj.scenario(s) for s in scenarios]
-    stable = _probe(robot, controller, gains, schedule, n_keys, nominal)
+    stable = _probe(robot, controller, gains, schedule, n_keys, nominal, n_steps)
     say = log or (lambda s: None)
     out = dict(stable_nominal=stable(), delay=None, stiffness=None, alpha_lo=None, alpha_hi=None)
     if not out["stable_nominal"]:

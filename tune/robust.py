@@ -54,7 +54,8 @@ def validation(cfg, name, start, best, log=print, should_stop=lambda: False) -> 
         out["runs"][lab] = {k: np.asarray(v, float).tolist() for k, v in runs.items()}
         if should_stop():
             return None
-        out["margins"][lab] = margins.margins(robot, name, g, schedule=sch, log=lambda s, lab=lab: log(f"{lab} {s}"))
+        out["margins"][lab] = margins.margins(robot, name, g, schedule=sch, n_steps=cfg.n_steps,
+                                              log=lambda s, lab=lab: log(f"{lab} {s}"))
         if should_stop():
             return None
     out["elapsed_s"] = time.perf_counter() - t0
