@@ -78,32 +78,3 @@ def verdict(v: dict) -> dict:
             "stiffness x 0.6": ok(m["stiffness"]) and m["stiffness"] <= 0.6,
             "feedback x 0.5 and x 2": ok(m["alpha_lo"]) and m["alpha_lo"] <= 0.5 and m["alpha_hi"] >= 2}
 
-
-def draw(v: dict, path: str, tau_max: float) -> None:
-    """validation.png: held-out RMSE_Tc (histogram) and peak motor torque against RMSE_Tc per set."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, axs = plt.subplots(1, 2, figsize=(11, 4))
-    for lab, r in v["runs"].items():
-        rm, pk = np.asarray(r["rmse_tc"], float), np.asarray(r["peak_motor"], float)
-        s, m = v["sets"][lab], v["margins"][lab]
-        txt = f"{lab}: {s['n_diverged']} diverged, margins delay {m['delay']}, k x {_f(m['stiffness'])}, " \
-              f"alpha [{_f(m['alpha_lo'])}, {_f(m['alpha_hi'])}]"
-        axs[0].hist(rm[np.isfinite(rm)], bins=30, alpha=0.55, label=txt)
-        axs[1].plot(rm, pk, ".", ms=3, label=lab)
-    axs[0].set_xlabel("held-out RMSE_Tc [mm]")
-    axs[0].set_ylabel("draws")
-    axs[0].legend(fontsize=7)
-    axs[1].axhline(tau_max, color="k", ls=":", label=f"limit {tau_max:g} N m")
-    axs[1].set_xlabel("RMSE_Tc [mm]")
-    axs[1].set_ylabel("peak motor torque [N m]")
-    axs[1].legend(fontsize=7)
-    fig.suptitle(f"held-out hardware Monte Carlo, {v['n']} draws")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def _f(x):
-    return "n/a" if x is None else f"{x:.2f}"
