@@ -122,7 +122,7 @@ def test_objective_gradient_matches_finite_differences():
     """Where the loss is smooth (a short task: rest, then the start of the first move), the
     forward-mode derivative of the calibration loss along a direction of the six parameters
     matches central differences."""
-    from tune import calibrate as cal
+    from tune import calibration as cal
     rd = cal.Reading("joint", "+10 %", "unclipped", "kg")
     keys = jax.random.split(jax.random.key(0), 1)
     f = jax.jit(lambda u: cal.objective(u, rd, "e2", keys, 300, laws=("rdcal_ag",), scenarios=("S1",)))
@@ -138,7 +138,7 @@ def test_objective_gradient_matches_finite_differences():
 def test_bounds_are_admissible_and_reach_the_task():
     """Every corner of the (R, r) bounds reaches every waypoint; the default lies inside the bounds."""
     from dcaljax.trajectory import check_geometry, default_geometry
-    from tune import calibrate as cal
+    from tune import calibration as cal
     u = cal.unit(cal.DEFAULT)
     assert np.all((u >= 0) & (u <= 1))
     pr = {p.name: p for p in cal.PARAMS}
@@ -149,7 +149,7 @@ def test_bounds_are_admissible_and_reach_the_task():
 
 
 def test_paper_fit_is_the_calibrated_model_and_leaves_the_default_alone():
-    from tune import calibrate as cal
+    from tune import calibration as cal
     fit = dj.paper_fit()
     assert set(fit.scenarios) == {"S1", "S2"} and set(fit.laws) == set(fit.gains) == {"dcal", "arise", "rdcal_ag"}
     for law, name in fit.laws.items():
@@ -179,19 +179,19 @@ def test_paper_fit_is_the_calibrated_model_and_leaves_the_default_alone():
 
 
 @pytest.mark.parametrize("args, msg", [(["--popsize", "2"], "--popsize"), (["--generations", "0"], "--generations"),
-                                       (["--bogus"], "unrecognized"), (["--seeds", "x"], "--seeds")])
+                                       (["--bogus"], "unrecognized"), (["--seeds", "x"], "--seeds"),
+                                       (["--n-steps", "99999999999999999999"], "--n-steps")])
 def test_cli_bad_input_exits_2_with_one_line(capsys, tmp_path, args, msg):
-    from tune import calibrate as cal
-    with pytest.raises(SystemExit) as e:
-        cal.main(args + ["--out", str(tmp_path / "o")])
+    from tune import calibrate
+    assert calibrate.main(args + ["--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert e.value.code == 2 and len(err) == 1 and msg in err[0]
-    assert not (tmp_path / "o").exists()
+    assert len(err) == 1 and msg in err[0] and "Traceback" not in err[0], err
+    assert not (tmp_path / "o").exists() and not (tmp_path / "o.partial").exists()
 
 
 def test_missing_cma_is_a_clear_error(monkeypatch):
     import sys
-    from tune import calibrate as cal
+    from tune.methods.cmaes import require_cma
     monkeypatch.setitem(sys.modules, "cma", None)  # import cma raises ImportError
-    with pytest.raises(RuntimeError, match=r"pip install -e \".\[bench\]\""):
-        cal._cma()
+    with pytest.raises(ValueError, match=r"pip install -e \".\[bench\]\""):
+        require_cma()

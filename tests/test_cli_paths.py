@@ -22,7 +22,8 @@ from dcaljax import paper
 from dcaljax.gainsio import load_gains, save_gains
 from dcaljax.trajectory import default_horizon
 from tune import Objective, make_space, to_params
-from tune import baselines
+from tune import loop
+from tune.methods import get
 from tune.objective import training_keys, truncate_task
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -159,22 +160,33 @@ def short_objective():
     return Objective(space, ("S1",), n_steps=N_TUNE), np.asarray(to_params(space, space.base_gains()))
 
 
-def _check_trace(tr, obj, u0, budget):
-    assert np.all(np.diff(tr.rollouts) > 0) and tr.rollouts[-1] <= budget
-    assert np.all(np.diff(tr.best) <= 0) and np.isfinite(tr.best[-1])
-    assert float(obj.loss(jnp.asarray(tr.u_best))[0]) == pytest.approx(tr.best[-1], rel=RTOL)
-    assert tr.best[-1] <= float(obj.loss(jnp.asarray(u0))[0]) or np.array_equal(tr.u_best, u0)
+def _search(obj, u0, method, steps, **opts):
+    """`steps` iterations of a derivative-free method of tune/methods in tune/loop."""
+    m = get(method)
+    o = {**m.defaults, **opts}
+    st = loop.start(method, m, obj, u0, o, log=lambda s: None)
+    return loop.run(m, obj, st, steps, opts=o, log=lambda s: None)
 
 
-def test_random_search_baseline(short_objective):
+def _check_search(st, obj, u0):
+    """Rollouts grow, the best loss never rises, and it is the loss at the best point."""
+    h = st["history"]
+    assert np.all(np.diff([r["rollouts"] for r in h]) > 0)
+    best = np.minimum.accumulate([r["loss"] for r in h])
+    assert np.all(np.diff(best) <= 0) and np.isfinite(best[-1])
+    assert float(obj.loss(jnp.asarray(st["best_u"]))[0]) == pytest.approx(st["best_loss"], rel=RTOL)
+    assert st["best_loss"] <= float(obj.loss(jnp.asarray(u0))[0])
+
+
+def test_random_search(short_objective):
     obj, u0 = short_objective
-    tr = baselines.random_search(obj, u0, 40, sigma=0.3, batch=8, seed=1)
-    assert len(tr.rollouts) == 5  # 40 rollouts / (8 candidates x 1 scenario)
-    _check_trace(tr, obj, u0, 40)
+    st = _search(obj, u0, "random", 5, sigma=0.3, popsize=8, seed=1)
+    assert st["rollouts"] == 1 + 5 * 8  # the start, then 8 candidates x 1 scenario per iteration
+    _check_search(st, obj, u0)
 
 
-def test_cma_es_baseline(short_objective):
+def test_cma_es(short_objective):
     pytest.importorskip("cma")  # the bench extra
     obj, u0 = short_objective
-    tr = baselines.cma_es(obj, u0, 40, sigma0=0.3, popsize=8, seed=1)
-    _check_trace(tr, obj, u0, 40)
+    st = _search(obj, u0, "cmaes", 5, sigma0=0.3, popsize=8, seed=1)
+    _check_search(st, obj, u0)

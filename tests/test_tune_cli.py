@@ -251,7 +251,7 @@ def test_sigterm_during_the_held_out_evaluation_exits_130_and_resumes(tmp_path):
 
 def test_held_out_scenarios_are_the_training_family():
     from types import SimpleNamespace as NS
-    from tune.report import eval_names
+    from tune.evaluate import eval_names
     assert eval_names(NS(monte_carlo=None, scenarios=("S1", "S2"))) == ("S1", "S2")  # today's default
     assert eval_names(NS(monte_carlo=None, scenarios=("S2",))) == ("S1", "S2")
     assert eval_names(NS(monte_carlo=None, scenarios=("S1-hw", "S2-hw"))) == ("S1-hw", "S2-hw")

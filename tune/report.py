@@ -1,26 +1,16 @@
-"""Held-out evaluation of tuned gains, report.md (Table 3 style), plots and the law comparison.
-
-Files are written through `files(name) -> path` (the output folder's `path_of`, which records
-them in its manifest); `cfg` is a `tune.optimize.Config`."""
+"""What a tuning run writes about a law: report.md (Table 3 style), gains.json, results.json,
+and comparison.md across laws. Nothing is computed here (tune/evaluate.py does): files are
+written through `files(name) -> path` (the output folder's `path_of`, which records them in its
+manifest); `cfg` is a `tune.config.Config`."""
 from __future__ import annotations
 
 import math
 
 import numpy as np
 
-EVAL = ("S1", "S2")  # the paper's scenarios: the held-out evaluation of gains tuned on the rigid plant
-EVAL_HW = ("S1-hw", "S2-hw")  # their hardware twins: that of gains tuned on the hardware plant
+from dcaljax.gainsio import atomic_open, save_gains, write_json
 
-
-def eval_names(cfg) -> tuple:
-    """The held-out scenarios of a run, the family of its training scenarios: EVAL when they are
-    all rigid (and with --monte-carlo), EVAL_HW when they are all hardware scenarios, both when mixed."""
-    if cfg.monte_carlo:
-        return EVAL
-    import dcaljax as dj
-    from dcaljax.scenarios import HW_FIELDS
-    hw = {any(getattr(dj.scenario(s), f) is not None for f in HW_FIELDS) for s in cfg.scenarios}
-    return (EVAL if False in hw else ()) + (EVAL_HW if True in hw else ())
+from .evaluate import eval_names, gain_pct
 
 
 def _and(names) -> str:
@@ -32,186 +22,20 @@ def _fmt(v, nd=4):
     return "n/a" if v is None or not np.isfinite(v) else f"{v:.{nd}g}"
 
 
-def _stats(ev, names=EVAL) -> dict:
-    """Per scenario (over held-out seeds that did not diverge): mean/sd RMSE_Tc, RMSE_J, peak
-    motor torque (max over seeds and joints), mean landing error, diverged count."""
-    out = {}
-    for i, s in enumerate(names):
-        div = np.asarray(ev["diverged"][:, i], bool)
-        ok = ~div
-        sel = lambda k: np.asarray(ev[k][:, i], float)[ok]
-        land = sel("landing")
-        land = land[np.isfinite(land)]
-        f = lambda x, op: float(op(x)) if x.size else None
-        out[s] = dict(rmse_tc=f(sel("rmse_tc"), np.mean), rmse_tc_sd=f(sel("rmse_tc"), np.std),
-                      rmse_j=f(sel("rmse_j"), np.mean), rmse_j_sd=f(sel("rmse_j"), np.std),
-                      peak_motor=f(sel("peak_motor"), np.max), landing=f(land, np.mean),
-                      landing_max=f(land, np.max), chatter=f(sel("chatter"), np.mean),
-                      diverged=int(div.sum()), n=int(div.size))
-    return out
-
-
-def _gain(b, a):
-    return None if b is None or a is None or b == 0 else 100.0 * (b - a) / b
-
-
-def _recorded(name, gains, sc_names, tasks, keys, schedule=None):
-    import jax
-    import jax.numpy as jnp
-    import dcaljax as dj
-    robot = dj.T3KR()
-    g = {k: jnp.asarray(v, float) for k, v in gains.items()}
-    outs = []
-    for i, s in enumerate(sc_names):
-        task = jax.tree_util.tree_map(lambda a: a[i], tasks)
-        outs.append(dj.simulate(robot, name, g, dj.scenario(s), keys[i], task, schedule=schedule))
-    return outs
-
-
-def mc_scenarios(cfg):
-    """(training scenarios as a list, held-out batch) of --monte-carlo: sampled from cfg.seed."""
-    import jax
-    from dcaljax.montecarlo import sample_scenarios
-    root = jax.random.key(cfg.seed)
-    train = sample_scenarios(jax.random.fold_in(root, 101), cfg.monte_carlo)
-    held = sample_scenarios(jax.random.fold_in(root, 202), max(cfg.monte_carlo, 32))
-    unstack = lambda sc, n: [jax.tree_util.tree_map(lambda a: a[i], sc) for i in range(n)]
-    return unstack(train, cfg.monte_carlo), held
-
-
-def _plots(cfg, name, state, before, after, ev_obj, keys, files, tau_max, train_names, names=EVAL):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    h = state["history"]
-    st = np.array([r["step"] for r in h])
-    acc = np.array([r["accepted"] for r in h], bool)
-    loss = np.array([r["loss"] for r in h], float)
-    fig, axs = plt.subplots(1, 2, figsize=(11, 4))
-    axs[0].semilogy(st[acc], loss[acc], "-", label="loss (accepted steps)")
-    if (~acc).any():
-        axs[0].plot(st[~acc], np.full((~acc).sum(), np.nanmin(loss[acc])), "rx", label="rejected step")
-    axs[0].axvline(state["best_step"], color="k", ls=":", label=f"best (step {state['best_step']})")
-    axs[0].set_xlabel("step")
-    axs[0].set_ylabel("training loss")
-    axs[0].legend()
-    for k in h[0]:
-        if k.startswith("rmse_tc_"):  # rows without it: steps that scored no terms (warm-up, CMA-ES)
-            rows = [(r["step"], r[k]) for r, a in zip(h, acc) if a and isinstance(r.get(k), float)]
-            axs[1].semilogy([x for x, _ in rows], [y for _, y in rows], ".-", label=k[8:])
-    axs[1].set_xlabel("step")
-    axs[1].set_ylabel("training RMSE$_{Tc}$ (mm)")
-    axs[1].legend()
-    fig.suptitle(f"{name}: {cfg.method} on log-gains, trained on {', '.join(train_names)}")
-    fig.tight_layout()
-    fig.savefig(files("loss.png"), dpi=110)
-    plt.close(fig)
-
-    runs = {lab: _recorded(name, g, names, ev_obj.tasks, keys[0], ev_obj.space.schedule)
-            for lab, g in (("before", before), ("tuned", after))}
-    fig, axs = plt.subplots(2, len(names), figsize=(6 * len(names), 6.5), sharex="col")
-    for j, s in enumerate(names):
-        for lab, c in (("before", "tab:red"), ("tuned", "tab:blue")):
-            o = runs[lab][j]
-            m = np.asarray(o.mask) > 0
-            t = np.asarray(o.t)[m]
-            e = 1e3 * np.linalg.norm(np.asarray(o.X - o.X_d)[m, :3], axis=1)
-            tq = np.max(np.abs(np.asarray(o.tau)[m]), 1) / float(o.gear_ratio)
-            axs[0, j].plot(t, e, c, lw=0.6, label=lab)
-            axs[1, j].plot(t, tq, c, lw=0.6, label=lab)
-        axs[1, j].axhline(tau_max, color="k", ls="--", lw=1, label=f"limit {tau_max:g} N m")
-        axs[0, j].set_title(f"{s} (held-out noise seed)")
-        axs[0, j].set_ylabel("|e$_{xyz}$| (mm)")
-        axs[0, j].set_yscale("log")
-        axs[1, j].set_ylabel("max$_i$ |motor torque| (N m)")
-        axs[1, j].set_xlabel("t (s)")
-        axs[0, j].legend()
-        axs[1, j].legend()
-    fig.suptitle(f"{name}: Cartesian error and torque, starting vs tuned gains")
-    fig.tight_layout()
-    fig.savefig(files("errors.png"), dpi=110)
-    plt.close(fig)
-
-
-def _mc(cfg, name, before, after):
-    import jax
-    from dcaljax.montecarlo import monte_carlo
-    _, held = mc_scenarios(cfg)
-    key = jax.random.fold_in(jax.random.key(cfg.seed), 303)
-    res = {}
-    for lab, g in (("before", before), ("tuned", after)):
-        res[lab] = monte_carlo([name], {name: g}, held, key, chunk=32, n_steps=cfg.n_steps).summary[name]
-    return res
-
-
-def _never():
-    return False
-
-
-def _held_out(cfg, space, obj):
-    """(scenario names, Objective, keys, starting gains) of the held-out evaluation."""
-    from .objective import Objective, eval_keys
-    from .parameterization import to_floats
-    names = eval_names(cfg)
-    ev = obj if tuple(obj.names) == names and not cfg.monte_carlo else \
-        Objective(space, names, n_steps=cfg.n_steps, seed=cfg.seed)
-    return names, ev, eval_keys(cfg.seed, cfg.eval_seeds, len(names)), to_floats(space.base_gains())
-
-
-def prepare(cfg, name, space, obj) -> None:
-    """Compile what `finish` runs (the held-out evaluation, the recorded rollouts of the figures)
-    by running it once on the starting gains, for a background thread started with the
-    optimisation: XLA compiles on one core, so the loop's own compilations leave the other idle,
-    and a first run saves the time. Errors are left to `finish`, which runs the same again."""
-    try:
-        names, ev, keys, before = _held_out(cfg, space, obj)
-        ev.evaluate(before, keys)
-        if cfg.plots:
-            _recorded(name, before, names, ev.tasks, keys[0], space.schedule)
-    except Exception:  # noqa: BLE001 -- finish repeats the work and reports it
-        pass
-
-
-def finish(cfg, name, space, obj, start, best, state, files, log=print, should_stop=_never) -> dict | None:
-    """Evaluate the starting (Table 2 / --init) and tuned gains on held-out noise seeds in S1
-    and S2, or S1-hw and S2-hw when trained on those (`eval_names`), and on held-out Monte Carlo
-    scenarios with --monte-carlo; write results.json,
-    report.md, gains.json and the plots through `files`; return the results. None, with
-    nothing written, when should_stop() turns true between two evaluations."""
-    import dcaljax as dj
-    from dcaljax.gainsio import atomic_open, save_gains, write_json
-    train_names = list(cfg.scenarios) if not cfg.monte_carlo else [f"{cfg.monte_carlo} Monte Carlo scenarios"]
-    names, ev, keys, before = _held_out(cfg, space, obj)
-    log(f"evaluating on {cfg.eval_seeds} held-out noise seeds x {', '.join(names)}")
-    sb = _stats(ev.evaluate(before, keys), names)
-    if should_stop():
-        return None
-    sa = _stats(ev.evaluate(best, keys), names)
-    if should_stop():
-        return None
-    tau_max = float(dj.T3KR().tau_max)
-    mc = _mc(cfg, name, before, best) if cfg.monte_carlo else None
-    if should_stop():
-        return None
-    res = dict(controller=name, steps=cfg.steps, tuned=list(space.names), start_gains=before,
-               rescued_start=start if state.get("rescued") else None, tuned_gains=best, before=sb, after=sa,
-               best_step=state["best_step"], best_loss=state["best_loss"], initial_loss=state["history"][0]["loss"],
-               n_rejected=state["n_rejected"], stopped=state["stopped"], elapsed_s=state["elapsed_s"],
-               compile_s=state.get("compile_s"), monte_carlo=mc, tau_max=tau_max, method=state.get("method", "adam"),
-               per_joint=bool(cfg.per_joint), rollouts=state.get("rollouts"), jacobians=state.get("jacobians"))
-    imp = {s: _gain(sb[s]["rmse_tc"], sa[s]["rmse_tc"]) for s in names}
-    res["improvement_rmse_tc_pct"] = imp
-    res["within_limit"] = all(sa[s]["peak_motor"] is not None and sa[s]["peak_motor"] <= tau_max for s in names)
-    if cfg.plots:
-        _plots(cfg, name, state, before, best, ev, keys, files, tau_max, train_names, names)
+def write_law(cfg, res, files, train_names, schedule=None):
+    """report.md, gains.json (the tuned gains, with their `schedule`) and results.json of one law."""
     with atomic_open(files("report.md")) as f:
         f.write(_report_md(cfg, res, train_names))
-    save_gains(files("gains.json"), name, best, schedule=space.schedule)
+    save_gains(files("gains.json"), res["controller"], res["tuned_gains"], schedule=schedule)
     write_json(files("results.json"), res)
-    for s in names:
-        log(f"{name} {s}: RMSE_Tc {_fmt(sb[s]['rmse_tc'])} -> {_fmt(sa[s]['rmse_tc'])} mm "
-            f"({_fmt(imp[s], 3)} %), peak motor torque {_fmt(sb[s]['peak_motor'])} -> {_fmt(sa[s]['peak_motor'])} N m")
-    return res
+
+
+def result_lines(res) -> list:
+    """One line per held-out scenario: RMSE_Tc and peak torque before -> after."""
+    sb, sa, imp = res["before"], res["after"], res["improvement_rmse_tc_pct"]
+    return [f"{res['controller']} {s}: RMSE_Tc {_fmt(sb[s]['rmse_tc'])} -> {_fmt(sa[s]['rmse_tc'])} mm "
+            f"({_fmt(imp[s], 3)} %), peak motor torque {_fmt(sb[s]['peak_motor'])} -> {_fmt(sa[s]['peak_motor'])} N m"
+            for s in sb]
 
 
 def _cell(st, k, sd=None):
@@ -269,7 +93,7 @@ def _report_md(cfg, r, train_names) -> str:
                                             + [_cell(st[s], "rmse_j", "rmse_j_sd") for s in names]
                                             + [_cell(st[s], "peak_motor") for s in names]
                                             + [_cell(st[s], "landing") for s in names]) + " |")
-    pct = lambda k, s: _fmt(_gain(sb[s][k], sa[s][k]), 3)
+    pct = lambda k, s: _fmt(gain_pct(sb[s][k], sa[s][k]), 3)
     L.append("| improvement (%) | " + " | ".join([pct("rmse_tc", s) for s in names]
                                                  + [pct("rmse_j", s) for s in names] + [""] * (2 * len(names))) + " |")
     ch = lambda st: " / ".join(_cell(st[s], "chatter") for s in names)
@@ -298,6 +122,7 @@ def _report_md(cfg, r, train_names) -> str:
     L += ["", f"Files: gains.json (load with dcaljax.gainsio.{load}), history.csv, results.json"
           + (", loss.png, errors.png" if cfg.plots else "") + ".", ""]
     return "\n".join(L)
+
 
 
 def write_comparison(cfg, results: dict, files):
@@ -333,6 +158,5 @@ def write_comparison(cfg, results: dict, files):
         L.append(f"Lowest training loss (RMSE_Tc + penalties): **{min(loss, key=loss.get)}**.")
     else:
         L.append(f"No tuned law stays within the torque limit in {'both' if len(names) == 2 else 'all'} scenarios.")
-    from dcaljax.gainsio import atomic_open
     with atomic_open(files("comparison.md")) as f:
         f.write("\n".join(L) + "\n")

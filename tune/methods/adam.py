@@ -6,26 +6,25 @@ multiplies lr by `lr_cut`.
 """
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+import optax
 
-from ._common import finite, floats
+from .base import Eval, finite, floats
 
 DEFAULTS = dict(lr=0.3, clip=1.0, b2=0.99, grad="forward", lr_cut=0.5, blowup=10.0)
 
 
 def _tx(opts):
-    import optax
     return optax.chain(optax.clip_by_global_norm(opts["clip"]), optax.scale_by_adam(b2=opts["b2"]))
 
 
 def _leaves(tree):
-    import jax
     return [np.asarray(v).tolist() for v in jax.tree_util.tree_leaves(tree)]
 
 
 def _unleaves(template, leaves):
-    import jax
-    import jax.numpy as jnp
     tl, tdef = jax.tree_util.tree_flatten(template)
     if len(tl) != len(leaves):
         raise ValueError("checkpoint optimiser state does not match the optimiser")
@@ -38,7 +37,6 @@ def _vg(obj, opts):
 
 
 def init(obj, u0, opts):
-    from . import Eval
     u0 = np.asarray(u0, np.float64)
     loss, g, t = _vg(obj, opts)(u0)
     loss = float(loss)
@@ -48,8 +46,6 @@ def init(obj, u0, opts):
 
 
 def step(obj, st, opts):
-    import jax.numpy as jnp
-    from . import Eval
     tx = _tx(opts)
     u = jnp.asarray(st["u"], jnp.float64)
     opt = _unleaves(tx.init(u), st["opt_state"])

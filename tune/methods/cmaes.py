@@ -10,14 +10,15 @@ import pickle
 
 import numpy as np
 
-from ._common import finite, floats, ranked
+from .base import Eval, finite, floats, ranked
 
-DEFAULTS = dict(sigma0=0.5, popsize=None, seed=0)
+DEFAULTS = dict(sigma0=0.5, popsize=None, seed=0, bounds=None)  # bounds: [lo, hi] of every coordinate
 
 
-def _cma():
+def require_cma():
+    """The `cma` module; ValueError saying how to install it when it is missing."""
     try:
-        import cma
+        import cma  # here, not at the top: an optional dependency, needed only by this method
     except ImportError:
         raise ValueError('method cmaes needs the cma package: pip install -e ".[bench]"') from None
     return cma
@@ -34,12 +35,13 @@ def _load(s: str):
 
 
 def init(obj, u0, opts):
-    from . import Eval
-    cma = _cma()
+    cma = require_cma()
     u0 = np.asarray(u0, np.float64)
     o = {"seed": opts["seed"] + 1, "verbose": -9, "tolfun": 0, "tolx": 0, "tolfunhist": 0, "tolstagnation": 10**9}
     if opts["popsize"]:
         o["popsize"] = opts["popsize"]
+    if opts.get("bounds") is not None:
+        o["bounds"] = list(opts["bounds"])
     es = cma.CMAEvolutionStrategy(u0, opts["sigma0"], o)
     loss, t = obj.loss(u0)
     st = dict(u=u0.tolist(), loss=float(loss), terms=floats(t), es=_dump(es))
@@ -48,7 +50,6 @@ def init(obj, u0, opts):
 
 
 def step(obj, st, opts):
-    from . import Eval
     st = dict(st)
     es = _load(st["es"])
     X = np.asarray(es.ask())

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._common import finite, floats, sample_around
+from .base import Eval, finite, floats, sample_around
 
 DEFAULTS = dict(warmup=3, popsize=16, sigma=1.0, mu0=1e-2, mu_up=1e3, max_step=2.0, mu_min=1e-12, seed=0)
 
@@ -37,7 +37,6 @@ def _model(obj, u, st):
 
 
 def init(obj, u0, opts):
-    from . import Eval
     u0 = np.asarray(u0, np.float64)
     st = dict(mu=float(opts["mu0"]), sigma=float(opts["sigma"]), warmup_left=int(opts["warmup"]),
               rng=np.random.default_rng(opts["seed"]).bit_generator.state, g=None, H=None)
@@ -51,7 +50,6 @@ def init(obj, u0, opts):
 
 
 def _warmup_step(obj, st, opts):
-    from . import Eval
     L, improved = sample_around(obj, st, st["sigma"], opts["popsize"])
     if not improved:
         st["sigma"] *= 0.5
@@ -85,7 +83,6 @@ def candidates(g, H, mu, factors, max_step):
 
 
 def step(obj, st, opts):
-    from . import Eval
     st = dict(st)
     if st["warmup_left"] > 0:
         return _warmup_step(obj, st, opts)

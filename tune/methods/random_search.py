@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._common import finite, floats, sample_around
+from .base import Eval, finite, floats, sample_around
 
 DEFAULTS = dict(popsize=16, sigma=0.5, seed=0)
 
 
 def init(obj, u0, opts):
-    from . import Eval
     u0 = np.asarray(u0, np.float64)
     loss, t = obj.loss(u0)
     st = dict(u=u0.tolist(), loss=float(loss), terms=floats(t), rng=np.random.default_rng(opts["seed"]).bit_generator.state)
@@ -18,7 +17,6 @@ def init(obj, u0, opts):
 
 
 def step(obj, st, opts):
-    from . import Eval
     st = dict(st)
     L, ok = sample_around(obj, st, opts["sigma"], opts["popsize"])
     return st, Eval(ok, bool(not np.isfinite(L).any()), st["loss"], {}, len(L) * len(obj.names), 0,

@@ -1,7 +1,26 @@
-"""Small pieces the methods share."""
+"""What every tuning method shares: the `Method` triple, the `Eval` of one iteration, and the
+small helpers (finiteness, ranking, JSON floats, random-number state, a batched random search)."""
 from __future__ import annotations
 
+from typing import Callable, NamedTuple
+
 import numpy as np
+
+
+class Method(NamedTuple):
+    init: Callable
+    step: Callable
+    defaults: dict
+
+
+class Eval(NamedTuple):
+    accepted: bool
+    rejected: bool
+    loss: float
+    terms: dict
+    rollouts: int
+    jacobians: int
+    info: str
 
 
 def finite(*xs) -> bool:

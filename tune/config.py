@@ -1,0 +1,164 @@
+"""The configuration of one tuning run: its defaults, the frozen `Config` and its check, and
+what follows from it (the gain space of a law, the options of its method)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from typing import Optional
+
+from dcaljax import cli
+from dcaljax import controllers as ctl
+from dcaljax.scenarios import NAMES as SCENARIOS
+from dcaljax.simulation import schedule_phases
+from dcaljax.trajectory import default_horizon
+
+from .methods import NAMES as METHODS
+from .methods import get
+from .parameterization import make_space
+
+DEFAULTS = dict(controller="rdcal_ag", scenarios="S1,S2", method="lm", steps=None, lr=0.3, seed=0, grad="forward",
+                monte_carlo=None, eval_seeds=8, w_tau=1e3, w_tv=0.1, tau_margin=0.02, clip=1.0,
+                checkpoint_every=1, n_steps=None, tune=None, box=None, init=None, plots=True,
+                per_joint=False, time_limit=None, warmup=None, popsize=None, sigma=None,
+                out=os.path.join("out", "tuned"), schedule=None)
+STEPS = {"lm": 25, "adam": 150, "cmaes": 150, "random": 150}  # default --steps of each method
+LR_CUT = 0.5            # a rejected Adam step multiplies the learning rate by this
+BLOWUP = 10.0           # a step that multiplies the loss by more than this is rejected too
+ADAM_B2 = 0.99          # short second-moment memory: the early penalty gradients are large
+ALL_LAWS = ctl.PAPER    # --controller all
+
+
+def default_tuned(controller: str) -> tuple:
+    """The gains tuned by default: every gain of Table 2 (eps, the width of the smooth sign
+    surrogate, is a modelling choice and stays fixed)."""
+    return tuple(k for k in ctl.gain_names(controller) if k != "eps")
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """One tuning run: laws `controllers` (`controller` as given: a law or 'all') tuned by
+    `method` for `steps` steps on the training `scenarios` (or `monte_carlo` sampled ones) with
+    noise `seed`; loss weights `w_tau`, `w_tv`, torque margin `tau_margin`; gains `tune` (None:
+    all but eps) from `init_gains` (None: Table 2; read from file `init`), within a factor `box`,
+    per joint or shared; Adam's `lr`, `clip`, `grad`; lm / cmaes / random's `warmup`, `popsize`,
+    `sigma` (None: the method's default); `eval_seeds` held-out seeds; task horizon `n_steps`
+    (None: full); a checkpoint every `checkpoint_every` steps; `time_limit` seconds; `plots`;
+    on `devices` host devices (a resumed run must use as many)."""
+    controller: str
+    controllers: tuple[str, ...]
+    scenarios: tuple[str, ...]
+    method: str
+    steps: int
+    lr: float
+    seed: int
+    grad: str
+    monte_carlo: Optional[int]
+    eval_seeds: int
+    w_tau: float
+    w_tv: float
+    tau_margin: float
+    clip: float
+    checkpoint_every: int
+    n_steps: Optional[int]
+    tune: Optional[tuple[str, ...]]
+    box: Optional[float]
+    init: Optional[str]
+    init_gains: Optional[dict]
+    plots: bool
+    per_joint: bool
+    time_limit: Optional[float]
+    warmup: Optional[int]
+    popsize: Optional[int]
+    sigma: Optional[float]
+    devices: int
+    schedule: Optional[str] = None
+
+    def check(self):
+        """ValueError naming the option of the first bad field."""
+        _check_numbers(self)
+        _check_names(self)
+
+
+def _need(ok, opt, what, v):
+    if not ok:
+        raise ValueError(f"--{opt.replace('_', '-')} must be {what}, got {v!r}")
+
+
+def _pos(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v > 0
+
+
+def _fin(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_numbers(c: Config):
+    _need(c.method in METHODS, "method", f"one of {', '.join(METHODS)}", c.method)
+    _need(c.grad in ("forward", "reverse"), "grad", "forward or reverse", c.grad)
+    for k in ("steps", "eval_seeds", "checkpoint_every", "devices"):
+        _need(_pos(getattr(c, k)), k, "a positive integer", getattr(c, k))
+    for k in ("monte_carlo", "n_steps", "popsize"):
+        _need(getattr(c, k) is None or _pos(getattr(c, k)), k, "a positive integer", getattr(c, k))
+    _need(c.warmup is None or (isinstance(c.warmup, int) and c.warmup >= 0), "warmup",
+          "a non-negative integer", c.warmup)
+    _need(isinstance(c.seed, int) and c.seed >= 0, "seed", "a non-negative integer", c.seed)
+    for k in ("lr", "clip"):
+        _need(_fin(getattr(c, k)) and getattr(c, k) > 0, k, "finite and positive", getattr(c, k))
+    for k in ("sigma", "time_limit"):
+        v = getattr(c, k)
+        _need(v is None or (_fin(v) and v > 0), k, "finite and positive", v)
+    for k in ("w_tau", "w_tv"):
+        _need(_fin(getattr(c, k)) and getattr(c, k) >= 0, k, "finite and non-negative", getattr(c, k))
+    _need(_fin(c.tau_margin) and 0 <= c.tau_margin < 1, "tau_margin", "in [0, 1)", c.tau_margin)
+    _need(c.box is None or (_fin(c.box) and c.box > 1), "box", "finite and > 1", c.box)
+    if c.n_steps is not None:
+        _need(c.n_steps <= default_horizon(), "n_steps", f"at most {default_horizon()}", c.n_steps)
+
+
+def _check_names(c: Config):
+    cli.names(",".join(c.scenarios), SCENARIOS, "--scenarios", "scenario")
+    want = ALL_LAWS if c.controller == "all" else (c.controller,)
+    if c.controller != "all":
+        try:
+            ctl.check_name(c.controller)
+        except ValueError as e:
+            raise ValueError(f"--controller: {e} or 'all'") from None
+    if tuple(c.controllers) != want:
+        raise ValueError(f"controllers {list(c.controllers)} do not match --controller {c.controller}")
+    if c.controller == "all" and (c.tune is not None or c.init_gains is not None):
+        raise ValueError("--tune and --init name gains of one law; they cannot be combined with --controller all")
+    if c.tune is not None:
+        cli.names(",".join(c.tune), ctl.gain_names(c.controller), "--tune", "gain")
+    _need(c.schedule in (None, "carry"), "schedule", "carry (or absent)", c.schedule)
+    if c.schedule and c.monte_carlo:
+        raise ValueError("--schedule cannot be combined with --monte-carlo: the held-out Monte Carlo study "
+                         "runs gains constant over the task")
+    if (c.init is None) != (c.init_gains is None):
+        raise ValueError("init and init_gains must be given together")
+    for name in c.controllers:  # every space must build (unknown gains, zero tuned gains, bounds)
+        try:
+            space_of(c, name)
+        except ValueError as e:
+            raise ValueError(f"{'--init' if c.init else '--tune'}: {e}") from None
+
+
+def space_of(cfg: Config, name: str):
+    """The GainSpace of law `name` under cfg (start gains, tuned names, box, per joint, schedule)."""
+    return make_space(name, base=cfg.init_gains, tune=cfg.tune or default_tuned(name), box=cfg.box,
+                      per_joint=cfg.per_joint, phases=schedule_phases(cfg.schedule))
+
+
+def method_options(cfg: Config) -> dict:
+    """The options of cfg's method: its defaults, overridden by the configuration's."""
+    o = get(cfg.method).defaults
+    if cfg.method == "adam":
+        o.update(lr=cfg.lr, clip=cfg.clip, grad=cfg.grad, b2=ADAM_B2, lr_cut=LR_CUT, blowup=BLOWUP)
+    for k in ("warmup", "popsize", "sigma"):
+        if getattr(cfg, k) is not None and k in o:
+            o[k] = getattr(cfg, k)
+    if cfg.method == "cmaes" and cfg.sigma is not None:
+        o["sigma0"] = cfg.sigma
+    if "seed" in o:
+        o["seed"] = cfg.seed
+    return o
