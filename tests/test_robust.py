@@ -77,28 +77,32 @@ def test_a_diverged_training_scenario_rejects_the_step(rigid_pair):
 
 
 def test_torque_constraint_holds_on_every_training_scenario(rigid_pair):
-    """A short LM run with the torque limit lowered to 1.02 x the start's peak: every accepted
-    point keeps every training scenario within it; the same run without the constraint (the
-    penalty alone, weight 1) leaves it, so the check can fail."""
+    """From Table 2 with the feedback gains x 0.3 (a low peak torque), a short LM run without a
+    torque term raises the peak above 1.02 x the start's (so the check can fail); with the torque
+    limit lowered to that and the constraint on, every accepted point keeps every training
+    scenario within it, and the run still lowers the loss."""
     space, u = rigid_pair
-    obj0 = Objective(space, ("S1", "S2"), n_steps=N_SHORT, w_tau=1.0)
-    peak0 = float(np.max(np.asarray(obj0.loss(u)[1]["peak_motor"])))
-    robot = dj.T3KR().replace(tau_max=1.02 * peak0)
+    u = u.copy()
+    u[:6] -= np.log(1 / 0.3)
     m = get("lm")
     opts = dict(m.defaults, warmup=1, popsize=8)
 
-    def run(constrain):
-        obj = Objective(space, ("S1", "S2"), robot=robot, n_steps=N_SHORT, w_tau=1.0, constrain_torque=constrain)
+    def run(robot, constrain):
+        obj = Objective(space, ("S1", "S2"), robot=robot, n_steps=N_SHORT, w_tau=0.0, constrain_torque=constrain)
         st = loop.start("lm", m, obj, u, opts, log=lambda s: None)
-        st = loop.run(m, obj, st, 6, opts=opts, log=lambda s: None)
-        pts = [np.asarray(st["best_u"])] + [np.asarray(st["m"]["u"])]
-        return [np.asarray(obj.loss(p)[1]["peak_motor"]) for p in pts], st
-    peaks, st = run(True)
-    assert st["best_step"] > 0, "the constrained run made no progress"
-    for p in peaks:
-        assert np.all(p <= robot.tau_max), p
-    free, _ = run(False)
-    assert np.max(free[0]) > robot.tau_max, "without the constraint the limit was not reached: the test is vacuous"
+        st = loop.run(m, obj, st, 5, opts=opts, log=lambda s: None)
+        acc = [r["step"] for r in st["history"] if r["accepted"]]
+        return obj, st, acc
+    obj, free, _ = run(dj.T3KR(), False)
+    peak0 = float(np.max(np.asarray(obj.loss(u)[1]["peak_motor"])))
+    cap = 1.02 * peak0
+    assert np.max(np.asarray(obj.loss(np.asarray(free["best_u"]))[1]["peak_motor"])) > cap, \
+        "without the constraint the peak stayed below the cap: the test is vacuous"
+    obj, st, acc = run(dj.T3KR().replace(tau_max=cap), True)
+    assert st["best_step"] > 0 and st["best_loss"] < st["history"][0]["loss"], "the constrained run made no progress"
+    for p in (np.asarray(st["best_u"]), np.asarray(st["m"]["u"])):
+        peaks = np.asarray(obj.loss(p)[1]["peak_motor"])
+        assert peaks.shape == (2,) and np.all(peaks <= cap), peaks
 
 
 # ------------------------------------------------------------------------ the margins

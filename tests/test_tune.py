@@ -170,8 +170,8 @@ def test_per_joint_equal_gains_give_the_shared_rollout():
         np.testing.assert_allclose(np.asarray(b.tau), np.asarray(a.tau), rtol=1e-7, atol=1e-6)
 
 
-def _cli(*args):
-    return opt.main([*args, "--n-steps", str(N_SHORT), "--eval-seeds", "1", "--no-plots"])
+def _cli(*args):  # the ideal-plant study (--plant rigid: S1, S2, the mean, no validation)
+    return opt.main([*args, "--plant", "rigid", "--n-steps", str(N_SHORT), "--eval-seeds", "1", "--no-plots"])
 
 
 def _history(path):
@@ -253,6 +253,6 @@ def test_plots_with_steps_that_score_no_terms(tmp_path, method):
     """The default run draws its plots: LM's warm-up and CMA-ES's generations record a loss but no
     per-scenario RMSE, and the RMSE panel must skip those rows (a KeyError crashed the default run)."""
     out = tmp_path / "o"
-    assert opt.main(["--method", method, "--steps", "3", *METHOD_ARGS[method], "--n-steps", str(N_SHORT),
+    assert opt.main(["--plant", "rigid", "--method", method, "--steps", "3", *METHOD_ARGS[method], "--n-steps", str(N_SHORT),
                      "--eval-seeds", "1", "--out", str(out)]) == 0
     assert (out / "loss.png").stat().st_size > 0 and (out / "errors.png").stat().st_size > 0

@@ -19,7 +19,7 @@ from tune import optimize as opt
 
 N_SHORT = 400
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SHORT = ("--n-steps", str(N_SHORT), "--eval-seeds", "1", "--no-plots")
+SHORT = ("--plant", "rigid", "--n-steps", str(N_SHORT), "--eval-seeds", "1", "--no-plots")  # the ideal-plant study
 
 
 def _main(*args):
@@ -293,7 +293,7 @@ def test_schedule_run_writes_a_schedule_file_and_refuses_monte_carlo(tmp_path, c
     import numpy as np
     import dcaljax as dj
     out = tmp_path / "sched"
-    assert opt.main(["--schedule", "carry", "--method", "adam", "--steps", "1", "--n-steps", str(N_SHORT),
+    assert opt.main(["--plant", "rigid", "--schedule", "carry", "--method", "adam", "--steps", "1", "--n-steps", str(N_SHORT),
                      "--eval-seeds", "1", "--out", str(out)]) == 0
     name, g, schedule = dj.load_schedule(out / "gains.json")
     assert name == "rdcal_ag" and schedule == "carry" and np.shape(g["Lambda_pm"]) == (2,)

@@ -16,17 +16,26 @@ from dcaljax.trajectory import default_horizon
 from .methods import NAMES as METHODS
 from .methods import get
 from .parameterization import make_space
+from .plant import N_DRAWS, start_gains
+from .risk import parse as parse_risk
+from .robust import RISK_HW
 
 DEFAULTS = dict(controller="rdcal_ag", scenarios="S1,S2", method="lm", steps=None, lr=0.3, seed=0, grad="forward",
                 monte_carlo=None, eval_seeds=8, w_tau=1e3, w_tv=0.1, tau_margin=0.02, clip=1.0,
                 checkpoint_every=1, n_steps=None, tune=None, box=None, init=None, plots=True,
                 per_joint=False, time_limit=None, warmup=None, popsize=None, sigma=None,
-                out=os.path.join("out", "tuned"), schedule=None)
+                out=os.path.join("out", "tuned"), schedule=None, plant="hw")
 STEPS = {"lm": 25, "adam": 150, "cmaes": 150, "random": 150}  # default --steps of each method
 LR_CUT = 0.5            # a rejected Adam step multiplies the learning rate by this
 BLOWUP = 10.0           # a step that multiplies the loss by more than this is rejected too
 ADAM_B2 = 0.99          # short second-moment memory: the early penalty gradients are large
 ALL_LAWS = ctl.PAPER    # --controller all
+VALIDATE = 256          # held-out hardware Monte Carlo draws of the default run
+# What each --plant trains on and how; explicit options win. None: the named --scenarios alone,
+# the settings of the ideal-plant study (mean, no constraint, no validation).
+PLANTS = {"hw": dict(scenarios="S1-hw,S2-hw", draws=N_DRAWS, risk=RISK_HW, constrain_torque=True, validate=VALIDATE),
+          "rigid": dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validate=0),
+          None: dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validate=0)}
 
 
 def default_tuned(controller: str) -> tuple:
@@ -44,7 +53,11 @@ class Config:
     per joint or shared; Adam's `lr`, `clip`, `grad`; lm / cmaes / random's `warmup`, `popsize`,
     `sigma` (None: the method's default); `eval_seeds` held-out seeds; task horizon `n_steps`
     (None: full); a checkpoint every `checkpoint_every` steps; `time_limit` seconds; `plots`;
-    on `devices` host devices (a resumed run must use as many)."""
+    on `devices` host devices (a resumed run must use as many). `plant` ("hw", "rigid" or None:
+    the named scenarios alone) and what follows from it unless given: `draws` hardware training
+    draws besides the scenarios, the `risk` over them, `constrain_torque` (the limit on every
+    training scenario), `validate` held-out hardware Monte Carlo draws and the margins (0: none).
+    The defaults of these fields are those of runs made before they existed."""
     controller: str
     controllers: tuple[str, ...]
     scenarios: tuple[str, ...]
@@ -73,6 +86,11 @@ class Config:
     sigma: Optional[float]
     devices: int
     schedule: Optional[str] = None
+    plant: Optional[str] = None
+    draws: int = 0
+    risk: str = "mean"
+    constrain_torque: bool = False
+    validate: int = 0
 
     def check(self):
         """ValueError naming the option of the first bad field."""
@@ -114,6 +132,22 @@ def _check_numbers(c: Config):
     _need(c.box is None or (_fin(c.box) and c.box > 1), "box", "finite and > 1", c.box)
     if c.n_steps is not None:
         _need(c.n_steps <= default_horizon(), "n_steps", f"at most {default_horizon()}", c.n_steps)
+    _check_robust(c)
+
+
+def _check_robust(c: Config):
+    _need(c.plant in PLANTS, "plant", "hw or rigid", c.plant)
+    for k in ("draws", "validate"):
+        v = getattr(c, k)
+        _need(isinstance(v, int) and not isinstance(v, bool) and v >= 0, k, "a non-negative integer", v)
+    _need(isinstance(c.constrain_torque, bool), "no_torque_constraint", "a flag", c.constrain_torque)
+    try:
+        parse_risk(c.risk)
+    except (ValueError, TypeError):
+        _need(False, "risk", "mean, cvar:ALPHA (0 < ALPHA <= 1) or max", c.risk)
+    if c.draws and c.monte_carlo:
+        raise ValueError("--monte-carlo samples its own training scenarios; it cannot be combined with --draws "
+                         "or --plant hw")
 
 
 def _check_names(c: Config):
@@ -144,8 +178,10 @@ def _check_names(c: Config):
 
 
 def space_of(cfg: Config, name: str):
-    """The GainSpace of law `name` under cfg (start gains, tuned names, box, per joint, schedule)."""
-    return make_space(name, base=cfg.init_gains, tune=cfg.tune or default_tuned(name), box=cfg.box,
+    """The GainSpace of law `name` under cfg (start gains, tuned names, box, per joint, schedule).
+    Start gains: --init, else Table 2, on the hardware plant Table 2 with K x 0.1 (`plant.start_gains`)."""
+    base = cfg.init_gains if cfg.init_gains is not None or cfg.plant != "hw" else start_gains(name, "hw")
+    return make_space(name, base=base, tune=cfg.tune or default_tuned(name), box=cfg.box,
                       per_joint=cfg.per_joint, phases=schedule_phases(cfg.schedule))
 
 

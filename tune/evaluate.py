@@ -30,7 +30,10 @@ def eval_names(cfg) -> tuple:
 
 def train_names(cfg) -> list:
     """The training scenarios in words."""
-    return list(cfg.scenarios) if not cfg.monte_carlo else [f"{cfg.monte_carlo} Monte Carlo scenarios"]
+    if cfg.monte_carlo:
+        return [f"{cfg.monte_carlo} Monte Carlo scenarios"]
+    draws = getattr(cfg, "draws", 0)
+    return list(cfg.scenarios) + ([f"{draws} hardware Monte Carlo training draws"] if draws else [])
 
 
 def mc_scenarios(cfg):
@@ -137,4 +140,13 @@ def finish(cfg, name, space, obj, start, best, state, log=print, should_stop=_ne
                per_joint=bool(cfg.per_joint), rollouts=state.get("rollouts"), jacobians=state.get("jacobians"))
     res["improvement_rmse_tc_pct"] = {s: gain_pct(sb[s]["rmse_tc"], sa[s]["rmse_tc"]) for s in names}
     res["within_limit"] = all(sa[s]["peak_motor"] is not None and sa[s]["peak_motor"] <= tau_max for s in names)
+    res["risk"], res["constrain_torque"] = getattr(cfg, "risk", "mean"), getattr(cfg, "constrain_torque", False)
+    res["validation"] = res["targets"] = None
+    if getattr(cfg, "validate", 0):
+        from . import robust
+        log(f"validating on {cfg.validate} held-out hardware Monte Carlo draws, then the margins")
+        v = robust.validation(cfg, name, before, best, log=log, should_stop=should_stop)
+        if v is None:
+            return None
+        res["validation"], res["targets"] = v, robust.verdict(v)
     return res

@@ -67,3 +67,28 @@ def draw(cfg, name, state, before, after, ev_obj, keys, files, tau_max, train_na
     runs = {lab: recorded(name, g, names, ev_obj.tasks, keys[0], ev_obj.space.schedule)
             for lab, g in (("before", before), ("tuned", after))}
     _error_figure(name, runs, names, tau_max, files("errors.png"))
+
+
+def validation(v: dict, path: str, tau_max: float) -> None:
+    """validation.png: held-out hardware Monte Carlo RMSE_Tc (histogram, margins in the legend) and
+    peak motor torque against RMSE_Tc per gain set (`tune.robust.validation`)."""
+    fig = Figure(figsize=(11, 4))
+    axs = fig.subplots(1, 2)
+    f = lambda x: "n/a" if x is None else f"{x:.2f}"
+    for lab, r in v["runs"].items():
+        rm, pk = np.asarray(r["rmse_tc"], float), np.asarray(r["peak_motor"], float)
+        s, m = v["sets"][lab], v["margins"][lab]
+        axs[0].hist(rm[np.isfinite(rm)], bins=30, alpha=0.55,
+                    label=f"{lab}: {s['n_diverged']} diverged; delay {m['delay']}, k x {f(m['stiffness'])}, "
+                          f"alpha [{f(m['alpha_lo'])}, {f(m['alpha_hi'])}]")
+        axs[1].plot(rm, pk, ".", ms=3, label=lab)
+    axs[0].set_xlabel("held-out RMSE_Tc [mm]")
+    axs[0].set_ylabel("draws")
+    axs[0].legend(fontsize=7)
+    axs[1].axhline(tau_max, color="k", ls=":", label=f"limit {tau_max:g} N m")
+    axs[1].set_xlabel("RMSE_Tc [mm]")
+    axs[1].set_ylabel("peak motor torque [N m]")
+    axs[1].legend(fontsize=7)
+    fig.suptitle(f"held-out hardware Monte Carlo, {v['n']} draws")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)

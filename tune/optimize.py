@@ -1,13 +1,22 @@
 """Tune control gains on log-gains through the differentiable closed loop.
 
-    python -m tune.optimize [--method lm|adam|cmaes|random] [--controller NAME|all]
+    python -m tune.optimize [--plant hw|rigid] [--risk mean|cvar:ALPHA|max] [--validate N]
+                            [--method lm|adam|cmaes|random] [--controller NAME|all]
                             [--scenarios S1,S2] [--steps N] [--time-limit S] [--per-joint]
                             [--init gains.json] [--out DIR] [--resume DIR] [--seed N]
                             [--grad forward|reverse] [--lr X] [--monte-carlo N] [--devices N]
 
-Loss (tune/objective.py): mean over the training scenarios of RMSE_Tc + a torque-over-limit
-penalty + a chattering penalty (--w-tv; 0 disables it), each scenario simulated with a fixed training
-noise key (common random numbers). Methods (tune/methods/): `lm` (default) Levenberg-Marquardt
+Training scenarios (tune/plant.py): by default the hardware plant, S1-hw and S2-hw plus --draws
+draws of the hardware Monte Carlo (delay 0-2 samples, joint stiffness and current-loop bandwidth
++-30 %, payloads, a_max, I_arm error, Gamma_d); `--plant rigid` or explicit `--scenarios` tune on
+the named scenarios alone (S1, S2: the ideal-plant study). Loss (tune/objective.py): the --risk
+(mean, CVaR, max; tune/risk.py) over the training scenarios of RMSE_Tc + a torque-over-limit penalty
++ a chattering penalty (--w-tv; 0 disables it), each scenario simulated with a fixed training
+noise key (common random numbers); on the hardware plant the peak motor torque of every training
+scenario must stay within the limit (a constraint; --no-torque-constraint drops it). A run on the
+hardware plant ends with a held-out hardware Monte Carlo of --validate draws and the stability
+margins of its gains beside the start and Table 2 with K x 0.1 (tune/robust.py), in report.md,
+results.json and validation.png. Methods (tune/methods/): `lm` (default) Levenberg-Marquardt
 with Gauss-Newton curvature from forward-mode Jacobians after a short batched random warm-up;
 `adam` gradient descent with clipped gradients; `cmaes` CMA-ES (needs the bench extra);
 `random` random search. A step whose loss is not finite, or blows up, is never applied
@@ -35,7 +44,7 @@ from dcaljax.gainsio import load_gains
 from dcaljax.scenarios import NAMES as SCENARIOS
 
 from .checkpoint import CHECKPOINT, CONFIG, check_folder
-from .config import ALL_LAWS, DEFAULTS, LR_CUT, STEPS, Config, default_tuned  # noqa: F401 -- the tuner's names
+from .config import ALL_LAWS, DEFAULTS, LR_CUT, PLANTS, STEPS, Config, default_tuned  # noqa: F401 -- the tuner's names
 from .run import run
 
 NAME = "tune.optimize"
@@ -44,7 +53,7 @@ UsageError = cli.UsageError
 # options of a fresh run (not accepted with --resume) and the methods each one applies to
 RUN_OPTIONS = ("controller", "scenarios", "method", "lr", "init", "out", "seed", "grad", "monte_carlo", "tune",
                "eval_seeds", "w_tau", "w_tv", "tau_margin", "box", "n_steps", "checkpoint_every", "time_limit",
-               "warmup", "popsize", "sigma", "schedule")
+               "warmup", "popsize", "sigma", "schedule", "plant", "risk", "draws", "validate")
 METHOD_ONLY = {"lr": ("adam",), "grad": ("adam",), "warmup": ("lm",), "popsize": ("lm", "cmaes", "random"),
                "sigma": ("lm", "cmaes", "random")}
 
@@ -56,7 +65,9 @@ def _parser():
                    help=f"tuning method (default {D['method']}; see tune/methods/)")
     p.add_argument("--controller", type=cli.non_empty, default=None,
                    help=f"law to tune, or 'all' (default {D['controller']})")
-    p.add_argument("--scenarios", default=None, help=f"training scenarios, comma-separated (default {D['scenarios']})")
+    p.add_argument("--scenarios", default=None,
+                   help="training scenarios, comma-separated (default S1-hw,S2-hw with --draws hardware draws; "
+                        "S1,S2 with --plant rigid); given alone, the named scenarios only, as the ideal-plant study")
     p.add_argument("--steps", type=cli.positive_int, default=None,
                    help="iterations (default " + ", ".join(f"{k} {v}" for k, v in STEPS.items()) + ")")
     p.add_argument("--time-limit", type=cli.positive_float, default=None, metavar="S",
@@ -98,6 +109,20 @@ def _parser():
     p.add_argument("--schedule", default=None, choices=("carry",),
                    help="schedule every gain over the task's two phases: empty / carrying an object "
                         "(twice the parameters; gains.json is read back with dcaljax.load_schedule)")
+    p.add_argument("--plant", default=None, choices=("hw", "rigid"),
+                   help="hw (default): S1-hw, S2-hw and hardware training draws, risk, torque constraint, "
+                        "held-out validation; rigid: S1, S2, the ideal-plant study (also the default with --scenarios)")
+    p.add_argument("--risk", default=None, metavar="mean|cvar:ALPHA|max",
+                   help=f"aggregate of the training scenarios (default {PLANTS['hw']['risk']} on the hardware plant, "
+                        "else mean)")
+    p.add_argument("--draws", type=cli.non_negative_int, default=None,
+                   help=f"hardware training draws besides the scenarios (default {PLANTS['hw']['draws']} on the "
+                        "hardware plant, else 0)")
+    p.add_argument("--validate", type=cli.non_negative_int, default=None, metavar="N",
+                   help=f"held-out hardware Monte Carlo draws and margins (default {PLANTS['hw']['validate']} on the "
+                        "hardware plant, else 0: none)")
+    p.add_argument("--no-torque-constraint", action="store_true",
+                   help="the torque limit as a penalty only (the hardware plant's default is a constraint)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--n-steps", type=cli.positive_int, default=None, help=argparse.SUPPRESS)       # task horizon (tests)
     p.add_argument("--halt-after", type=cli.positive_int, default=None, help=argparse.SUPPRESS)    # stop as if killed
@@ -127,7 +152,14 @@ def config_from_args(a, devices: int) -> Config:
         raise UsageError("--tune names gains of one law; it cannot be combined with --controller all")
     if init_name is not None and init_name != c:
         raise UsageError(f"--init holds gains of {init_name!r}, not of --controller {c!r}")
-    scen = cli.names(pick("scenarios"), SCENARIOS, "--scenarios", "scenario")
+    named = a.scenarios is not None or a.monte_carlo is not None
+    plant = a.plant if a.plant is not None else (None if named else D["plant"])
+    P = PLANTS[plant]
+    scen = cli.names(a.scenarios if a.scenarios is not None else P["scenarios"], SCENARIOS, "--scenarios", "scenario")
+    robust = dict(plant=plant, draws=a.draws if a.draws is not None else (0 if a.scenarios else P["draws"]),
+                  risk=a.risk if a.risk is not None else P["risk"],
+                  constrain_torque=P["constrain_torque"] and not a.no_torque_constraint,
+                  validate=a.validate if a.validate is not None else P["validate"])
     tune = None
     if a.tune is not None:
         try:
@@ -142,7 +174,7 @@ def config_from_args(a, devices: int) -> Config:
                  checkpoint_every=pick("checkpoint_every"), n_steps=a.n_steps, tune=tune, box=a.box, init=a.init,
                  init_gains=init_gains, plots=not a.no_plots, per_joint=bool(a.per_joint),
                  time_limit=a.time_limit, warmup=a.warmup, popsize=a.popsize, sigma=a.sigma, devices=devices,
-                 schedule=a.schedule)
+                 schedule=a.schedule, **robust)
     try:
         cfg.check()
     except UsageError:
@@ -155,7 +187,8 @@ def config_from_args(a, devices: int) -> Config:
 def _resume_setup(a):
     """(OutputFolder, raw config document, folder holding it) of --resume DIR; UsageError for
     options that would change the run."""
-    given = [k for k in RUN_OPTIONS if getattr(a, k) is not None] + (["per_joint"] if a.per_joint else [])
+    given = [k for k in RUN_OPTIONS if getattr(a, k) is not None] + (["per_joint"] if a.per_joint else []) \
+        + (["no_torque_constraint"] if a.no_torque_constraint else [])
     if given or a.overwrite:
         opts = ", ".join("--" + k.replace("_", "-") for k in given + (["overwrite"] if a.overwrite else []))
         raise UsageError(f"--resume takes its settings from the run's {CONFIG}; do not pass {opts}")

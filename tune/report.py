@@ -68,9 +68,11 @@ def _report_md(cfg, r, train_names) -> str:
     name, sb, sa, tm = r["controller"], r["before"], r["after"], r["tau_max"]
     L = [f"# Tuned gains of {name}", ""]
     L.append(f"{method_text(cfg)} on {', '.join(train_names)}; "
-             f"training noise seed {cfg.seed} (common random numbers). Loss = mean RMSE_Tc (mm) + "
+             f"training noise seed {cfg.seed} (common random numbers). Loss = {_risk_text(cfg)} of RMSE_Tc (mm) + "
              f"{cfg.w_tau:g} x torque-over-limit penalty (limit x (1 - {cfg.tau_margin:g}))"
-             + (f" + {cfg.w_tv:g} x chattering penalty" if cfg.w_tv else "") + ".")
+             + (f" + {cfg.w_tv:g} x chattering penalty" if cfg.w_tv else "") + " over the scenarios"
+             + ("; the peak motor torque of every training scenario within the limit (a constraint: a step that "
+                "leaves it is refused)" if getattr(cfg, "constrain_torque", False) else "") + ".")
     L.append(f"Training loss {r['initial_loss']:.5g} -> {r['best_loss']:.5g} (best step {r['best_step']}); "
              f"{r['n_rejected']} rejected steps; {r.get('rollouts')} rollouts and {r.get('jacobians')} Jacobian passes; "
              f"optimisation {r['elapsed_s']:.0f} s"
@@ -111,6 +113,8 @@ def _report_md(cfg, r, train_names) -> str:
             c, p = s["rmse_cartesian_mm"], s["peak_motor_torque_Nm"]
             L.append(f"| {lab} | {s['n_runs']} | {s['n_diverged']} | {_fmt(c['mean'])} / {_fmt(c['median'])} / "
                      f"{_fmt(c['p95'])} | {_fmt(p['p95'])} / {_fmt(p['max'])} |")
+    if r.get("validation"):
+        L += _validation_md(r["validation"], r["targets"], tm)
     L += ["", "## Gains", "", "| gain | start | tuned | ratio |", "|---|---|---|---|"]
     fmt = lambda x: ", ".join(f"{y:.6g}" for y in np.ravel(x)) if isinstance(x, list) else f"{x:.6g}"
     for k, v in r["start_gains"].items():
@@ -123,6 +127,30 @@ def _report_md(cfg, r, train_names) -> str:
           + (", loss.png, errors.png" if cfg.plots else "") + ".", ""]
     return "\n".join(L)
 
+
+
+def _risk_text(cfg) -> str:
+    r = getattr(cfg, "risk", "mean")
+    return "mean" if r == "mean" else "max" if r == "max" else f"CVaR (mean of the worst {r.split(':')[1]} fraction)"
+
+
+def _validation_md(v, targets, tm) -> list:
+    """The held-out hardware Monte Carlo and margins table of report.md."""
+    f = lambda x, d=4: "n/a" if x is None else f"{x:.{d}g}"
+    L = ["", f"## Held-out hardware Monte Carlo ({v['n']} draws, seed {v['seed']}, a stream training never sees)", "",
+         "RMSE_Tc over the draws that did not diverge; within the limit: draws stable with the peak motor torque "
+         f"<= {tm:g} N m. Margins by bisection on S1-hw and S2-hw, one change at a time: the largest delay "
+         "(samples, nominal 1), the lowest joint-stiffness ratio, the scale interval of every feedback gain.", "",
+         "| gains | diverged | RMSE_Tc mean / p95 / max (mm) | p95 / mean | within the limit | peak max (N m) "
+         "| delay margin | stiffness ratio | feedback scale |", "|---|---:|---|---:|---:|---:|---:|---:|---|"]
+    for lab, s in v["sets"].items():
+        m = v["margins"][lab]
+        L.append(f"| {lab} | {s['n_diverged']}/{s['n']} | {f(s['rmse_tc_mean'])} / {f(s['rmse_tc_p95'])} / "
+                 f"{f(s['rmse_tc_max'])} | {f(s['p95_over_mean'], 3)} | {100 * s['within_limit']:.1f} % | "
+                 f"{f(s['peak_motor_max'], 3)} | {m['delay']} | {f(m['stiffness'], 3)} | "
+                 f"[{f(m['alpha_lo'], 3)}, {f(m['alpha_hi'], 3)}] |")
+    L += ["", "Targets: " + "; ".join(f"{k} **{'yes' if ok else 'no'}**" for k, ok in targets.items()) + "."]
+    return L
 
 
 def write_comparison(cfg, results: dict, files):

@@ -9,7 +9,7 @@ import numpy as np
 
 from dcaljax import cli
 
-from . import evaluate, figures, loop, report
+from . import evaluate, figures, loop, report, robust
 from .checkpoint import CHECKPOINT, RESULTS, law_dir, write_history
 from .config import Config, method_options, space_of
 from .methods import get
@@ -24,9 +24,10 @@ def build_objective(cfg: Config, name):
         train, _ = evaluate.mc_scenarios(cfg)
         names = tuple(f"mc{i}" for i in range(len(train)))
     else:
-        train, names = list(cfg.scenarios), tuple(cfg.scenarios)
+        train, names = robust.training(cfg)  # the named scenarios and cfg.draws hardware draws
     obj = Objective(space, train, n_steps=cfg.n_steps, seed=cfg.seed, w_tau=cfg.w_tau, w_tv=cfg.w_tv,
-                    tau_margin=cfg.tau_margin, names=names, keys=training_keys(cfg.seed, len(train)))
+                    tau_margin=cfg.tau_margin, names=names, keys=training_keys(cfg.seed, len(train)),
+                    risk=cfg.risk, constrain_torque=cfg.constrain_torque)
     return space, obj
 
 
@@ -94,6 +95,8 @@ def _finish(cfg, name, space, obj, state, out, log, should_stop):
     if cfg.plots:
         names, ev, keys, before = evaluate.held_out(cfg, space, obj)
         figures.draw(cfg, name, state, before, best, ev, keys, files, res["tau_max"], trained, names)
+        if res.get("validation"):
+            figures.validation(res["validation"], files("validation.png"), res["tau_max"])
     report.write_law(cfg, res, files, trained, schedule=space.schedule)
     for line in report.result_lines(res):
         log(line)
