@@ -168,12 +168,12 @@ def config_from_args(a, devices: int) -> Config:
             raise UsageError(f"--controller: {e} or 'all'") from None
         tune = cli.names(a.tune, ctl.gain_names(c), "--tune", "gain")
     cfg = Config(controller=c, controllers=ALL_LAWS if c == "all" else (c,), scenarios=scen, method=m,
-                 steps=a.steps if a.steps is not None else STEPS[m], lr=pick("lr"), seed=pick("seed"),
+                 steps=a.steps if a.steps is not None else P.get("steps", STEPS)[m], lr=pick("lr"), seed=pick("seed"),
                  grad=pick("grad"), monte_carlo=a.monte_carlo, eval_seeds=pick("eval_seeds"), w_tau=pick("w_tau"),
-                 w_tv=pick("w_tv"), tau_margin=pick("tau_margin"), clip=D["clip"],
+                 w_tv=pick("w_tv"), tau_margin=a.tau_margin if a.tau_margin is not None else P.get("tau_margin", D["tau_margin"]), clip=D["clip"],
                  checkpoint_every=pick("checkpoint_every"), n_steps=a.n_steps, tune=tune, box=a.box, init=a.init,
                  init_gains=init_gains, plots=not a.no_plots, per_joint=bool(a.per_joint),
-                 time_limit=a.time_limit, warmup=a.warmup, popsize=a.popsize, sigma=a.sigma, devices=devices,
+                 time_limit=a.time_limit, warmup=a.warmup, popsize=a.popsize if a.popsize is not None or m != "lm" else P.get("popsize"), sigma=a.sigma, devices=devices,
                  schedule=a.schedule, **robust)
     try:
         cfg.check()

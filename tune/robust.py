@@ -17,7 +17,7 @@ import dcaljax as dj
 
 from . import margins, plant, validate
 
-RISK_HW = "cvar:0.5"  # the default risk on the hardware plant (docs/RESULTS.md section 5)
+RISK_HW = "cvar:0.25"  # the default risk on the hardware plant (docs/RESULTS.md section 5)
 
 
 def training(cfg) -> tuple[list, tuple]:
