@@ -34,7 +34,7 @@ VALIDATE = 256          # held-out hardware Monte Carlo draws of the default run
 # What each --plant trains on and how; explicit options win. None: the named --scenarios alone,
 # the settings of the ideal-plant study (mean, no constraint, no validation).
 PLANTS = {"hw": dict(scenarios="S1-hw,S2-hw", draws=N_DRAWS, risk=RISK_HW, constrain_torque=True, validate=VALIDATE,
-                    tau_margin=0.1, popsize=8, steps={**STEPS, "lm": 10}),
+                    popsize=8, steps={**STEPS, "lm": 8}),
           "rigid": dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validate=0),
           None: dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validate=0)}
 

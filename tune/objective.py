@@ -213,8 +213,7 @@ class Objective:
     tau_margin: penalise torque above (1 - tau_margin) times the limit (a safety margin; the
     reported peak torques and `evaluate` always use the true limit).
     risk: 'mean', 'cvar:ALPHA' or 'max' over the scenarios (`risk.parse`). constrain_torque: the
-    peak motor torque of every scenario must stay within (1 - tau_margin) x the robot's limit
-    (loss +inf outside): the margin is headroom for conditions the training did not draw.
+    peak motor torque of every scenario must stay within the robot's limit (loss +inf outside).
     """
 
     def __init__(self, space: GainSpace, scenarios: Sequence = ("S1", "S2"), *, robot=None, n_steps=None,
@@ -241,7 +240,7 @@ class Objective:
         self.keys = training_keys(seed, len(self.names)) if keys is None else keys
         self.lim = float(self.robot.tau_limit)
         self.risk, self.alpha = _risk.label(_risk.parse(risk)), _risk.parse(risk)
-        self.tau_cap = float(self.robot.tau_max) * (1 - tau_margin) if constrain_torque else None
+        self.tau_cap = float(self.robot.tau_max) if constrain_torque else None
         self.cfg = _Cfg(space, metric, float(w_tau), float(w_tv), bool(exact_sign), self.alpha, self.tau_cap)
         train_robot = self.robot.replace(tau_max=self.robot.tau_max * (1 - tau_margin)) if tau_margin else self.robot
         # Scenarios (and their keys) sharded over the host devices: S rollouts on S cores.

@@ -1,7 +1,6 @@
 """The scenario families the tuner trains and validates on.
 
-    plant "hw" (default): S1-hw and S2-hw nominal and at their unfavourable corner (`corners`), plus
-        `n_draws` training draws of the hardware
+    plant "hw" (default): S1-hw and S2-hw nominal, plus `n_draws` training draws of the hardware
         Monte Carlo (`dcaljax.montecarlo.sample_scenarios(hw=True)`: delay 0-2 samples, joint
         stiffness +-30 %, and section 6's payloads, a_max, I_arm error, noise and Gamma_d), with
         the current loop's bandwidth drawn too (TRAIN_RANGES).
@@ -37,30 +36,17 @@ def unstack(sc, n: int) -> list:
     return [jax.tree_util.tree_map(lambda a: a[i], sc) for i in range(n)]
 
 
-def corners() -> list:
-    """S1-hw and S2-hw at the unfavourable corner of the training ranges at once: delay 2 samples,
-    stiffness x 0.7, current loop 700 Hz, I_arm error 20 % (where gains tuned on the nominal
-    plant lose stability, docs/RESULTS.md section 7)."""
-    k, bw = float(dj.scenario("S1-hw").joint_stiffness), TRAIN_RANGES["torque_bw_hz"][0]
-    return [dj.scenario(s, delay_steps=2, joint_stiffness=0.7 * k, torque_bw_hz=bw, I_arm_error=0.2)
-            for s in NOMINAL["hw"]]
-
-
-def training_set(plant: str, seed: int, n_draws: int = N_DRAWS, with_corners: bool = True) -> tuple[list, tuple]:
-    """(scenarios, names) of a plant's training family: the nominal pair, on the hardware plant
-    also its `corners` (names 'S1-hw-corner', ...) and n_draws draws ('hw0', 'hw1', ...)."""
+def training_set(plant: str, seed: int, n_draws: int = N_DRAWS) -> tuple[list, tuple]:
+    """(scenarios, names) of a plant's training family (names: 'S1-hw', ..., 'hw0', 'hw1', ...)."""
     if plant not in PLANTS:
         raise ValueError(f"unknown plant {plant!r}; choose one of {', '.join(PLANTS)}")
     nominal = list(NOMINAL[plant])
-    if plant == "rigid" or (n_draws == 0 and not with_corners):
+    if plant == "rigid" or n_draws == 0:
         return nominal, tuple(nominal)
-    scs = [dj.scenario(s) for s in nominal] + (corners() if with_corners else [])
-    names = tuple(nominal) + (tuple(f"{s}-corner" for s in nominal) if with_corners else ())
-    if n_draws:
-        draws = sample_scenarios(jax.random.fold_in(jax.random.key(seed), TRAIN_SALT), n_draws, hw=True,
-                                 **TRAIN_RANGES)
-        scs, names = scs + unstack(draws, n_draws), names + tuple(f"hw{i}" for i in range(n_draws))
-    return scs, names
+    draws = sample_scenarios(jax.random.fold_in(jax.random.key(seed), TRAIN_SALT), n_draws, hw=True,
+                             **TRAIN_RANGES)
+    return [dj.scenario(s) for s in nominal] + unstack(draws, n_draws), \
+        tuple(nominal) + tuple(f"hw{i}" for i in range(n_draws))
 
 
 def validation_draws(seed: int, n: int, **ranges):

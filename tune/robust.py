@@ -25,7 +25,7 @@ def training(cfg) -> tuple[list, tuple]:
     names = list(cfg.scenarios)
     if not getattr(cfg, "draws", 0):
         return names, tuple(names)
-    scs, drawn = plant.training_set("hw", cfg.seed, cfg.draws)  # nominal pair, corners, draws
+    scs, drawn = plant.training_set("hw", cfg.seed, cfg.draws)
     return [dj.scenario(s) for s in names] + scs[2:], tuple(names) + drawn[2:]
 
 
