@@ -103,6 +103,8 @@ def test_torque_constraint_holds_on_every_training_scenario(rigid_pair):
     for p in (np.asarray(st["best_u"]), np.asarray(st["m"]["u"])):
         peaks = np.asarray(obj.loss(p)[1]["peak_motor"])
         assert peaks.shape == (2,) and np.all(peaks <= cap), peaks
+    scored = [r["peak_motor"] for r in st["history"] if r["accepted"] and "peak_motor" in r]
+    assert scored and max(scored) <= cap  # every accepted LM point (its max over the scenarios)
 
 
 # ------------------------------------------------------------------------ the margins
