@@ -140,7 +140,8 @@ def _validation_md(v, targets, tm) -> list:
     L = ["", f"## Held-out hardware Monte Carlo ({v['n']} draws, seed {v['seed']}, a stream training never sees)", "",
          "RMSE_Tc over the draws that did not diverge; within the limit: draws stable with the peak motor torque "
          f"<= {tm:g} N m. Margins by bisection on S1-hw and S2-hw, one change at a time: the largest delay "
-         "(samples, nominal 1), the lowest joint-stiffness ratio, the scale interval of every feedback gain.", "",
+         "(samples, nominal 1), the lowest joint-stiffness ratio, the scale interval of every feedback gain "
+         "(0.05, 1/16 and 16 are the ends of the search: stable there).", "",
          "| gains | diverged | RMSE_Tc mean / p95 / max (mm) | p95 / mean | within the limit | peak max (N m) "
          "| delay margin | stiffness ratio | feedback scale |", "|---|---:|---|---:|---:|---:|---:|---:|---|"]
     for lab, s in v["sets"].items():
