@@ -195,6 +195,7 @@ def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key,
     """
     ctl.check_name(controller)
     ctl.validate_gains(controller, gains, phases=schedule_phases(schedule))
+    gains = {k: jnp.asarray(v) if isinstance(v, (list, tuple)) else v for k, v in gains.items()}  # lists: arrays
     validate(scenario)
     if dtype is not None:
         robot, gains, scenario = robot.astype(dtype), _cast(gains, dtype), _cast(scenario, dtype)
