@@ -195,3 +195,86 @@ def test_missing_cma_is_a_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "cma", None)  # import cma raises ImportError
     with pytest.raises(ValueError, match=r"pip install -e \".\[bench\]\""):
         require_cma()
+
+
+@pytest.mark.slow
+def test_ctrl_c_checkpoints_and_resume_finishes(tmp_path, monkeypatch):
+    """SIGINT during CMA-ES: exit 130, one line naming --resume, no traceback, the loop's
+    checkpoint in OUT.partial; --resume (in this process, the final stage on a short task) then
+    finishes every stage and records the provenance."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    from tune import calibrate, calibration
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = tmp_path / "cal"
+    args = ["--out", str(out), "--n-steps", "100", "--popsize", "8", "--generations", "3", "--starts", "1",
+            "--grad-steps", "1", "--seeds", "1", "--top", "1"]
+    p = subprocess.Popen([sys.executable, "-m", "tune.calibrate", *args], cwd=root, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        for line in p.stdout:
+            if line.strip().startswith("step 1/3"):
+                p.send_signal(signal.SIGINT)
+                break
+        _, err = p.communicate(timeout=1800)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130 and "Traceback" not in err, err[-3000:]
+    last = [ln for ln in err.splitlines() if "interrupted" in ln]
+    assert len(last) == 1 and f"--resume {out}" in last[0], err
+    partial = tmp_path / "cal.partial"
+    with open(partial / "cma-0.checkpoint.json") as f:
+        assert json.load(f)["loop"]["step"] >= 1
+    assert not out.exists()
+    monkeypatch.setattr(calibrate, "default_horizon", lambda: 300)
+    monkeypatch.setattr(calibration, "default_horizon", lambda: 300)
+    assert calibrate.main(["--resume", str(out)]) == 0
+    with open(out / "result.json") as f:
+        r = json.load(f)
+    with open(out / "cma.json") as f:
+        assert [h["generation"] for h in json.load(f)[0]["history"]] == [0, 1, 2]
+    assert r["provenance"]["jax"] == jax.__version__ and r["provenance"]["config"]["generations"] == 3
+    assert not partial.exists()
+
+
+def _fake_partial(folder, files):
+    """An interrupted calibration's folder: its manifest, config.json and `files` ({name: doc})."""
+    import json
+    from dcaljax import cli
+    from tune import calibrate
+    folder.mkdir()
+    files = {"config.json": cli.config_to_json(calibrate.Config()), **files}
+    for name, doc in files.items():
+        (folder / name).write_text(json.dumps(doc))
+    (folder / cli.MANIFEST).write_text(json.dumps({"program": calibrate.NAME, "files": sorted(files)}))
+
+
+def test_resume_refuses_a_nan_in_a_checkpoint_before_any_work(tmp_path, capsys):
+    from tune import calibrate
+    _fake_partial(tmp_path / "cal.partial", {"cma-0.checkpoint.json": {"loop": {"best_loss": float("nan")}}})
+    assert calibrate.main(["--resume", str(tmp_path / "cal")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "non-finite" in err[0] and "loop.best_loss" in err[0], err
+
+
+def test_resume_next_to_a_folder_holding_a_user_file_changes_nothing(tmp_path, capsys):
+    """An interrupted --overwrite of DIR, and a user's file put into the old DIR meanwhile:
+    --resume refuses before any work, and both folders stay as they were."""
+    import json
+    from dcaljax import cli
+    from tune import calibrate
+    _fake_partial(tmp_path / "cal.partial", {})
+    old = tmp_path / "cal"
+    old.mkdir()
+    (old / "result.json").write_text("{}")
+    (old / cli.MANIFEST).write_text(json.dumps({"program": calibrate.NAME, "files": ["result.json"]}))
+    (old / "bounds_mine.json").write_text("mine")
+    before = sorted(p.name for p in old.iterdir()), sorted(p.name for p in (tmp_path / "cal.partial").iterdir())
+    assert calibrate.main(["--resume", str(old)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bounds_mine.json" in err[0] and "nothing was changed" in err[0], err
+    assert (sorted(p.name for p in old.iterdir()), sorted(p.name for p in (tmp_path / "cal.partial").iterdir())) == before

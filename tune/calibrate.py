@@ -33,10 +33,11 @@ import numpy as np
 import dcaljax as dj
 
 from dcaljax import cli
+from dcaljax.cli.provenance import provenance
 from dcaljax.trajectory import default_horizon
 
 from . import calibration as C
-from . import loop
+from . import checkpoint, loop
 from .methods import get
 from .methods.cmaes import require_cma
 
@@ -234,9 +235,13 @@ def _setup(a):
         if not os.path.isdir(out.partial):
             raise cli.UsageError(f"--resume {a.resume}: the run is finished; nothing to do")
         src = os.path.join(out.partial, CONFIG)
-        doc = cli.read_json(src, f"the run cannot be resumed; delete {out.partial} and start again",
-                            "run configuration")
-        return cli.config_from_json(Config, doc, src), out, a.resume
+        remedy = f"the run cannot be resumed; delete {out.partial} and start again"
+        cfg = cli.config_from_json(Config, cli.read_json(src, remedy, "run configuration"), src)
+        checkpoint.check_finite(out.partial, sorted(os.listdir(out.partial)), remedy)
+        if os.path.isdir(out.path) and os.listdir(out.path):  # e.g. an interrupted --overwrite of DIR
+            checkpoint.check_own(out.path, NAME, "--resume", out.partial)
+            out = cli.OutputFolder(a.resume, NAME, resume=True, overwrite=True, option="--resume")
+        return cfg, out, a.resume
     kw = {k: getattr(a, k) for k in RUN_OPTIONS if k != "out" and getattr(a, k) is not None}
     cfg = Config(**kw)
     cfg.check()
@@ -259,6 +264,7 @@ def _main(argv) -> int:
         r = calibrate(cfg, out, log=log, should_stop=lambda: stop.requested)
         if r is None:
             stop.check(f"saved in {out.partial}; continue with: {PROG} --resume {target}")
+        r["provenance"] = provenance(cli.config_to_json(cfg))
         out.write_json("result.json", r, indent=2)
         out.commit()
     b = r["best"]

@@ -3,6 +3,8 @@ check against the run's configuration before any step, and history.csv."""
 from __future__ import annotations
 
 import csv
+import json
+import math
 import os
 from typing import Optional
 
@@ -64,12 +66,70 @@ def problem(s, cfg: Config, name: str, size: int) -> Optional[str]:
             return f"{k} is not {size} numbers (the gains of {name} in this run)"
     if not isinstance(s["m"], dict) or len(s["m"].get("u", ())) != size:
         return f"the method state does not hold {size} gains"
+    where = non_finite(s)
+    if where:
+        return f"it holds a non-finite number (NaN or infinity) at {where}"
     st = s["step"]
     if not isinstance(st, int) or isinstance(st, bool) or st < 0:
         return f"step {st!r} is not a non-negative integer"
     if not isinstance(s["history"], list) or len(s["history"]) != st + 1:
         return f"its history does not hold steps 0..{st}"
     return None
+
+
+def non_finite(x, at="") -> str | None:
+    """The path (e.g. 'm.u[3]') of the first NaN or infinity in a JSON document (None: none)."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return at or "the top level"
+    items = x.items() if isinstance(x, dict) else enumerate(x) if isinstance(x, list) else ()
+    for k, v in items:
+        w = non_finite(v, f"{at}[{k}]" if isinstance(k, int) else f"{at}.{k}" if at else str(k))
+        if w:
+            return w
+    return None
+
+
+def foreign(folder: str, prog: str) -> list | None:
+    """What in `folder` program `prog` did not write (files, links and folders holding none of
+    its files, as relative paths; [] when nothing), or None when its manifest is not `prog`'s."""
+    try:
+        with open(os.path.join(folder, cli.MANIFEST)) as f:
+            m = json.load(f)
+    except (OSError, ValueError):
+        return None
+    if not isinstance(m, dict) or m.get("program") != prog or not isinstance(m.get("files"), list):
+        return None
+    own = {os.path.normpath(p) for p in m["files"] if isinstance(p, str)} | {cli.MANIFEST}
+    dirs = set()
+    for p in own:
+        while os.path.dirname(p):
+            p = os.path.dirname(p)
+            dirs.add(p)
+    out = []
+    for root, ds, fs in os.walk(folder):
+        rel = lambda n: os.path.relpath(os.path.join(root, n), folder)
+        out += [rel(n) for n in fs if rel(n) not in own]
+        out += [rel(n) for n in ds if rel(n) not in dirs or os.path.islink(os.path.join(root, n))]
+    return sorted(out)
+
+
+def check_own(path: str, prog: str, why: str, partial: str) -> None:
+    """UsageError unless `path` holds only what `prog` wrote (checked before anything is moved)."""
+    bad = foreign(path, prog)
+    if bad is None or bad:
+        what = f"holds {', '.join(bad[:3])}{' and more' if len(bad) > 3 else ''}" if bad else "has no manifest"
+        raise cli.UsageError(f"{why} refused: {path} {what}, which {prog} did not write; move that away first "
+                             f"(nothing was changed{'; the work is in ' + partial if os.path.isdir(partial) else ''})")
+
+
+def check_finite(folder: str, names, remedy: str) -> None:
+    """UsageError naming the first JSON file of `names` in `folder` holding a NaN or infinity."""
+    for n in names:
+        p = os.path.join(folder, n)
+        if n.endswith(".json") and os.path.exists(p):
+            where = non_finite(cli.read_json(p, remedy))
+            if where:
+                raise cli.UsageError(f"{p} holds a non-finite number (NaN or infinity) at {where}; {remedy}")
 
 
 def write_history(f, history):

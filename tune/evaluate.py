@@ -129,7 +129,8 @@ def finish(cfg, name, space, obj, start, best, state, log=print, should_stop=_ne
     mc = _mc(cfg, name, before, best) if cfg.monte_carlo else None
     if should_stop():
         return None
-    res = dict(controller=name, steps=cfg.steps, tuned=list(space.names), start_gains=before,
+    res = dict(controller=name, steps=state["step"], steps_requested=cfg.steps, tuned=list(space.names),
+               start_gains=before,
                rescued_start=start if state.get("rescued") else None, tuned_gains=best, before=sb, after=sa,
                best_step=state["best_step"], best_loss=state["best_loss"], initial_loss=state["history"][0]["loss"],
                n_rejected=state["n_rejected"], stopped=state["stopped"], elapsed_s=state["elapsed_s"],

@@ -31,9 +31,10 @@ import numpy as np
 
 from dcaljax import cli
 from dcaljax import controllers as ctl
-from dcaljax.gainsio import load_gains
+from dcaljax.gainsio import load_schedule
 from dcaljax.scenarios import NAMES as SCENARIOS
 
+from . import checkpoint
 from .checkpoint import CHECKPOINT, CONFIG, check_folder
 from .config import ALL_LAWS, DEFAULTS, LR_CUT, STEPS, Config, default_tuned  # noqa: F401 -- the tuner's names
 from .run import run
@@ -43,8 +44,8 @@ PROG = "python -m tune.optimize"
 UsageError = cli.UsageError
 # options of a fresh run (not accepted with --resume) and the methods each one applies to
 RUN_OPTIONS = ("controller", "scenarios", "method", "lr", "init", "out", "seed", "grad", "monte_carlo", "tune",
-               "eval_seeds", "w_tau", "w_tv", "tau_margin", "box", "n_steps", "checkpoint_every", "time_limit",
-               "warmup", "popsize", "sigma", "schedule")
+               "eval_seeds", "w_tau", "w_tv", "tau_margin", "box", "n_steps", "checkpoint_every",
+               "warmup", "popsize", "sigma", "schedule")  # --steps, --time-limit, --no-plots may change
 METHOD_ONLY = {"lr": ("adam",), "grad": ("adam",), "warmup": ("lm",), "popsize": ("lm", "cmaes", "random"),
                "sigma": ("lm", "cmaes", "random")}
 
@@ -99,7 +100,9 @@ def _parser():
                    help="schedule every gain over the task's two phases: empty / carrying an object "
                         "(twice the parameters; gains.json is read back with dcaljax.load_schedule)")
     p.add_argument("--no-plots", action="store_true")
-    p.add_argument("--n-steps", type=cli.positive_int, default=None, help=argparse.SUPPRESS)       # task horizon (tests)
+    p.add_argument("--n-steps", type=cli.positive_int, default=None, metavar="N",
+                   help="simulate only the first N samples (0.4 ms each) of the task: quick looks and tests "
+                        "(default: the full task)")
     p.add_argument("--halt-after", type=cli.positive_int, default=None, help=argparse.SUPPRESS)    # stop as if killed
     p.add_argument("--checkpoint-every", type=cli.positive_int, default=None, help=argparse.SUPPRESS)
     return p
@@ -113,12 +116,16 @@ def config_from_args(a, devices: int) -> Config:
     for k, ok in METHOD_ONLY.items():
         if getattr(a, k) is not None and m not in ok:
             raise UsageError(f"--{k} does not apply to --method {m}")
-    init_name, init_gains = None, None
+    init_name, init_gains, schedule = None, None, a.schedule
     if a.init is not None:
         try:
-            init_name, g = load_gains(a.init)
+            init_name, g, init_schedule = load_schedule(a.init)
         except ValueError as e:
             raise UsageError(f"--init: {e}") from None
+        if init_schedule is not None:  # a scheduled file: its run goes on with the schedule
+            if schedule not in (None, init_schedule):
+                raise UsageError(f"--init holds gains scheduled as {init_schedule!r}, not --schedule {schedule}")
+            schedule = init_schedule
         init_gains = {k: np.asarray(v, float).tolist() if np.ndim(v) else float(v) for k, v in g.items()}
     c = a.controller if a.controller is not None else (init_name or D["controller"])
     if c == "all" and init_name is not None:
@@ -142,7 +149,7 @@ def config_from_args(a, devices: int) -> Config:
                  checkpoint_every=pick("checkpoint_every"), n_steps=a.n_steps, tune=tune, box=a.box, init=a.init,
                  init_gains=init_gains, plots=not a.no_plots, per_joint=bool(a.per_joint),
                  time_limit=a.time_limit, warmup=a.warmup, popsize=a.popsize, sigma=a.sigma, devices=devices,
-                 schedule=a.schedule)
+                 schedule=schedule)
     try:
         cfg.check()
     except UsageError:
@@ -169,7 +176,7 @@ def _resume_setup(a):
 
 def _resume(a):
     """(cfg, OutputFolder, checkpoint states, finished) of --resume DIR, checked before any work
-    (states: a message instead when a finished run has nothing left to do)."""
+    (states: a message instead when the run has nothing left to do)."""
     out, doc, folder = _resume_setup(a)
     remedy = f"the run cannot be resumed; delete {folder} and start again"
     src = os.path.join(folder, CONFIG)
@@ -185,15 +192,34 @@ def _resume(a):
         raise UsageError(f"--resume {a.resume}: the run used {cfg.devices} device(s), this process has {nd}; "
                          "resume it on as many (results differ in the last digits otherwise)")
     finished = folder == out.path
-    old_steps = cfg.steps
-    if a.steps is not None:
-        cfg = dataclasses.replace(cfg, steps=a.steps)
-    if a.no_plots:
-        cfg = dataclasses.replace(cfg, plots=False)
+    for k, v in (("steps", a.steps), ("time_limit", a.time_limit), ("plots", False if a.no_plots else None)):
+        if v is not None:
+            cfg = dataclasses.replace(cfg, **{k: v})
     states = check_folder(cfg, folder, remedy)
-    if finished and cfg.steps <= old_steps:
-        return cfg, out, f"{a.resume} is already finished ({old_steps} steps); nothing to do", finished
+    for st in states.values():  # a new --time-limit lets a run stopped by the old one go on
+        if st and str(st["stopped"]).startswith("time limit") and \
+                (cfg.time_limit is None or st["elapsed_s"] < cfg.time_limit):
+            st["stopped"] = None
+    if finished:
+        idle = _nothing_to_do(cfg, states, a.resume)
+        if idle:
+            return cfg, out, idle, finished
+        checkpoint.check_own(out.path, NAME, "--resume", out.partial)
+    elif os.path.isdir(out.path) and os.listdir(out.path):  # e.g. an interrupted --overwrite of DIR
+        checkpoint.check_own(out.path, NAME, "--resume", out.partial)
+        out = cli.OutputFolder(a.resume, NAME, resume=True, overwrite=True, option="--resume")
     return cfg, out, states, finished
+
+
+def _nothing_to_do(cfg, states, target) -> str | None:
+    """The message of a finished run that --resume would not step further (None: it would)."""
+    if any(st["step"] < cfg.steps and st["stopped"] is None for st in states.values() if st):
+        return None
+    st = next(iter(states.values()))
+    if any(str(s["stopped"]).startswith("time limit") for s in states.values() if s):
+        return (f"{target} is finished: it stopped at its {st['stopped']} after {st['elapsed_s']:.0f} s and "
+                f"{st['step']} steps; nothing to do (pass --time-limit above {st['elapsed_s']:.0f} to continue)")
+    return f"{target} is already finished ({st['step']} steps); nothing to do (pass more --steps to continue)"
 
 
 def _main(argv) -> int:

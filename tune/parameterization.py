@@ -64,8 +64,9 @@ class GainSpace(NamedTuple):
     def base_gains(self) -> dict:
         """The base gains, each broadcast over the phases of the schedule (phases > 1)."""
         g = {k: np.asarray(v) if isinstance(v, tuple) else v for k, v in self.base}
-        if self.phases > 1:
-            g = {k: np.broadcast_to(np.asarray(v, float), (self.phases,) + np.shape(v)).copy() for k, v in g.items()}
+        if self.phases > 1:  # a base value per phase (shape (P,) or (P, 4)) is kept, one for all broadcast
+            g = {k: np.asarray(v, float) if np.shape(v)[:1] == (self.phases,) else
+                 np.broadcast_to(np.asarray(v, float), (self.phases,) + np.shape(v)).copy() for k, v in g.items()}
         return g
 
 
@@ -77,7 +78,8 @@ def make_space(controller: str, base: dict | None = None, tune=None, bounds=None
     (default all, eps included); bounds: {name: (lo, hi)} boxes; box: a factor F giving
     [g0/F, g0 F] to every tuned gain without an explicit bound (g0 the largest of a per-joint
     gain's values, so every joint's value lies inside); per_joint: tune each gain on each joint;
-    phases: 1, or 2 for gains scheduled over the task's phases (base values shared by both).
+    phases: 1, or 2 for gains scheduled over the task's phases (base values shared by both, or
+    given per phase: every base gain of shape (phases,) or (phases, 4), as in a schedule's file).
     ValueError on unknown names, a tuned gain <= 0, bad boxes, a per-joint base gain in a
     shared space, a phase count other than 1 or 2.
     """
@@ -85,7 +87,8 @@ def make_space(controller: str, base: dict | None = None, tune=None, bounds=None
         raise ValueError(f"phases must be 1 (no schedule) or 2 (the carry schedule), got {phases!r}")
     ctl.check_name(controller)
     base = dict(ctl.paper_gains(controller) if base is None else base)
-    ctl.validate_gains(controller, base)
+    phased = phases > 1 and all(np.shape(v)[:1] == (phases,) for v in base.values())  # a value per phase
+    ctl.validate_gains(controller, base, phases=phases if phased else 1)
     law = ctl.gain_names(controller)
     names = law if tune is None else tuple(tune)
     if not names:
@@ -104,7 +107,7 @@ def make_space(controller: str, base: dict | None = None, tune=None, bounds=None
     out = []
     for k in names:
         g0 = np.asarray(base[k], float)
-        if g0.ndim and not per_joint:
+        if g0.ndim > phased and not per_joint:
             raise ValueError(f"gain {k} is per joint ({g0.tolist()}); tune it with per_joint=True")
         if not np.all(g0 > 0):
             raise ValueError(f"tuned gain {k} must be positive (log space), got {g0.tolist()!r}")
@@ -117,7 +120,7 @@ def make_space(controller: str, base: dict | None = None, tune=None, bounds=None
                 raise ValueError(f"gain {k} = {g0.tolist()!r} lies outside its bounds ({lo!r}, {hi!r})")
             b = (lo, hi)
         out.append(b)
-    frozen = lambda v: tuple(float(x) for x in np.ravel(v)) if np.ndim(v) else float(v)
+    frozen = lambda v: tuple(frozen(x) for x in np.asarray(v, float)) if np.ndim(v) else float(v)
     return GainSpace(controller, tuple(names), tuple((k, frozen(base[k])) for k in law), tuple(out), bool(per_joint),
                      int(phases))
 

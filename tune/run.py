@@ -8,6 +8,7 @@ import threading
 import numpy as np
 
 from dcaljax import cli
+from dcaljax.cli.provenance import provenance
 
 from . import evaluate, figures, loop, report
 from .checkpoint import CHECKPOINT, RESULTS, law_dir, write_history
@@ -94,6 +95,7 @@ def _finish(cfg, name, space, obj, state, out, log, should_stop):
     if cfg.plots:
         names, ev, keys, before = evaluate.held_out(cfg, space, obj)
         figures.draw(cfg, name, state, before, best, ev, keys, files, res["tau_max"], trained, names)
+    res["provenance"] = provenance(cli.config_to_json(cfg))
     report.write_law(cfg, res, files, trained, schedule=space.schedule)
     for line in report.result_lines(res):
         log(line)
@@ -105,16 +107,15 @@ def run(cfg: Config, out: cli.OutputFolder, states: dict, log=print, halt_after=
     or None}); True when all are finished, False when halted or stopped."""
     results = {}
     for name in cfg.controllers:
-        done = os.path.join(out.partial, law_dir(cfg, name), RESULTS)
+        done, st = os.path.join(out.partial, law_dir(cfg, name), RESULTS), states.get(name)
         if os.path.exists(done):
-            r = cli.read_json(done, "delete it and resume again")
-            if r.get("steps") == cfg.steps:
-                results[name] = r
-                continue
+            if st is not None and (st["step"] >= cfg.steps or st["stopped"] is not None):
+                results[name] = cli.read_json(done, "delete it and resume again")
+                continue  # evaluated, and its loop would not step further
             out.forget(law_dir(cfg, name) + RESULTS)
         if should_stop():
             return False
-        r = tune_law(cfg, name, out, state=states.get(name), log=log, halt_after=halt_after, should_stop=should_stop)
+        r = tune_law(cfg, name, out, state=st, log=log, halt_after=halt_after, should_stop=should_stop)
         if r is None:
             return False
         results[name] = r
