@@ -178,6 +178,19 @@ def _check_names(c: Config):
             raise ValueError(f"{'--init' if c.init else '--tune'}: {e}") from None
 
 
+def plant_fields(a) -> tuple[dict, dict]:
+    """(PLANTS entry, Config fields plant, draws, risk, constrain_torque, validate) of parsed options
+    `a`: --plant, else hw unless --scenarios or --monte-carlo name the training set (then None);
+    explicit --draws, --risk, --validate, --no-torque-constraint win; named --scenarios draw nothing."""
+    named = a.scenarios is not None or a.monte_carlo is not None
+    plant = a.plant if a.plant is not None else (None if named else DEFAULTS["plant"])
+    P = PLANTS[plant]
+    pick = lambda k: getattr(a, k) if getattr(a, k) is not None else P[k]
+    return P, dict(plant=plant, draws=a.draws if a.draws is not None else (0 if a.scenarios else P["draws"]),
+                   risk=pick("risk"), constrain_torque=P["constrain_torque"] and not a.no_torque_constraint,
+                   validate=pick("validate"))
+
+
 def space_of(cfg: Config, name: str):
     """The GainSpace of law `name` under cfg (start gains, tuned names, box, per joint, schedule).
     Start gains: --init, else Table 2, on the hardware plant Table 2 with K x 0.1 (`plant.start_gains`)."""

@@ -6,17 +6,13 @@
                             [--init gains.json] [--out DIR] [--resume DIR] [--seed N]
                             [--grad forward|reverse] [--lr X] [--monte-carlo N] [--devices N]
 
-Training scenarios (tune/plant.py): by default the hardware plant, S1-hw and S2-hw plus --draws
-draws of the hardware Monte Carlo (delay 0-2 samples, joint stiffness and current-loop bandwidth
-+-30 %, payloads, a_max, I_arm error, Gamma_d); `--plant rigid` or explicit `--scenarios` tune on
-the named scenarios alone (S1, S2: the ideal-plant study). Loss (tune/objective.py): the --risk
-(mean, CVaR, max; tune/risk.py) over the training scenarios of RMSE_Tc + a torque-over-limit penalty
-+ a chattering penalty (--w-tv; 0 disables it), each scenario simulated with a fixed training
-noise key (common random numbers); on the hardware plant the peak motor torque of every training
-scenario must stay within the limit (a constraint; --no-torque-constraint drops it). A run on the
-hardware plant ends with a held-out hardware Monte Carlo of --validate draws and the stability
-margins of its gains beside the start and Table 2 with K x 0.1 (tune/robust.py), in report.md,
-results.json and validation.png. Methods (tune/methods/): `lm` (default) Levenberg-Marquardt
+Training scenarios (tune/plant.py): by default S1-hw, S2-hw and --draws draws of the hardware Monte
+Carlo; `--plant rigid` or explicit `--scenarios` tune on the named scenarios alone (S1, S2: the
+ideal-plant study). Loss (tune/objective.py): the --risk (tune/risk.py) over the scenarios of
+RMSE_Tc + a torque-over-limit penalty + a chattering penalty (--w-tv; 0 disables it), each with a
+fixed training noise key (common random numbers); on the hardware plant the torque limit is a
+constraint on every training scenario, and the run ends with a held-out hardware Monte Carlo
+(--validate) and stability margins (tune/robust.py) in report.md, results.json, validation.png. Methods (tune/methods/): `lm` (default) Levenberg-Marquardt
 with Gauss-Newton curvature from forward-mode Jacobians after a short batched random warm-up;
 `adam` gradient descent with clipped gradients; `cmaes` CMA-ES (needs the bench extra);
 `random` random search. A step whose loss is not finite, or blows up, is never applied
@@ -40,11 +36,13 @@ import numpy as np
 
 from dcaljax import cli
 from dcaljax import controllers as ctl
-from dcaljax.gainsio import load_gains
+from dcaljax.gainsio import load_schedule
 from dcaljax.scenarios import NAMES as SCENARIOS
 
+from . import checkpoint
 from .checkpoint import CHECKPOINT, CONFIG, check_folder
 from .config import ALL_LAWS, DEFAULTS, LR_CUT, PLANTS, STEPS, Config, default_tuned  # noqa: F401 -- the tuner's names
+from .config import plant_fields
 from .run import run
 
 NAME = "tune.optimize"
@@ -52,8 +50,9 @@ PROG = "python -m tune.optimize"
 UsageError = cli.UsageError
 # options of a fresh run (not accepted with --resume) and the methods each one applies to
 RUN_OPTIONS = ("controller", "scenarios", "method", "lr", "init", "out", "seed", "grad", "monte_carlo", "tune",
-               "eval_seeds", "w_tau", "w_tv", "tau_margin", "box", "n_steps", "checkpoint_every", "time_limit",
-               "warmup", "popsize", "sigma", "schedule", "plant", "risk", "draws", "validate")
+               "eval_seeds", "w_tau", "w_tv", "tau_margin", "box", "n_steps", "checkpoint_every",
+               "warmup", "popsize", "sigma", "schedule", "plant", "risk", "draws",
+               "validate")  # --steps, --time-limit, --no-plots may change
 METHOD_ONLY = {"lr": ("adam",), "grad": ("adam",), "warmup": ("lm",), "popsize": ("lm", "cmaes", "random"),
                "sigma": ("lm", "cmaes", "random")}
 
@@ -113,18 +112,17 @@ def _parser():
                    help="hw (default): S1-hw, S2-hw and hardware training draws, risk, torque constraint, "
                         "held-out validation; rigid: S1, S2, the ideal-plant study (also the default with --scenarios)")
     p.add_argument("--risk", default=None, metavar="mean|cvar:ALPHA|max",
-                   help=f"aggregate of the training scenarios (default {PLANTS['hw']['risk']} on the hardware plant, "
-                        "else mean)")
+                   help=f"aggregate of the training scenarios (default: hw {PLANTS['hw']['risk']}, else mean)")
     p.add_argument("--draws", type=cli.non_negative_int, default=None,
-                   help=f"hardware training draws besides the scenarios (default {PLANTS['hw']['draws']} on the "
-                        "hardware plant, else 0)")
+                   help=f"hardware training draws besides the scenarios (default: hw {PLANTS['hw']['draws']}, else 0)")
     p.add_argument("--validate", type=cli.non_negative_int, default=None, metavar="N",
-                   help=f"held-out hardware Monte Carlo draws and margins (default {PLANTS['hw']['validate']} on the "
-                        "hardware plant, else 0: none)")
+                   help=f"held-out hardware Monte Carlo draws, and margins (default: hw {PLANTS['hw']['validate']}, else 0)")
     p.add_argument("--no-torque-constraint", action="store_true",
                    help="the torque limit as a penalty only (the hardware plant's default is a constraint)")
     p.add_argument("--no-plots", action="store_true")
-    p.add_argument("--n-steps", type=cli.positive_int, default=None, help=argparse.SUPPRESS)       # task horizon (tests)
+    p.add_argument("--n-steps", type=cli.positive_int, default=None, metavar="N",
+                   help="simulate only the first N samples (0.4 ms each) of the task: quick looks and tests "
+                        "(default: the full task)")
     p.add_argument("--halt-after", type=cli.positive_int, default=None, help=argparse.SUPPRESS)    # stop as if killed
     p.add_argument("--checkpoint-every", type=cli.positive_int, default=None, help=argparse.SUPPRESS)
     return p
@@ -138,12 +136,16 @@ def config_from_args(a, devices: int) -> Config:
     for k, ok in METHOD_ONLY.items():
         if getattr(a, k) is not None and m not in ok:
             raise UsageError(f"--{k} does not apply to --method {m}")
-    init_name, init_gains = None, None
+    init_name, init_gains, schedule = None, None, a.schedule
     if a.init is not None:
         try:
-            init_name, g = load_gains(a.init)
+            init_name, g, init_schedule = load_schedule(a.init)
         except ValueError as e:
             raise UsageError(f"--init: {e}") from None
+        if init_schedule is not None:  # a scheduled file: its run goes on with the schedule
+            if schedule not in (None, init_schedule):
+                raise UsageError(f"--init holds gains scheduled as {init_schedule!r}, not --schedule {schedule}")
+            schedule = init_schedule
         init_gains = {k: np.asarray(v, float).tolist() if np.ndim(v) else float(v) for k, v in g.items()}
     c = a.controller if a.controller is not None else (init_name or D["controller"])
     if c == "all" and init_name is not None:
@@ -152,14 +154,8 @@ def config_from_args(a, devices: int) -> Config:
         raise UsageError("--tune names gains of one law; it cannot be combined with --controller all")
     if init_name is not None and init_name != c:
         raise UsageError(f"--init holds gains of {init_name!r}, not of --controller {c!r}")
-    named = a.scenarios is not None or a.monte_carlo is not None
-    plant = a.plant if a.plant is not None else (None if named else D["plant"])
-    P = PLANTS[plant]
+    P, robust = plant_fields(a)
     scen = cli.names(a.scenarios if a.scenarios is not None else P["scenarios"], SCENARIOS, "--scenarios", "scenario")
-    robust = dict(plant=plant, draws=a.draws if a.draws is not None else (0 if a.scenarios else P["draws"]),
-                  risk=a.risk if a.risk is not None else P["risk"],
-                  constrain_torque=P["constrain_torque"] and not a.no_torque_constraint,
-                  validate=a.validate if a.validate is not None else P["validate"])
     tune = None
     if a.tune is not None:
         try:
@@ -168,13 +164,16 @@ def config_from_args(a, devices: int) -> Config:
             raise UsageError(f"--controller: {e} or 'all'") from None
         tune = cli.names(a.tune, ctl.gain_names(c), "--tune", "gain")
     cfg = Config(controller=c, controllers=ALL_LAWS if c == "all" else (c,), scenarios=scen, method=m,
-                 steps=a.steps if a.steps is not None else P.get("steps", STEPS)[m], lr=pick("lr"), seed=pick("seed"),
+                 steps=a.steps if a.steps is not None else P.get("steps", STEPS)[m], lr=pick("lr"),
+                 seed=pick("seed"),
                  grad=pick("grad"), monte_carlo=a.monte_carlo, eval_seeds=pick("eval_seeds"), w_tau=pick("w_tau"),
-                 w_tv=pick("w_tv"), tau_margin=a.tau_margin if a.tau_margin is not None else P.get("tau_margin", D["tau_margin"]), clip=D["clip"],
+                 w_tv=pick("w_tv"), clip=D["clip"],
+                 tau_margin=a.tau_margin if a.tau_margin is not None else P.get("tau_margin", D["tau_margin"]),
                  checkpoint_every=pick("checkpoint_every"), n_steps=a.n_steps, tune=tune, box=a.box, init=a.init,
                  init_gains=init_gains, plots=not a.no_plots, per_joint=bool(a.per_joint),
-                 time_limit=a.time_limit, warmup=a.warmup, popsize=a.popsize if a.popsize is not None or m != "lm" else P.get("popsize"), sigma=a.sigma, devices=devices,
-                 schedule=a.schedule, **robust)
+                 time_limit=a.time_limit, warmup=a.warmup, sigma=a.sigma, devices=devices,
+                 popsize=a.popsize if a.popsize is not None or m != "lm" else P.get("popsize"),
+                 schedule=schedule, **robust)
     try:
         cfg.check()
     except UsageError:
@@ -202,7 +201,7 @@ def _resume_setup(a):
 
 def _resume(a):
     """(cfg, OutputFolder, checkpoint states, finished) of --resume DIR, checked before any work
-    (states: a message instead when a finished run has nothing left to do)."""
+    (states: a message instead when the run has nothing left to do)."""
     out, doc, folder = _resume_setup(a)
     remedy = f"the run cannot be resumed; delete {folder} and start again"
     src = os.path.join(folder, CONFIG)
@@ -218,15 +217,34 @@ def _resume(a):
         raise UsageError(f"--resume {a.resume}: the run used {cfg.devices} device(s), this process has {nd}; "
                          "resume it on as many (results differ in the last digits otherwise)")
     finished = folder == out.path
-    old_steps = cfg.steps
-    if a.steps is not None:
-        cfg = dataclasses.replace(cfg, steps=a.steps)
-    if a.no_plots:
-        cfg = dataclasses.replace(cfg, plots=False)
+    for k, v in (("steps", a.steps), ("time_limit", a.time_limit), ("plots", False if a.no_plots else None)):
+        if v is not None:
+            cfg = dataclasses.replace(cfg, **{k: v})
     states = check_folder(cfg, folder, remedy)
-    if finished and cfg.steps <= old_steps:
-        return cfg, out, f"{a.resume} is already finished ({old_steps} steps); nothing to do", finished
+    for st in states.values():  # a new --time-limit lets a run stopped by the old one go on
+        if st and str(st["stopped"]).startswith("time limit") and \
+                (cfg.time_limit is None or st["elapsed_s"] < cfg.time_limit):
+            st["stopped"] = None
+    if finished:
+        idle = _nothing_to_do(cfg, states, a.resume)
+        if idle:
+            return cfg, out, idle, finished
+        checkpoint.check_own(out.path, NAME, "--resume", out.partial)
+    elif os.path.isdir(out.path) and os.listdir(out.path):  # e.g. an interrupted --overwrite of DIR
+        checkpoint.check_own(out.path, NAME, "--resume", out.partial)
+        out = cli.OutputFolder(a.resume, NAME, resume=True, overwrite=True, option="--resume")
     return cfg, out, states, finished
+
+
+def _nothing_to_do(cfg, states, target) -> str | None:
+    """The message of a finished run that --resume would not step further (None: it would)."""
+    if any(st["step"] < cfg.steps and st["stopped"] is None for st in states.values() if st):
+        return None
+    st = next(iter(states.values()))
+    if any(str(s["stopped"]).startswith("time limit") for s in states.values() if s):
+        return (f"{target} is finished: it stopped at its {st['stopped']} after {st['elapsed_s']:.0f} s and "
+                f"{st['step']} steps; nothing to do (pass --time-limit above {st['elapsed_s']:.0f} to continue)")
+    return f"{target} is already finished ({st['step']} steps); nothing to do (pass more --steps to continue)"
 
 
 def _main(argv) -> int:
