@@ -19,7 +19,7 @@ from tune import loop
 from tune import optimize as opt
 from tune.methods import get
 
-SHORT = ("--n-steps", "400", "--eval-seeds", "1", "--no-plots", "--method", "adam")
+SHORT = ("--plant", "rigid", "--n-steps", "400", "--eval-seeds", "1", "--no-plots", "--method", "adam")  # ideal plant
 
 
 def _main(*args):
