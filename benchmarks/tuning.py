@@ -3,9 +3,9 @@
     python -m benchmarks.tuning [--time 30,45] [--methods lm,adam,cmaes,random] [--starts 4]
                                 [--sizes 8,32] [--eval-seeds 4] [--json FILE] [--fig FILE]
 
-RDCAL-AG, the default problem of `python -m tune.optimize` (`--plant hw`: S1-hw, S2-hw and
+RDCAL-AG, a problem of `python -m tune.optimize` (`--plant hw`, its default: S1-hw, S2-hw and
 `--draws` hardware training draws, risk `--risk`, the torque limit as a constraint on every
-training scenario; `--plant rigid`: today's S1+S2 loss, its mean, no constraint), every method run by the same
+training scenario; `--plant rigid`, this benchmark's default: the S1+S2 loss, its mean, no constraint), every method run by the same
 loop (tune/loop.py) in this one process on the same cores, each for the same wall time
 (`--time`: seconds per run, one value per size). Problems (`--sizes`): the 8 shared log-gains,
 the 32 per-joint ones (`--per-joint`), and each scheduled over the task's two phases
@@ -107,7 +107,8 @@ def main(argv=None) -> int:
                                                   "scheduled over the task's two phases)")
     p.add_argument("--eval-seeds", type=int, default=4, help="held-out noise seeds for the final gains")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--plant", default="hw", choices=("hw", "rigid"), help="the problem (default hw)")
+    p.add_argument("--plant", default="rigid", choices=("hw", "rigid"),
+                   help="rigid (default: the runs below in benchmarks/RESULTS.md) or hw, the robust problem")
     p.add_argument("--draws", type=int, default=None, help="hw: training draws besides S1-hw, S2-hw (default 6)")
     p.add_argument("--risk", default=None, help="hw: mean, cvar:ALPHA or max (default: the tuner's)")
     p.add_argument("--validate", type=int, default=64, help="hw: held-out Monte Carlo draws per final (default 64)")
