@@ -16,6 +16,8 @@ import jax
 import dcaljax as dj
 from dcaljax.montecarlo import sample_scenarios
 
+from .validate import k01
+
 PLANTS = ("hw", "rigid")
 NOMINAL = {"hw": ("S1-hw", "S2-hw"), "rigid": ("S1", "S2")}
 TRAIN_RANGES = {"torque_bw_hz": (700.0, 1300.0)}  # Hz: S1-hw's 1 kHz current loop +- 30 %
@@ -26,10 +28,7 @@ TRAIN_SALT, VALIDATE_SALT = 7_001, 9_002
 def start_gains(controller: str, plant: str) -> dict | None:
     """Default start: Table 2 on the rigid plant (None); Table 2 with K x 0.1 on the hardware
     plant, where Table 2's K diverges (docs/RESULTS.md section 7)."""
-    if plant == "rigid":
-        return None
-    g = dict(dj.paper_gains(controller))
-    return {**g, "K": 0.1 * g["K"]} if "K" in g else g
+    return None if plant == "rigid" else k01(controller)
 
 
 def unstack(sc, n: int) -> list:
