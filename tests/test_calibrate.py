@@ -278,3 +278,17 @@ def test_resume_next_to_a_folder_holding_a_user_file_changes_nothing(tmp_path, c
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "bounds_mine.json" in err[0] and "nothing was changed" in err[0], err
     assert (sorted(p.name for p in old.iterdir()), sorted(p.name for p in (tmp_path / "cal.partial").iterdir())) == before
+
+
+def test_resume_of_a_finished_run_says_so_and_changes_nothing(tmp_path, capsys):
+    import json
+    from dcaljax import cli
+    from tune import calibrate
+    done = tmp_path / "cal"
+    done.mkdir()
+    (done / "result.json").write_text("{}")
+    (done / cli.MANIFEST).write_text(json.dumps({"program": calibrate.NAME, "files": ["result.json"]}))
+    assert calibrate.main(["--resume", str(done)]) == 0
+    assert "nothing to do" in capsys.readouterr().out
+    assert sorted(p.name for p in done.iterdir()) == sorted([cli.MANIFEST, "result.json"])
+    assert not (tmp_path / "cal.partial").exists()

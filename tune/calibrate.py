@@ -225,7 +225,8 @@ def _parser():
 
 
 def _setup(a):
-    """(Config, OutputFolder, target) of the arguments, every check done before any JAX work."""
+    """(Config, OutputFolder, target) of the arguments, every check done before any JAX work
+    (Config None and a message for target: a finished run, nothing to resume)."""
     if a.resume is not None:
         given = [k for k in RUN_OPTIONS if getattr(a, k) is not None] + (["overwrite"] if a.overwrite else [])
         if given:
@@ -233,7 +234,7 @@ def _setup(a):
                                  + ", ".join("--" + k.replace("_", "-") for k in given))
         out = cli.OutputFolder(a.resume, NAME, resume=True, option="--resume")
         if not os.path.isdir(out.partial):
-            raise cli.UsageError(f"--resume {a.resume}: the run is finished; nothing to do")
+            return None, out, f"{a.resume} is already finished; nothing to do"
         src = os.path.join(out.partial, CONFIG)
         remedy = f"the run cannot be resumed; delete {out.partial} and start again"
         cfg = cli.config_from_json(Config, cli.read_json(src, remedy, "run configuration"), src)
@@ -252,6 +253,9 @@ def _setup(a):
 def _main(argv) -> int:
     a = _parser().parse_args(argv)
     cfg, out, target = _setup(a)
+    if cfg is None:  # a finished run: nothing resumed, nothing changed
+        print(target)
+        return 0
     require_cma()  # the optional cma package: refused now, not after the screen
     jax.config.update("jax_enable_x64", True)  # the program's choice: float64
     cli.compile_cache()
