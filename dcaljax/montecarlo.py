@@ -40,7 +40,7 @@ from . import controllers as ctl
 from .devices import batch_sharding, pad_index, put_batch
 from .metrics import landing_error, peak_torque, rmse_cartesian, rmse_joint, saturation_fraction
 from .robot import G0, T3KR
-from .sampling import HW_RANGES, RANGES, check_ranges, hw_fixed, min_a_max_g, sample_scenarios  # noqa: F401
+from .sampling import HW_OPTIONAL, HW_RANGES, RANGES, check_ranges, hw_fixed, min_a_max_g, sample_scenarios  # noqa: F401
 from .scenarios import Scenario, validate
 from .simulation import simulate, substeps_for
 from .trajectory import default_horizon, task_plan

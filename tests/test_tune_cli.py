@@ -19,7 +19,7 @@ from tune import optimize as opt
 
 N_SHORT = 400
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SHORT = ("--n-steps", str(N_SHORT), "--eval-seeds", "1", "--no-plots")
+SHORT = ("--plant", "rigid", "--n-steps", str(N_SHORT), "--eval-seeds", "1", "--no-plots")  # the ideal-plant study
 
 
 def _main(*args):
@@ -251,7 +251,7 @@ def test_sigterm_during_the_held_out_evaluation_exits_130_and_resumes(tmp_path):
 
 def test_held_out_scenarios_are_the_training_family():
     from types import SimpleNamespace as NS
-    from tune.report import eval_names
+    from tune.evaluate import eval_names
     assert eval_names(NS(monte_carlo=None, scenarios=("S1", "S2"))) == ("S1", "S2")  # today's default
     assert eval_names(NS(monte_carlo=None, scenarios=("S2",))) == ("S1", "S2")
     assert eval_names(NS(monte_carlo=None, scenarios=("S1-hw", "S2-hw"))) == ("S1-hw", "S2-hw")
@@ -293,7 +293,7 @@ def test_schedule_run_writes_a_schedule_file_and_refuses_monte_carlo(tmp_path, c
     import numpy as np
     import dcaljax as dj
     out = tmp_path / "sched"
-    assert opt.main(["--schedule", "carry", "--method", "adam", "--steps", "1", "--n-steps", str(N_SHORT),
+    assert opt.main(["--plant", "rigid", "--schedule", "carry", "--method", "adam", "--steps", "1", "--n-steps", str(N_SHORT),
                      "--eval-seeds", "1", "--out", str(out)]) == 0
     name, g, schedule = dj.load_schedule(out / "gains.json")
     assert name == "rdcal_ag" and schedule == "carry" and np.shape(g["Lambda_pm"]) == (2,)
