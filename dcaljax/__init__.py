@@ -21,6 +21,8 @@ from .metrics import (rmse_cartesian, rmse_joint, peak_torque, saturation_fracti
 from .gainsio import load_gains, load_schedule, save_gains  # noqa: E402
 from .devices import use_cpu_devices, shard_batch  # noqa: E402
 from .fit import PaperFit, paper_fit  # noqa: E402
+from .logs import Log, load_log, save_log  # noqa: E402
+from .scenario_io import load_robot, load_scenario, save_scenario  # noqa: E402
 
 
 def __getattr__(name):

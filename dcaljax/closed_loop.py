@@ -20,7 +20,7 @@ from . import controllers as ctl
 from .dynamics import _M_ip, cartesian_regressor, platform_acceleration, two_mass_acceleration
 from .kinematics import chain_angles, chain_constants, chain_rates, chain_state, inverse_kinematics
 from .scenarios import DELAY_MAX, Scenario
-from .simulation import _hold_torque, _motor_link, _rk4_t
+from .simulation import _chunked_scan, _hold_torque, _motor_link, _rk4_t
 
 
 class Trace(NamedTuple):
@@ -116,7 +116,7 @@ def closed_loop(robot, controller: str, gains: dict, sc: Scenario, key, task, I_
         Xn, Xdn, p, tau_j = plant(X, Xd, p, tau_app, _M_ip(robot, mk, dtype))
         return (Xn, Xdn, cstate, ref.q - qm, de, p), Trace(qm, q, tau, tau_j)
 
-    return jax.lax.scan(body, carry0, (refs, noise, m_tp))[1]
+    return _chunked_scan(body, carry0, (refs, noise, m_tp), n)[1]  # simulate's loop (its docstring: speed)
 
 
 def _plant(X, Xd, p, cmd, M_ip, *, ch, sc, P, I_true, g_m_req, grav, dt, n_sub):

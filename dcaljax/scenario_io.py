@@ -99,15 +99,19 @@ def load_scenario(path) -> Scenario:
     return scenario_from_json(_read(path)["scenario"], f"scenario file {path}")
 
 
-def load_robot(path) -> T3KR:
-    """The robot of a scenario file: T3KR() with its "robot" fields (T3KR() when there are none)."""
-    doc = _read(path).get("robot") or {}
+def robot_from_json(doc, source: str = "robot") -> T3KR:
+    """T3KR() with the fields of `robot_to_json`'s dict; ValueError naming `source`."""
     if not isinstance(doc, dict) or any(k not in {f.name for f in dataclasses.fields(T3KR)} for k in doc):
-        raise ValueError(f"scenario file {path}: robot must be an object of T3KR fields")
+        raise ValueError(f"{source}: robot must be an object of T3KR fields")
     try:
         return T3KR(**{k: float(v) for k, v in doc.items()})
     except (TypeError, ValueError) as e:
-        raise ValueError(f"scenario file {path}: robot: {e}") from None
+        raise ValueError(f"{source}: robot: {e}") from None
+
+
+def load_robot(path) -> T3KR:
+    """The robot of a scenario file: T3KR() with its "robot" fields (T3KR() when there are none)."""
+    return robot_from_json(_read(path).get("robot") or {}, f"scenario file {path}")
 
 
 def save_scenario(path, sc: Scenario, robot: T3KR | None = None, **extra) -> None:

@@ -1,0 +1,104 @@
+"""`python -m dcaljax.record`: one closed-loop run written as a log (dcaljax/logs.py, docs/LOGS.md).
+
+    python -m dcaljax.record --controller LAW --scenario NAME [--scenario-file FILE] [--gains FILE]
+                             [--seed N] [--n-steps N] --out DIR [--overwrite]
+
+Writes DIR/log.csv and DIR/log.json (its header) and the manifest, working in DIR.partial.
+--scenario-file: a scenario file (`dj.save_scenario`, `tune.identify`'s output) instead of a
+named scenario: its robot too. --gains: a gains file of LAW (default Table 2's).
+"""
+from __future__ import annotations
+
+import sys
+
+from .. import cli
+
+NAME = "record"
+PROG = "python -m dcaljax.record"
+
+
+def _parser():
+    from ..scenarios import NAMES
+    p = cli.Parser(prog=PROG, description="Record one closed-loop run as a log (CSV + JSON header)")
+    p.add_argument("--controller", required=True, type=cli.non_empty, help="control law (dcaljax.controllers)")
+    p.add_argument("--scenario", default=None, help=f"named scenario: {', '.join(NAMES)}")
+    p.add_argument("--scenario-file", default=None, help="a scenario file instead (dj.load_scenario)")
+    p.add_argument("--gains", default=None, help="gains file of the law (default: Table 2)")
+    p.add_argument("--seed", type=cli.non_negative_int, default=0, help="sensor-noise seed")
+    p.add_argument("--n-steps", type=cli.positive_int, default=None, help="samples (default: the full task)")
+    p.add_argument("--out", required=True, type=cli.non_empty, help="output folder")
+    p.add_argument("--overwrite", action="store_true", help=f"replace an output folder of {PROG}")
+    return p
+
+
+def _inputs(a):
+    """(robot, controller, gains, scenario, scenario label) of the command line; UsageError on bad input."""
+    from .. import controllers as ctl
+    from ..gainsio import load_gains
+    from ..robot import T3KR
+    from ..scenario_io import load_robot, load_scenario
+    from ..scenarios import NAMES, scenario
+    try:
+        ctl.check_name(a.controller)
+    except ValueError as e:
+        raise cli.UsageError(f"--controller: {e}") from None
+    if (a.scenario is None) == (a.scenario_file is None):
+        raise cli.UsageError("give one of --scenario NAME or --scenario-file FILE")
+    if a.scenario is not None:
+        cli.names(a.scenario, NAMES, "--scenario", "scenario")
+        robot, sc, label = T3KR(), scenario(a.scenario), a.scenario
+    else:
+        robot, sc, label = load_robot(a.scenario_file), load_scenario(a.scenario_file), a.scenario_file
+    gains = ctl.paper_gains(a.controller)
+    if a.gains is not None:
+        law, gains = load_gains(a.gains)
+        if law != a.controller:
+            raise cli.UsageError(f"--gains {a.gains} holds gains of {law}, not of --controller {a.controller}")
+    from ..trajectory import default_horizon
+    if a.n_steps is not None and a.n_steps > default_horizon():
+        raise cli.UsageError(f"--n-steps must be at most {default_horizon()} (the task's horizon), got {a.n_steps}")
+    if a.n_steps is not None and a.n_steps < 2:
+        raise cli.UsageError("--n-steps must be at least 2")
+    return robot, a.controller, gains, sc, label
+
+
+def _main(argv):
+    a = _parser().parse_args(argv)
+    robot, law, gains, sc, label = _inputs(a)
+    out = cli.OutputFolder(a.out, NAME, overwrite=a.overwrite)
+    import jax
+    import numpy as np
+
+    from ..closed_loop import closed_loop, controller_inertia
+    from ..logs import save_log
+    from ..simulation import simulate, substeps_for
+    from ..trajectory import default_horizon, pick_and_throw
+    with cli.Stop(PROG) as stop:
+        task = pick_and_throw(sc.a_max, robot, n_steps=a.n_steps or default_horizon())
+        key = jax.random.key(a.seed)
+        roll = simulate(robot, law, gains, sc, key, task)
+        I_hat = controller_inertia(robot, sc)
+        tr = closed_loop(robot, law, gains, sc, key, task, I_hat, False, substeps_for(robot, sc, task.dt))
+        gap = float(np.max(np.abs(np.asarray(tr.q) - np.asarray(roll.q))))
+        if not gap < 1e-9:
+            raise RuntimeError(f"closed_loop and simulate disagree by {gap:.3g} rad; not writing a log")
+        stop.check(f"start again with: {PROG} ... --out {a.out} --overwrite")
+        out.begin()
+        path = out.path_of("log.csv")
+        out.path_of("log.json")
+        save_log(roll, path, controller=law, gains=gains, scenario=sc, robot=robot, q_m=tr.q_m,
+                 controller_I_arm=float(I_hat), seed=a.seed, scenario_source=label, diverged=bool(roll.diverged))
+        out.commit()
+    from ..metrics import summary_rmse
+    rmse = float(summary_rmse(roll.summary)[0])
+    print(f"{PROG}: {law} on {label}, {task.t.shape[0]} samples ({task.t.shape[0] * float(task.dt):.3f} s), "
+          f"RMSE_Tc {rmse:.4f} mm{' (diverged)' if bool(roll.diverged) else ''} -> {out.given}/log.csv, log.json")
+    return 0
+
+
+def main(argv=None) -> int:
+    return cli.run_main(PROG, _main, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

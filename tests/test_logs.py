@@ -1,0 +1,131 @@
+"""Run logs and scenario files: round trips bit for bit, damaged logs refused in one line."""
+import csv
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+import dcaljax as dj
+from dcaljax.closed_loop import closed_loop, controller_inertia
+from dcaljax.logs import header_path
+from dcaljax.trajectory import pick_and_throw
+
+N = 120
+
+
+@pytest.fixture(scope="module")
+def log_file(tmp_path_factory):
+    """A short S1-hw DCAL log (the encoder on the rotor, counts: q_m from closed_loop)."""
+    rb, sc, g = dj.T3KR(), dj.scenario("S1-hw"), dj.paper_gains("dcal")
+    task = pick_and_throw(sc.a_max, rb, n_steps=N)
+    key = jax.random.key(3)
+    roll = dj.simulate(rb, "dcal", g, sc, key, task)
+    tr = closed_loop(rb, "dcal", g, sc, key, task, controller_inertia(rb, sc))
+    path = str(tmp_path_factory.mktemp("log") / "run.csv")
+    dj.save_log(roll, path, controller="dcal", gains=g, scenario=sc, q_m=tr.q_m, controller_I_arm=1.0)
+    return path, roll, tr, sc
+
+
+def test_round_trip_bit_for_bit(log_file):
+    path, roll, tr, sc = log_file
+    log = dj.load_log(path)
+    assert np.array_equal(log.q_m, np.asarray(tr.q_m)) and np.array_equal(log.q, np.asarray(roll.q))
+    assert np.array_equal(log.tau_cmd, np.asarray(roll.tau)) and np.array_equal(log.tau_app, np.asarray(roll.tau_applied))
+    assert np.array_equal(log.t, np.asarray(roll.t)) and np.array_equal(log.q_d, np.asarray(roll.q_d))
+    assert np.array_equal(log.e, np.asarray(roll.X - roll.X_d)[:, :3])
+    assert log.header["controller"] == "dcal" and log.header["n_samples"] == N
+    # the measured joints are the rotor angles: they differ from q by the spring's deflection
+    assert np.max(np.abs(log.q_m - log.q)) > 1e-4
+
+
+def test_plain_csv_with_header_row(log_file):
+    path = log_file[0]
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == N and float(rows[1]["t"]) == float(dj.load_log(path).t[1])
+    assert list(rows[0]) == json.load(open(header_path(path)))["columns"]
+
+
+def test_rigid_q_m_from_the_key():
+    """Without two-mass joints or counts, save_log rebuilds q_m = q + noise(key): closed_loop's."""
+    rb, sc, g = dj.T3KR(), dj.scenario("S1"), dj.paper_gains("dcal")
+    task = pick_and_throw(sc.a_max, rb, n_steps=40)
+    key = jax.random.key(5)
+    roll = dj.simulate(rb, "dcal", g, sc, key, task)
+    tr = closed_loop(rb, "dcal", g, sc, key, task, controller_inertia(rb, sc))
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        p = os.path.join(d, "r.csv")
+        dj.save_log(roll, p, controller="dcal", gains=g, scenario=sc, key=key)
+        assert np.array_equal(dj.load_log(p).q_m, np.asarray(tr.q_m))
+        with pytest.raises(ValueError, match="q_m="):
+            dj.save_log(roll, p, controller="dcal", gains=g, scenario=dj.scenario("S1-hw"), key=key)
+
+
+def _damaged(src, tmp_path, name, edit_rows=None, edit_header=None):
+    with open(src, newline="") as f:
+        rows = list(csv.reader(f))
+    header = json.load(open(header_path(src)))
+    rows = edit_rows(rows) if edit_rows else rows
+    header = edit_header(header) if edit_header else header
+    p = tmp_path / f"{name}.csv"
+    with open(p, "w", newline="") as f:
+        csv.writer(f, lineterminator="\n").writerows(rows)
+    json.dump(header, open(header_path(p), "w"))
+    return str(p)
+
+
+def _set(rows, i, col, value):
+    rows[i][rows[0].index(col)] = value
+    return rows
+
+
+BAD = {
+    "nan": (lambda r: _set(r, 5, "q_m2", "nan"), None, "NaN or infinite"),
+    "units": (None, lambda h: {**h, "units": {**h["units"], "q_m": "deg"}}, "q_m is in 'deg'"),
+    "time": (lambda r: _set(_set(r, 4, "t", r[6][0]), 6, "t", r[4][0]), None, "not strictly increasing"),
+    "joints": (lambda r: [row + [row[r[0].index("q_m4")]] if i else row + ["q_m5"] for i, row in enumerate(r)],
+               lambda h: {**h, "columns": h["columns"] + ["q_m5"]}, "more than 4 joints"),
+    "joints_header": (None, lambda h: {**h, "joints": 5}, "5 joints"),
+    "dt": (None, lambda h: {**h, "dt": h["dt"] * 1.5}, "do not match dt"),
+    "length": (lambda r: r[:-3], None, "n_samples"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_logs_refused_in_one_line(log_file, tmp_path, case, capsys):
+    rows, header, msg = BAD[case]
+    p = _damaged(log_file[0], tmp_path, case, rows, header)
+    with pytest.raises(ValueError, match=msg):
+        dj.load_log(p)
+    from tune.identify import main
+    assert main(["--log", p, "--out", str(tmp_path / f"out_{case}")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and msg.split()[0] in err[0] and not os.path.exists(tmp_path / f"out_{case}.partial")
+
+
+def test_scenario_file_round_trip(tmp_path):
+    sc = dj.scenario("S1-hw", payloads=np.linspace(0.04, 0.3, 8), viscous=[0.1, 0.2, 0.3, 0.4], torque_bw_hz=np.inf)
+    rb = dj.T3KR(I_r=0.18)
+    p = str(tmp_path / "sc.json")
+    dj.save_scenario(p, sc, rb, source="test")
+    back = dj.load_scenario(p)
+    for k, a, b in zip(sc._fields, sc, back):
+        assert (a is None and b is None) or np.array_equal(np.asarray(a), np.asarray(b)), k
+    assert dj.load_robot(p).I_r == 0.18 and dj.load_robot(p).L == rb.L
+    assert dj.scenario_io.load_scenario(p).delay_steps.dtype.kind == "i"
+    json.dump({"format": "other"}, open(p, "w"))
+    with pytest.raises(ValueError, match="not a dcaljax-scenario file"):
+        dj.load_scenario(p)
+
+
+def test_record_cli(tmp_path, capsys):
+    from dcaljax.cli.record import main
+    out = tmp_path / "rec"
+    assert main(["--controller", "dcal", "--scenario", "S1-hw", "--n-steps", "60", "--out", str(out)]) == 0
+    log = dj.load_log(str(out / "log.csv"))
+    assert log.t.shape == (60,) and log.header["controller_I_arm"] > 0
+    assert "RMSE_Tc" in capsys.readouterr().out
+    assert main(["--controller", "dcal", "--scenario", "S9", "--out", str(tmp_path / "x")]) == 2
