@@ -124,11 +124,13 @@ def simulate_measured(pr: Problem, p: dict, delay=None):
 
 
 def residual_fn(problems, names):
-    """(x, delay) -> r: every log's (q_m,log - q_m,sim) / NOISE_STD, flattened and concatenated
-    (delay traced: one compilation serves every candidate)."""
-    def r(x, delay):
+    """(x, delay, q_ms) -> r: every log's (q_m,log - q_m,sim) / NOISE_STD, flattened and
+    concatenated; q_ms the logs' measured joints (traced like the delay: one compilation serves
+    every candidate delay and every log of the same length)."""
+    def r(x, delay, q_ms):
         p = from_x(x, names)
-        return jnp.concatenate([jnp.ravel(pr.q_m - simulate_measured(pr, p, delay)) for pr in problems]) / NOISE_STD
+        return jnp.concatenate([jnp.ravel(q - simulate_measured(pr, p, delay)) for pr, q in zip(problems, q_ms)]) \
+            / NOISE_STD
     return r
 
 
@@ -143,7 +145,7 @@ class Fit(NamedTuple):
     history: list
 
 
-def levenberg_marquardt(f, jac, x0, lo, hi, iters=10, mu=1e-3, tol=1e-5, callback=None) -> Fit:
+def levenberg_marquardt(f, jac, x0, lo, hi, iters=10, mu=1e-3, tol=1e-4, callback=None) -> Fit:
     """Projected Levenberg-Marquardt on r = f(x), J = jac(x) inside [lo, hi] with Marquardt's
     scaling (mu diag(J^T J)); stops after `iters` Jacobians, or when a step lowers the cost by
     less than `tol` relatively, or when no damping finds a lower cost. callback(i, cost) per Jacobian."""
@@ -184,56 +186,58 @@ def truncated(pr: Problem, n: int) -> Problem:
     return pr._replace(task=task, q_m=pr.q_m[:n])
 
 
-def _compiled(rf, x0, has_delay):
-    """(f, jac, seconds): rf and its forward-mode Jacobian compiled ahead of time for (x, delay)."""
+def compiled(problems, names, x0, has_delay):
+    """(f, jac, seconds): (x, delay, q_ms=None) -> r and its forward-mode Jacobian on `problems`'
+    logs (or on other measured joints q_ms of the same lengths), compiled ahead of time."""
     t0 = time.perf_counter()
+    rf = residual_fn(problems, names)
     d0 = jnp.asarray(0, jnp.int32) if has_delay else None
-    f = jax.jit(rf).lower(jnp.asarray(x0), d0).compile()
-    jac = jax.jit(jax.jacfwd(rf)).lower(jnp.asarray(x0), d0).compile()
+    q_ms = [pr.q_m for pr in problems]
+    fc = jax.jit(rf).lower(jnp.asarray(x0), d0, q_ms).compile()
+    jc = jax.jit(jax.jacfwd(rf)).lower(jnp.asarray(x0), d0, q_ms).compile()
     dl = (lambda d: jnp.asarray(d, jnp.int32)) if has_delay else (lambda d: None)
-    return (lambda x, d: f(jnp.asarray(x), dl(d))), (lambda x, d: jac(jnp.asarray(x), dl(d))), \
-        time.perf_counter() - t0
+    return (lambda x, d, q=None: fc(jnp.asarray(x), dl(d), q_ms if q is None else q)), \
+        (lambda x, d, q=None: jc(jnp.asarray(x), dl(d), q_ms if q is None else q)), time.perf_counter() - t0
 
 
-def identify(problems, delays=None, starts=2, iters=10, prefix=2500, delay_iters=4, seed=0, callback=None):
-    """Fit the plant shared by `problems` (one per log). Delay: each candidate (`delays`; None:
-    0..3 where the plant has a delay) fitted for `delay_iters` LM steps on the first `prefix`
-    samples of every log from the nominal plant (`initial`); the lowest cost wins. Then LM on the
-    whole logs from `starts` points: the prefix fit, the nominal plant, and random draws within
-    +-0.3 of it in the fit's coordinates (seed). callback(stage, iteration, cost).
-    Returns (best Fit, names, {delay: prefix cost}, {"compile_s", "fit_s"})."""
+def identify(problems, delays=None, starts=2, iters=8, prefix=800, prefix_iters=8, seed=0, names=None,
+             callback=None):
+    """Fit the plant shared by `problems` (one per log), in two stages. 1: on the first `prefix`
+    samples of every log, LM (`prefix_iters` Jacobians) for each candidate delay (`delays`; None:
+    0..3 where the plant has one) from each of `starts` points: the nominal plant (`initial`) and
+    random draws within +-0.3 of it in the fit's coordinates (seed); the lowest cost picks the
+    delay and the start. 2: LM on the whole logs from there (`iters` Jacobians). names: the
+    parameters fitted (default `spec`; the others keep the logs' scenario values).
+    callback(stage, iteration, cost). Returns (Fit, names, {delay: stage-1 cost}, {"compile_s", "fit_s"})."""
     sc0 = problems[0].sc
-    names = list(spec(sc0))
+    names = list(spec(sc0)) if names is None else list(names)
     lo, hi = bounds(names)
     x_start = to_x(initial(names), names)
     has_delay = sc0.delay_steps is not None
     delays = (list(range(4)) if has_delay else [None]) if delays is None else list(delays)
     cb = (lambda stage: (lambda i, c: callback(stage, i, c))) if callback else (lambda stage: None)
+    rng = np.random.default_rng(seed)
+    points = [x_start] + [np.clip(x_start + rng.uniform(-0.3, 0.3, x_start.shape), lo, hi) for _ in range(starts - 1)]
     profile, best, times = {}, None, {"compile_s": 0.0, "fit_s": 0.0}
-    if len(delays) > 1:
-        f, jac, tc = _compiled(residual_fn([truncated(pr, prefix) for pr in problems], names), x_start, has_delay)
+    n_min = min(int(pr.q_m.shape[0]) for pr in problems)
+    f, jac, tc = compiled(problems, names, x_start, has_delay)
+    times["compile_s"] += tc
+    if len(delays) > 1 or len(points) > 1:
+        fs, js, tc = (f, jac, 0.0) if prefix >= n_min else \
+            compiled([truncated(pr, prefix) for pr in problems], names, x_start, has_delay)
         times["compile_s"] += tc
         t0 = time.perf_counter()
         for d in delays:
-            fit = levenberg_marquardt(lambda x: f(x, d), lambda x: jac(x, d), x_start, lo, hi, delay_iters,
-                                      callback=cb(f"delay {d}"))
-            profile[d] = fit.cost
-            if best is None or fit.cost < best.cost:
-                best = fit._replace(delay=d)
+            for j, x0 in enumerate(points):
+                fit = levenberg_marquardt(lambda x: fs(x, d), lambda x: js(x, d), x0, lo, hi, prefix_iters,
+                                          callback=cb(f"delay {d}, start {j + 1}"))
+                profile[d] = min(profile.get(d, np.inf), fit.cost)
+                if best is None or fit.cost < best.cost:
+                    best = fit._replace(delay=d)
         times["fit_s"] += time.perf_counter() - t0
     delay = best.delay if best is not None else delays[0]
-    f, jac, tc = _compiled(residual_fn(problems, names), x_start, has_delay)
-    times["compile_s"] += tc
     t0 = time.perf_counter()
-    rng = np.random.default_rng(seed)
-    points = ([best.x] if best is not None else []) + [x_start]
-    while len(points) < starts:
-        points.append(np.clip(x_start + rng.uniform(-0.3, 0.3, x_start.shape), lo, hi))
-    out = None
-    for i, x0 in enumerate(points[:max(starts, 1)]):
-        fit = levenberg_marquardt(lambda x: f(x, delay), lambda x: jac(x, delay), x0, lo, hi, iters,
-                                  callback=cb(f"start {i + 1}"))
-        if out is None or fit.cost < out.cost:
-            out = fit._replace(delay=delay if has_delay else None)
+    fit = levenberg_marquardt(lambda x: f(x, delay), lambda x: jac(x, delay), x_start if best is None else best.x,
+                              lo, hi, iters, callback=cb("whole logs"))
     times["fit_s"] += time.perf_counter() - t0
-    return out, names, profile, times
+    return fit._replace(delay=delay if has_delay else None), names, profile, times

@@ -1,0 +1,83 @@
+"""Identification: the fit's model is simulate's closed loop; planted parameters come back within
+their intervals, the delay exactly; the covariance is the spread over noise seeds; what a short
+log cannot see is reported as not identified."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import dcaljax as dj
+from dcaljax import identify as idf
+from dcaljax import identify_stats as st
+from dcaljax.closed_loop import closed_loop, controller_inertia
+from dcaljax.trajectory import pick_and_throw
+
+N = 900  # the first object is carried from sample 727: payloads[1:] never are
+NAMES = ["payloads", "I_arm", "tau_dist", "joint_stiffness"]
+TRUTH = dict(payloads=np.array([0.07, 0.12, 0.13, 0.22, 0.06, 0.09, 0.16, 0.18]), I_arm=0.2387 * 1.04,
+             tau_dist=np.array([0.6, -0.4, 0.2, -0.7]), joint_stiffness=4.4e4)
+DELAY = 0  # S1-hw has 1: the fit must find the other
+
+
+@pytest.fixture(scope="module")
+def setup():
+    rb, sc, g = dj.T3KR(), dj.scenario("S1-hw"), dj.paper_gains("dcal")
+    rbt, sct = idf.plant(rb, sc, {k: jnp.asarray(v) for k, v in TRUTH.items()}, DELAY)
+    task = pick_and_throw(sc.a_max, rb, n_steps=N)
+    I_hat = controller_inertia(rb, sc)
+    log = lambda seed: closed_loop(rbt, "dcal", g, sct, jax.random.key(seed), task, I_hat).q_m
+    pr = idf.problem(rb, "dcal", g, sc, log(0))
+    f, jac, _ = idf.compiled([pr], NAMES, idf.to_x(idf.initial(NAMES), NAMES), True)
+    return dict(rb=rb, sc=sc, g=g, log=log, pr=pr, f=f, jac=jac, xt=idf.to_x(
+        {k: np.broadcast_to(np.asarray(v, float), idf.PARAMS[k][0]) for k, v in TRUTH.items()}, NAMES))
+
+
+@pytest.mark.parametrize("name", ["S1", "S1-hw"])
+def test_closed_loop_is_simulate(name):
+    rb, sc, g = dj.T3KR(), dj.scenario(name), dj.paper_gains("rdcal_ag")
+    task = pick_and_throw(sc.a_max, rb, n_steps=300)
+    key = jax.random.key(2)
+    r = dj.simulate(rb, "rdcal_ag", g, sc, key, task)
+    tr = closed_loop(rb, "rdcal_ag", g, sc, key, task, controller_inertia(rb, sc))
+    np.testing.assert_allclose(tr.q, r.q, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(tr.tau, r.tau, rtol=0, atol=1e-9)
+    if name == "S1":  # rigid: the encoder reads q plus the noise simulate draws
+        noise = sc.noise_std * jax.random.normal(key, (300, 4))
+        np.testing.assert_allclose(tr.q_m, r.q + noise, rtol=0, atol=1e-15)
+
+
+def test_fit_recovers_planted_parameters_and_delay(setup):
+    s = setup
+    fit, names, profile, _ = idf.identify([s["pr"]], delays=[0, 1, 2], starts=1, iters=8, prefix=N,
+                                          prefix_iters=8, names=NAMES)
+    assert fit.delay == DELAY and min(profile, key=profile.get) == DELAY
+    S = st.summary(fit, names, [N])
+    assert 0.9 < S["residual_over_noise"] < 1.2  # the fit reaches the noise floor
+    truth = np.concatenate([np.ravel(np.broadcast_to(TRUTH[k], idf.PARAMS[k][0])) for k in NAMES])
+    for (lab, p), t in zip(S["params"].items(), truth):
+        if lab.startswith("payloads[") and lab != "payloads[0]":
+            assert not p["identified"] and p["ci95"] is None, lab  # never carried in this log
+            continue
+        assert p["identified"], lab
+        assert p["ci95"][0] - 0.5 * abs(p["ci95"][1] - p["ci95"][0]) <= t <= p["ci95"][1] + \
+            0.5 * abs(p["ci95"][1] - p["ci95"][0]), (lab, t, p)  # within 1.5 x the 95 % interval
+        assert abs(p["value"] - t) <= 0.02 * abs(t) or lab.startswith(("tau_dist", "payloads")), (lab, t, p)
+
+
+def test_covariance_is_the_spread_over_noise_seeds(setup):
+    """Fits of logs that differ only in the noise seed scatter as the GN covariance says."""
+    s = setup
+    lo, hi = idf.bounds(NAMES)
+    keep = [i for i, lab in enumerate(idf.labels(NAMES)) if lab in ("I_arm", "joint_stiffness", "tau_dist[0]",
+                                                                     "tau_dist[3]", "payloads[0]")]
+    xs, sig = [], []
+    for seed in range(1, 7):
+        q = s["log"](seed)
+        fit = idf.levenberg_marquardt(lambda x: s["f"](x, DELAY, [q]), lambda x: s["jac"](x, DELAY, [q]), s["xt"],
+                                      lo, hi, iters=4)
+        cov, _ = st.covariance(fit.J, fit.r)
+        xs.append(fit.x[keep])
+        sig.append(np.sqrt(np.diag(cov))[keep])
+    spread, predicted = np.std(xs, axis=0, ddof=1), np.mean(sig, axis=0)
+    # 6 seeds: the sample std is within a factor 2 of the true one with probability > 0.98 per parameter
+    assert np.all(spread < 2.2 * predicted) and np.all(spread > predicted / 2.2), (spread, predicted)
