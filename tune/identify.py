@@ -99,6 +99,7 @@ def _main(argv):
     delays = _delays(a.delays)
     logs = read_logs(a.log)
     out = cli.OutputFolder(a.out, NAME, overwrite=a.overwrite)
+    cli.compile_cache()  # a program run again loads what it compiled
     from dcaljax import identify as idf
     from dcaljax import identify_stats as st
     from .identify_report import forward_time, outputs

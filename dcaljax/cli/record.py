@@ -66,6 +66,7 @@ def _main(argv):
     a = _parser().parse_args(argv)
     robot, law, gains, sc, label = _inputs(a)
     out = cli.OutputFolder(a.out, NAME, overwrite=a.overwrite)
+    cli.compile_cache()  # a program run again loads what it compiled
     import jax
     import numpy as np
 
