@@ -19,8 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .closed_loop import closed_loop, controller_inertia, plant_inertia
-from .scenarios import DELAY_MAX, NOISE_STD, Scenario
+from .closed_loop import closed_loop, controller_inertia
+from .scenarios import NOISE_STD, Scenario
 from .simulation import substeps_for
 from .trajectory import pick_and_throw
 
@@ -229,7 +229,7 @@ def identify(problems, delays=None, starts=2, iters=8, prefix=800, prefix_iters=
         t0 = time.perf_counter()
         for d in delays:
             for j, x0 in enumerate(points):
-                fit = levenberg_marquardt(lambda x: fs(x, d), lambda x: js(x, d), x0, lo, hi, prefix_iters,
+                fit = levenberg_marquardt(lambda x, d=d: fs(x, d), lambda x, d=d: js(x, d), x0, lo, hi, prefix_iters,
                                           callback=cb(f"delay {d}, start {j + 1}"))
                 profile[d] = min(profile.get(d, np.inf), fit.cost)
                 if best is None or fit.cost < best.cost:

@@ -181,7 +181,8 @@ def check_log(header, rows, source: str = "log") -> Log:
         raise bad(f"row {k + 1} has {len(body[k])} values, not {len(names)}")
     nonfinite = ~np.all(np.isfinite(table), axis=1)
     if nonfinite.any():
-        raise bad(f"{int(nonfinite.sum())} row(s) hold NaN or infinite values (first: row {int(np.argmax(nonfinite)) + 1})")
+        first = int(np.argmax(nonfinite)) + 1
+        raise bad(f"{int(nonfinite.sum())} row(s) hold NaN or infinite values (first: row {first})")
     n = table.shape[0]
     if n < 2:
         raise bad(f"the log has {n} sample(s); at least 2 are needed")

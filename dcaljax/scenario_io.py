@@ -55,8 +55,8 @@ def scenario_from_json(doc, source: str = "scenario") -> Scenario:
     missing = [k for k in Scenario._fields[:10] if k not in doc]
     extra = sorted(set(doc) - set(Scenario._fields))
     if missing or extra:
-        raise ValueError(f"{source}: scenario {'lacks ' + ', '.join(missing) if missing else ''}"
-                         f"{'; ' if missing and extra else ''}{'has unknown fields ' + ', '.join(extra) if extra else ''}")
+        what = ["lacks " + ", ".join(missing)] * bool(missing) + ["has unknown fields " + ", ".join(extra)] * bool(extra)
+        raise ValueError(f"{source}: scenario {'; '.join(what)}")
     kw = {}
     for k in Scenario._fields:
         v = doc.get(k)

@@ -73,8 +73,8 @@ def test_covariance_is_the_spread_over_noise_seeds(setup):
     xs, sig = [], []
     for seed in range(1, 7):
         q = s["log"](seed)
-        fit = idf.levenberg_marquardt(lambda x: s["f"](x, DELAY, [q]), lambda x: s["jac"](x, DELAY, [q]), s["xt"],
-                                      lo, hi, iters=4)
+        fit = idf.levenberg_marquardt(lambda x, q=q: s["f"](x, DELAY, [q]), lambda x, q=q: s["jac"](x, DELAY, [q]),
+                                      s["xt"], lo, hi, iters=4)
         cov, _ = st.covariance(fit.J, fit.r)
         xs.append(fit.x[keep])
         sig.append(np.sqrt(np.diag(cov))[keep])

@@ -29,10 +29,11 @@ def log_file(tmp_path_factory):
 
 
 def test_round_trip_bit_for_bit(log_file):
-    path, roll, tr, sc = log_file
+    path, roll, tr, _ = log_file
     log = dj.load_log(path)
     assert np.array_equal(log.q_m, np.asarray(tr.q_m)) and np.array_equal(log.q, np.asarray(roll.q))
-    assert np.array_equal(log.tau_cmd, np.asarray(roll.tau)) and np.array_equal(log.tau_app, np.asarray(roll.tau_applied))
+    assert np.array_equal(log.tau_cmd, np.asarray(roll.tau))
+    assert np.array_equal(log.tau_app, np.asarray(roll.tau_applied))
     assert np.array_equal(log.t, np.asarray(roll.t)) and np.array_equal(log.q_d, np.asarray(roll.q_d))
     assert np.array_equal(log.e, np.asarray(roll.X - roll.X_d)[:, :3])
     assert log.header["controller"] == "dcal" and log.header["n_samples"] == N
@@ -45,7 +46,8 @@ def test_plain_csv_with_header_row(log_file):
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == N and float(rows[1]["t"]) == float(dj.load_log(path).t[1])
-    assert list(rows[0]) == json.load(open(header_path(path)))["columns"]
+    with open(header_path(path)) as f:
+        assert list(rows[0]) == json.load(f)["columns"]
 
 
 def test_rigid_q_m_from_the_key():
@@ -67,13 +69,15 @@ def test_rigid_q_m_from_the_key():
 def _damaged(src, tmp_path, name, edit_rows=None, edit_header=None):
     with open(src, newline="") as f:
         rows = list(csv.reader(f))
-    header = json.load(open(header_path(src)))
+    with open(header_path(src)) as f:
+        header = json.load(f)
     rows = edit_rows(rows) if edit_rows else rows
     header = edit_header(header) if edit_header else header
     p = tmp_path / f"{name}.csv"
     with open(p, "w", newline="") as f:
         csv.writer(f, lineterminator="\n").writerows(rows)
-    json.dump(header, open(header_path(p), "w"))
+    with open(header_path(p), "w") as f:
+        json.dump(header, f)
     return str(p)
 
 
@@ -116,7 +120,8 @@ def test_scenario_file_round_trip(tmp_path):
         assert (a is None and b is None) or np.array_equal(np.asarray(a), np.asarray(b)), k
     assert dj.load_robot(p).I_r == 0.18 and dj.load_robot(p).L == rb.L
     assert dj.scenario_io.load_scenario(p).delay_steps.dtype.kind == "i"
-    json.dump({"format": "other"}, open(p, "w"))
+    with open(p, "w") as f:
+        json.dump({"format": "other"}, f)
     with pytest.raises(ValueError, match="not a dcaljax-scenario file"):
         dj.load_scenario(p)
 

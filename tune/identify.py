@@ -48,7 +48,8 @@ def read_logs(paths):
             log = load_log(p)
             h = log.header
             ctl.check_name(h.get("controller"))
-            ctl.validate_gains(h["controller"], {k: np.asarray(v, float) for k, v in dict(h.get("gains") or {}).items()})
+            gains = dict(h.get("gains") or {})
+            ctl.validate_gains(h["controller"], {k: np.asarray(v, float) for k, v in gains.items()})
             sc = scenario_from_json(h.get("scenario"), f"log {p}")
         except (ValueError, TypeError) as e:
             raise cli.UsageError(str(e) if str(e).startswith(("log ", "cannot", p)) else f"log {p}: {e}") from None
@@ -102,16 +103,15 @@ def _main(argv):
     cli.compile_cache()  # a program run again loads what it compiled
     from dcaljax import identify as idf
     from dcaljax import identify_stats as st
+
     from .identify_report import forward_time, outputs
     with cli.Stop(PROG) as stop:
         prs = problems_of(logs)
         t_fwd = forward_time(prs[0])
         stop.check(f"start again with --overwrite --out {a.out}")
         t0 = time.perf_counter()
-        last = {}
 
         def progress(stage, i, cost):
-            last["stage"] = stage
             sys.stderr.write(f"[{NAME}] {stage}: iteration {i}, cost {cost:.6g}, {time.perf_counter() - t0:.1f} s\n")
         fit, names, profile, times = idf.identify(prs, delays, a.starts, a.iters, a.prefix, seed=a.seed,
                                                   callback=progress)

@@ -44,7 +44,7 @@ def identified_plant(logs, prs, fit, names, stats):
                 pf[k][int(i[:-1])] = nominal[k][int(i[:-1])]
             else:
                 pf[k] = nominal[k]
-    _, log0, sc_log = logs[0]
+    sc_log = logs[0][2]
     robot, sc = idf.plant(prs[0].robot, sc_log, {k: jnp.asarray(v) for k, v in pf.items()}, fit.delay)
     sc = sc._replace(noise_std=jnp.asarray(stats["noise_std_rad"]),
                      I_arm_error=jnp.asarray(prs[0].I_hat / float(plant_inertia(robot, sc)) - 1))
@@ -72,7 +72,8 @@ def report_md(logs, fit, profile, times, stats, lost) -> str:
               "", "| delay | cost |", "|---:|---:|"]
         L += [f"| {d}{' (chosen)' if d == fit.delay else ''} | {_fmt(c)} |" for d, c in profile.items()]
     L += ["", f"Residual RMS {stats['residual_rms_rad']:.4g} rad against the noise floor "
-              f"{stats['noise_std_rad']:.4g} rad (the residual's white part): ratio {stats['residual_over_noise']:.4f}.",
+              f"{stats['noise_std_rad']:.4g} rad (the residual's white part): "
+              f"ratio {stats['residual_over_noise']:.4f}.",
           f"Cost {stats['cost']:.6g} over {stats['n_residuals']} residuals, {stats['iterations']} iterations.",
           f"Time: compilation {times['compile_s']:.1f} s; fit {times['fit_s']:.1f} s = "
           f"{times['fit_over_forward']:.0f} forward rollouts of {times['forward_s']:.3f} s each.", ""]
