@@ -55,7 +55,8 @@ def scenario_from_json(doc, source: str = "scenario") -> Scenario:
     missing = [k for k in Scenario._fields[:10] if k not in doc]
     extra = sorted(set(doc) - set(Scenario._fields))
     if missing or extra:
-        what = ["lacks " + ", ".join(missing)] * bool(missing) + ["has unknown fields " + ", ".join(extra)] * bool(extra)
+        what = ["lacks " + ", ".join(missing)] * bool(missing) + \
+            ["has unknown fields " + ", ".join(extra)] * bool(extra)
         raise ValueError(f"{source}: scenario {'; '.join(what)}")
     kw = {}
     for k in Scenario._fields:

@@ -134,3 +134,20 @@ def test_record_cli(tmp_path, capsys):
     assert log.t.shape == (60,) and log.header["controller_I_arm"] > 0
     assert "RMSE_Tc" in capsys.readouterr().out
     assert main(["--controller", "dcal", "--scenario", "S9", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_loaded_scenario_runs_in_simulate_and_monte_carlo(tmp_path):
+    """A scenario file's Scenario is an ordinary one: simulate and monte_carlo (stacked) take it."""
+    from dcaljax.montecarlo import monte_carlo
+    from dcaljax.scenarios import stack
+    sc, rb = dj.scenario("S1-hw", payloads=0.12, tau_dist=0.3), dj.T3KR(I_r=0.18)
+    p = str(tmp_path / "sc.json")
+    dj.save_scenario(p, sc, rb)
+    back, rb2 = dj.load_scenario(p), dj.load_robot(p)
+    task = pick_and_throw(sc.a_max, rb, n_steps=50)
+    a = dj.simulate(rb, "dcal", dj.paper_gains("dcal"), sc, jax.random.key(0), task)
+    b = dj.simulate(rb2, "dcal", dj.paper_gains("dcal"), back, jax.random.key(0), task)
+    assert np.array_equal(np.asarray(a.q), np.asarray(b.q))
+    mc = monte_carlo(("dcal",), {"dcal": dj.paper_gains("dcal")}, stack([back, back]), jax.random.key(0), n_steps=50,
+                     robot=rb2)
+    assert mc.runs["dcal"]["rmse_tc"].shape == (2,)
