@@ -150,4 +150,4 @@ def test_loaded_scenario_runs_in_simulate_and_monte_carlo(tmp_path):
     assert np.array_equal(np.asarray(a.q), np.asarray(b.q))
     mc = monte_carlo(("dcal",), {"dcal": dj.paper_gains("dcal")}, stack([back, back]), jax.random.key(0), n_steps=50,
                      robot=rb2)
-    assert mc.runs["dcal"]["rmse_tc"].shape == (2,)
+    assert mc.runs["dcal"]["rmse_cartesian"].shape == (2,)
