@@ -65,7 +65,8 @@ def test_fit_recovers_planted_parameters_and_delay(setup):
 
 
 def test_covariance_is_the_spread_over_noise_seeds(setup):
-    """Fits of logs that differ only in the noise seed scatter as the GN covariance says."""
+    """Fits of logs that differ only in the noise seed scatter as the covariance says (Gauss-Newton
+    with the Newey-West term of the residual's correlation in time)."""
     s = setup
     lo, hi = idf.bounds(NAMES)
     keep = [i for i, lab in enumerate(idf.labels(NAMES)) if lab in ("I_arm", "joint_stiffness", "tau_dist[0]",
@@ -75,7 +76,7 @@ def test_covariance_is_the_spread_over_noise_seeds(setup):
         q = s["log"](seed)
         fit = idf.levenberg_marquardt(lambda x, q=q: s["f"](x, DELAY, [q]), lambda x, q=q: s["jac"](x, DELAY, [q]),
                                       s["xt"], lo, hi, iters=4)
-        cov, _ = st.covariance(fit.J, fit.r)
+        cov, _ = st.covariance(fit.J, fit.r, [N])
         xs.append(fit.x[keep])
         sig.append(np.sqrt(np.diag(cov))[keep])
     spread, predicted = np.std(xs, axis=0, ddof=1), np.mean(sig, axis=0)
