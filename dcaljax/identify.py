@@ -2,9 +2,9 @@
 
 Residuals: measured minus simulated joint positions, r = (q_m,log - q_m,sim(p)) / NOISE_STD over
 every sample, q_m,sim from `closed_loop` driven by the log's own law and gains on the log's
-task, noise-free and without encoder counts (the log's noise and counts stay in r: white, they
-set the floor). Closing the loop, not replaying the logged command: an open-loop replay of the
-unstable arm drifts quadratically with any parameter error (docs/RESULTS.md, identification).
+task, noise-free and without encoder counts (the log's noise, counts and the loop's response to
+its noise stay in r). Closing the loop, not replaying the logged command: a replay carries every
+early parameter error to the end of the log (measured: docs/RESULTS.md section 9).
 Parameters p (`spec`): payloads, I_arm, viscous and Coulomb friction and tau_dist per joint and,
 where the log's plant has them, joint stiffness, damping and current-loop bandwidth; positive
 ones on log-parameters, tau_dist in N m, each inside bounds. The delay is enumerated; the noise
