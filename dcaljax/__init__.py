@@ -25,6 +25,8 @@ _EXPORTS = {
     "gainsio": ("load_gains", "load_schedule", "save_gains"),
     "devices": ("use_cpu_devices", "shard_batch"),
     "fit": ("PaperFit", "paper_fit"),
+    "logs": ("Log", "load_log", "save_log"),
+    "scenario_io": ("load_robot", "load_scenario", "save_scenario"),
     "montecarlo": ("sample_scenarios", "monte_carlo"),
 }
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
