@@ -5,7 +5,7 @@
 Replays the log's commanded torque through the plant of the scenario file (its true plant) and
 through the same plant with I_arm 1 % higher, and prints the joint error against the log's true
 joints after 0.01, 0.1, 0.5, 1 and 4 s; then the same for the closed loop (the log's law and
-gains), whose error stays bounded (docs/RESULTS.md section 9).
+gains), whose error stays bounded (docs/RESULTS.md section 10).
 """
 from __future__ import annotations
 
