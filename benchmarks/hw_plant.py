@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import dcaljax as dj
+from dcaljax import cli
 from dcaljax.scenarios import hardware
 from dcaljax.simulation import OMEGA_H, substeps_for
 from dcaljax.trajectory import DT, default_horizon
@@ -235,6 +236,7 @@ def main(argv=None):
     de = sub.add_parser("deflection")
     de.add_argument("gains")
     a = p.parse_args(argv)
+    cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     {"modes": cmd_modes, "speed": cmd_speed, "evaluate": cmd_evaluate,
      "robustness": cmd_robustness, "deflection": cmd_deflection}[a.cmd](a)
 

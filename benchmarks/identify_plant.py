@@ -40,6 +40,8 @@ def main(argv=None):
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     import dcaljax as dj
+    from dcaljax import cli
+    cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     rb, sc = draw(a.seed)
     dj.save_scenario(a.out, sc, rb, source=f"python -m benchmarks.identify_plant --seed {a.seed}")
     print(f"{a.out}: drawn plant (seed {a.seed})")

@@ -55,6 +55,8 @@ def main(argv=None):
     ap.add_argument("--plant", required=True)
     a = ap.parse_args(argv)
     import dcaljax as dj
+    from dcaljax import cli
+    cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     from dcaljax.closed_loop import closed_loop
     from dcaljax.trajectory import pick_and_throw
     log = dj.load_log(a.log)

@@ -138,9 +138,9 @@ def test_a_scheduled_gains_file_runs_under_init_with_its_schedule(tmp_path):
 
 def test_results_record_their_provenance(finished):
     p = _json(finished / "results.json")["provenance"]
-    assert p["jax"] == jax.__version__ and p["dcaljax"] and p["devices"]["count"] >= 1
+    assert p["jax"] == jax.__version__ and p["dcaljax"] and p["devices"] >= 1
     assert p["config"] == _json(finished / "config.json")
-    assert p["commit"] is None or len(p["commit"]) == 40
+    assert p["commit"] is None or len(p["commit"].removesuffix("-dirty")) == 40
 
 
 def test_gains_as_python_lists_work_under_jit():

@@ -33,7 +33,7 @@ import numpy as np
 import dcaljax as dj
 
 from dcaljax import cli
-from dcaljax.cli.provenance import provenance
+
 from dcaljax.trajectory import default_horizon
 
 from . import calibration as C
@@ -257,7 +257,7 @@ def _main(argv) -> int:
         print(target)
         return 0
     require_cma()  # the optional cma package: refused now, not after the screen
-    jax.config.update("jax_enable_x64", True)  # the program's choice: float64
+    cli.use_float64()  # the program's choice: float64
     cli.compile_cache()
     log = lambda m: print(m, flush=True)
     with cli.Stop(NAME) as stop:
@@ -268,7 +268,7 @@ def _main(argv) -> int:
         r = calibrate(cfg, out, log=log, should_stop=lambda: stop.requested)
         if r is None:
             stop.check(f"saved in {out.partial}; continue with: {PROG} --resume {target}")
-        r["provenance"] = provenance(cli.config_to_json(cfg))
+        r["provenance"] = cli.provenance(cli.config_to_json(cfg))
         out.write_json("result.json", r, indent=2)
         out.commit()
     b = r["best"]

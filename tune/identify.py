@@ -97,6 +97,7 @@ def problems_of(logs):
 
 def _main(argv):
     a = _parser().parse_args(argv)
+    cli.use_float64()  # the program's precision, before any JAX array
     delays = _delays(a.delays)
     logs = read_logs(a.log)
     out = cli.OutputFolder(a.out, NAME, overwrite=a.overwrite)

@@ -8,7 +8,7 @@ import threading
 import numpy as np
 
 from dcaljax import cli
-from dcaljax.cli.provenance import provenance
+
 
 from . import evaluate, figures, loop, report, robust
 from .checkpoint import CHECKPOINT, RESULTS, law_dir, write_history
@@ -98,7 +98,7 @@ def _finish(cfg, name, space, obj, state, out, log, should_stop):
         figures.draw(cfg, name, state, before, best, ev, keys, files, res["tau_max"], trained, names)
         if res.get("validation"):
             figures.validation(res["validation"], files("validation.png"), res["tau_max"])
-    res["provenance"] = provenance(cli.config_to_json(cfg))
+    res["provenance"] = cli.provenance(cli.config_to_json(cfg))
     report.write_law(cfg, res, files, trained, schedule=space.schedule)
     for line in report.result_lines(res):
         log(line)

@@ -64,6 +64,7 @@ def _inputs(a):
 
 def _main(argv):
     a = _parser().parse_args(argv)
+    cli.use_float64()  # the program's precision, before any JAX array
     robot, law, gains, sc, label = _inputs(a)
     out = cli.OutputFolder(a.out, NAME, overwrite=a.overwrite)
     cli.compile_cache()  # a program run again loads what it compiled
