@@ -231,7 +231,8 @@ def check_against_library(robot, m_tp, X, U, results, seed=0):
     k = 0
     for r in results:
         for c in r["cases"]:
-            c["peak_lib"] = float(lib_cases[k]); k += 1
+            c["peak_lib"] = float(lib_cases[k])
+            k += 1
     return err, len(Xs)
 
 

@@ -13,6 +13,7 @@ if __name__ == "__main__":  # `python -m dcaljax.paper`: the command line, befor
     from dcaljax.cli.paper import main
     sys.exit(main())
 
+import logging
 import time
 
 import jax
@@ -25,6 +26,8 @@ from .robot import T3KR
 from .scenarios import scenario
 from .simulation import simulate
 from .trajectory import default_horizon, pick_and_throw
+
+_LOG = logging.getLogger(__name__)  # progress lines; the programs pass their own `log`
 
 LAWS = ctl.PAPER  # the paper's three laws and the Fig. 11 ablation
 LABELS = {"dcal": "Standard DCAL", "arise": "Adaptive RISE", "rdcal_ag": "Proposed RDCAL-AG",
@@ -46,7 +49,7 @@ def study_gains(laws, gains=None, k_scale=1.0):
     return out
 
 
-def run_study(robot, laws, scen_names, n_seeds, gains, log=print, record=True, progress=None, stop=None,
+def run_study(robot, laws, scen_names, n_seeds, gains, log=_LOG.info, record=True, progress=None, stop=None,
               scenarios=None, controllers=None, schedules=None):
     """Simulate every (law, scenario) on n_seeds noise seeds with gains[law]; return (results,
     the recorded rollouts of the first seed for the figures, empty unless `record`).

@@ -12,7 +12,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import dcaljax as dj
 from dcaljax import controllers as ctl
 
 DT = 4e-4

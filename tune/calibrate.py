@@ -21,6 +21,7 @@ generation or candidate, and --resume DIR continues to the same numbers.
 """
 from __future__ import annotations
 
+import logging
 import dataclasses
 import math
 import os
@@ -40,6 +41,8 @@ from . import calibration as C
 from . import checkpoint, loop
 from .methods import get
 from .methods.cmaes import require_cma
+
+_LOG = logging.getLogger(__name__)  # progress lines; the programs pass their own `log`
 
 NAME = "tune.calibrate"
 PROG = "python -m tune.calibrate"
@@ -161,7 +164,7 @@ def _final(cfg, out, cands, held, log, should_stop):
     return sorted(final, key=lambda r: r["loss_full"])
 
 
-def calibrate(cfg: Config, out: cli.OutputFolder, log=print, should_stop=_never) -> dict | None:
+def calibrate(cfg: Config, out: cli.OutputFolder, log=_LOG.info, should_stop=_never) -> dict | None:
     """The four stages in out.partial (each continued from its files); the result, or None
     when should_stop() turned true (everything done so far saved)."""
     t_start = time.time()

@@ -4,6 +4,7 @@ scenarios of --monte-carlo, the per-scenario statistics, and the results of one 
 `cfg` is a `tune.config.Config`; nothing here writes a file (tune/report.py does)."""
 from __future__ import annotations
 
+import logging
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,6 +15,8 @@ from dcaljax.scenarios import HW_FIELDS
 
 from .objective import Objective, eval_keys
 from .parameterization import to_floats
+
+_LOG = logging.getLogger(__name__)  # progress lines; the programs pass their own `log`
 
 EVAL = ("S1", "S2")  # the paper's scenarios: the held-out evaluation of gains tuned on the rigid plant
 EVAL_HW = ("S1-hw", "S2-hw")  # their hardware twins: that of gains tuned on the hardware plant
@@ -115,7 +118,7 @@ def prepare(cfg, name, space, obj) -> None:
         pass
 
 
-def finish(cfg, name, space, obj, start, best, state, log=print, should_stop=_never) -> dict | None:
+def finish(cfg, name, space, obj, start, best, state, log=_LOG.info, should_stop=_never) -> dict | None:
     """Evaluate the starting (Table 2 / --init) and tuned gains on held-out noise seeds in S1
     and S2, or S1-hw and S2-hw when trained on those (`eval_names`), and on held-out Monte Carlo
     scenarios with --monte-carlo; return the results of law `name`. None when should_stop()

@@ -10,12 +10,15 @@ number generator in their state, so a resumed run ends exactly where an uninterr
 """
 from __future__ import annotations
 
+import logging
 import math
 import time
 
 import numpy as np
 
 from .methods import Eval, Method
+
+_LOG = logging.getLogger(__name__)  # progress lines; the programs pass their own `log`
 
 MAX_REJECTS = 12  # consecutive rejected steps before a run stops
 
@@ -33,7 +36,7 @@ def scalar_terms(terms, names) -> dict:
     return out
 
 
-def rescue_start(obj, u0, rng, log=print):
+def rescue_start(obj, u0, rng, log=_LOG.info):
     """A finite starting point near u0 for gains that diverge: first each gain alone scaled by
     0.1, 0.3, 3, 10, then random log-normal perturbations of growing size; the candidate with
     the lowest finite loss (one batch_loss call per round)."""
@@ -60,7 +63,7 @@ def _row(step, ev: Eval, names, lr_like, elapsed, rollouts, jacobians):
                 elapsed_s=elapsed, **lr_like)
 
 
-def start(method_name: str, method: Method, obj, u0, opts: dict, *, rescue_seed: int = 0, log=print) -> dict:
+def start(method_name: str, method: Method, obj, u0, opts: dict, *, rescue_seed: int = 0, log=_LOG.info) -> dict:
     """Loop state at u0 (step 0). If the loss at u0 is not finite, a stable start is searched
     (`rescue_start`) and used instead; ValueError if none is found."""
     t0 = time.perf_counter()
@@ -85,7 +88,7 @@ def _lr_like(m) -> dict:
     return {k: m[k] for k in ("lr", "mu", "sigma") if k in m and isinstance(m[k], float)}
 
 
-def run(method: Method, obj, state: dict, steps: int, *, opts: dict, save=None, every: int = 1, log=print,
+def run(method: Method, obj, state: dict, steps: int, *, opts: dict, save=None, every: int = 1, log=_LOG.info,
         tag: str = "", halt_after: int | None = None, time_limit: float | None = None,
         should_stop=None) -> dict:
     """Steps of `method` until state["step"] == steps (or a stop rule); returns the new state.

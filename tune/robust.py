@@ -9,6 +9,7 @@ nothing here writes a file.
 """
 from __future__ import annotations
 
+import logging
 import time
 
 import numpy as np
@@ -16,6 +17,8 @@ import numpy as np
 import dcaljax as dj
 
 from . import margins, plant, validate
+
+_LOG = logging.getLogger(__name__)  # progress lines; the programs pass their own `log`
 
 RISK_HW = "cvar:0.25"  # the default risk on the hardware plant (docs/RESULTS.md section 5)
 
@@ -36,7 +39,7 @@ def _sets(name, start, best) -> dict:
     return {"tuned": best, **({} if same else {"start": start}), "table2_k01": k01}
 
 
-def validation(cfg, name, start, best, log=print, should_stop=lambda: False) -> dict | None:
+def validation(cfg, name, start, best, log=_LOG.info, should_stop=lambda: False) -> dict | None:
     """Held-out hardware Monte Carlo (cfg.validate draws of `plant.validation_draws`, a stream the
     training never sees; the full task unless cfg.n_steps) and the margins (`margins.margins`)
     of each gain set; {"n", "sets": {label: summary}, "margins": {label: margins}, "runs":

@@ -2,6 +2,7 @@
 (checkpointed), its held-out evaluation and files, every law of the configuration in turn."""
 from __future__ import annotations
 
+import logging
 import os
 import threading
 
@@ -16,6 +17,8 @@ from .config import Config, method_options, space_of
 from .methods import get
 from .objective import Objective, training_keys
 from .parameterization import from_params, to_floats, to_params
+
+_LOG = logging.getLogger(__name__)  # progress lines; the programs pass their own `log`
 
 
 def build_objective(cfg: Config, name):
@@ -47,7 +50,7 @@ def _start(cfg, name, space, obj, out, tag, log):
     return state
 
 
-def tune_law(cfg: Config, name, out: cli.OutputFolder, state=None, log=print, halt_after=None,
+def tune_law(cfg: Config, name, out: cli.OutputFolder, state=None, log=_LOG.info, halt_after=None,
              should_stop=_never) -> dict | None:
     """Tune law `name` into `out` (continuing checkpoint `state` if given); returns the results
     of its held-out evaluation, or None when halted or stopped before the end."""
@@ -105,7 +108,7 @@ def _finish(cfg, name, space, obj, state, out, log, should_stop):
     return res
 
 
-def run(cfg: Config, out: cli.OutputFolder, states: dict, log=print, halt_after=None, should_stop=_never) -> bool:
+def run(cfg: Config, out: cli.OutputFolder, states: dict, log=_LOG.info, halt_after=None, should_stop=_never) -> bool:
     """Run (or continue) every law of cfg in out.partial from checkpoint `states` ({law: state
     or None}); True when all are finished, False when halted or stopped."""
     results = {}

@@ -141,7 +141,7 @@ def _run(a, cfg, out, robot, g, kw, nd, json_in_out, json_path, stop) -> list:
     from ..paper import LABELS, PAPER, run_study, table3, torque_table
     bar = cli.Progress(NAME, len(cfg.laws) * len(cfg.scenarios), "runs")
     out.begin()
-    res, rollouts = run_study(robot, list(cfg.laws), list(cfg.scenarios), cfg.seeds, g, record=cfg.figures,
+    res, rollouts = run_study(robot, list(cfg.laws), list(cfg.scenarios), cfg.seeds, g, log=print, record=cfg.figures,
                               progress=lambda k, n: bar.update(k), stop=lambda: stop.requested,
                               schedules=cfg.schedules, **kw)
     doc = {"program": PROG, "results": res, "paper": PAPER, "seeds": cfg.seeds, "k_scale": cfg.k_scale,
