@@ -17,8 +17,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
+from .checks import positive_int
 from . import controllers as ctl
 from .dynamics import _M_ip
 from .kinematics import chain_angles, chain_constants, chain_state, inverse_kinematics
@@ -41,7 +41,8 @@ class Rollout(NamedTuple):
     m_tp (N,) true platform mass; mask (N,); release_times (8,); target (3,); tau_limit ()
     joint-side limit; gear_ratio (); summary; diverged; tau_applied (N, 4) the torque reaching
     the joints at t_k (after saturation, delay and the current loop; None with record=False or
-    without delay, current loop and elastic joints).
+    without delay, current loop and elastic joints); q_m (N, 4) the joint positions the
+    controller read (the encoder: rotor or link side, noise, counts; None with record=False).
     """
     t: jax.Array | None
     q: jax.Array | None
@@ -62,6 +63,7 @@ class Rollout(NamedTuple):
     summary: Summary
     diverged: jax.Array
     tau_applied: jax.Array | None = None
+    q_m: jax.Array | None = None
 
 
 CHUNK = 16  # time steps per inner loop, see `_chunked_scan`
@@ -137,15 +139,13 @@ def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key,
         task = pick_and_throw(scenario.a_max, robot, n_steps=default_horizon())
     elif isinstance(task, TaskPlan) and record:
         task = sample_plan(task)
-    if not (isinstance(unroll, int) and unroll >= 1):
-        raise ValueError(f"unroll must be a positive int, got {unroll!r}")
+    positive_int(unroll, "unroll")
     if scenario.joint_stiffness is not None and not isinstance(robot.I_act, jax.core.Tracer) \
             and not float(robot.I_act) > 0:
         raise ValueError("two-mass joints (scenario joint_stiffness) need a rotor inertia: T3KR.I_act > 0")
     if substeps is None:
         substeps = substeps_for(robot, scenario, task.dt)
-    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
-        raise ValueError(f"substeps must be a positive int, got {substeps!r}")
+    positive_int(substeps, "substeps")
     return _simulate(robot, controller, gains, scenario, key, task, exact_sign, record, checkpoint, unroll,
                      int(substeps), schedule)
 
@@ -207,14 +207,14 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
         bad = ~jnp.all(jnp.isfinite(p.theta)) if P.flex else None
         s = summary_update(c.summary, st.mask, c.X, c.Xd, st.X, q, st.ref.q, tau, c.tau_prev, lim, st.k,
                            task.release_index, dt, bad)
-        out = (q, c.X, c.Xd, tau, log, tau_j if P.hw else None) if record else None
+        out = (q, c.X, c.Xd, tau, log, tau_j if P.hw else None, qm) if record else None
         return Carry(Xn, Xdn, law_state, st.ref.q - qv, de, tau, s, p, cur), out
 
     end, ys = _chunked_scan(jax.checkpoint(body) if checkpoint else body, carry0, src.xs, n, unroll)
-    summ, traj, tau_applied = end.summary, [None] * 12, None
+    summ, traj, tau_applied, q_m = end.summary, [None] * 12, None, None
     if record:
-        q, X, Xd, tau, lg, tau_applied = ys
+        q, X, Xd, tau, lg, tau_applied, q_m = ys
         traj = [task.t, q, task.q, X, task.X, Xd, tau, lg["m_hat"], lg["Lambda_p"], lg["Lambda_v"], src.xs[3],
                 task.mask]
     return Rollout(*traj, task.release_times, task.target, lim, jnp.asarray(robot.gear_ratio, dtype), summ,
-                   summ.diverged, tau_applied)
+                   summ.diverged, tau_applied, q_m)
