@@ -64,12 +64,11 @@ def _versions() -> dict:
     return {"dcaljax": own, "jax": jax.__version__, "numpy": np.__version__, "python": platform.python_version()}
 
 
-def save_log(rollout, path, *, controller: str, gains: dict, scenario, robot=None, q_m=None, key=None,
+def save_log(rollout, path, *, controller: str, gains: dict, scenario, robot=None, q_m=None,
              **extra) -> tuple[str, str]:
     """Write a recorded Rollout (`simulate(..., record=True)`) to `path` (RUN.csv) and its header
-    (RUN.json); returns both paths. q_m (N, 4): the measured joints (`closed_loop(...).q_m`); None
-    rebuilds them from the Rollout and the noise `key` where the encoder reads q (no two-mass
-    joints, no counts). controller, gains, scenario, robot: what the run used (the header keeps
+    (RUN.json); returns both paths. q_m (N, 4): the measured joints (None: the Rollout's own
+    `q_m`, what the controller read). controller, gains, scenario, robot: what the run used (the header keeps
     them). `extra` JSON items go in the header. ValueError for a Rollout without trajectories."""
     from .gainsio import atomic_open, gains_to_json
     from .robot import T3KR
@@ -78,12 +77,7 @@ def save_log(rollout, path, *, controller: str, gains: dict, scenario, robot=Non
         raise ValueError("save_log needs a recorded Rollout (simulate(..., record=True))")
     q = np.asarray(rollout.q, float)
     n = q.shape[0]
-    if q_m is None:
-        if scenario.joint_stiffness is not None or scenario.encoder_counts is not None or key is None:
-            raise ValueError("the Rollout does not hold the encoder reading of two-mass joints or counts; pass "
-                             "q_m=dcaljax.closed_loop.closed_loop(...).q_m (or key= for a rigid, uncounted plant)")
-        import jax
-        q_m = q + np.asarray(scenario.noise_std * jax.random.normal(key, (n, 4), q.dtype))
+    q_m = rollout.q_m if q_m is None else q_m
     tau = np.asarray(rollout.tau, float)
     if rollout.tau_applied is not None:
         tau_app = np.asarray(rollout.tau_applied, float)

@@ -33,7 +33,9 @@ def setup():
 
 
 @pytest.mark.parametrize("name", ["S1", "S1-hw"])
-def test_closed_loop_is_simulate(name):
+def test_the_fit_reads_the_encoder_of_simulate(name):
+    """closed_loop is simulate's run; its q_m is what the encoder read: q plus simulate's noise
+    on rigid joints, whole counts behind the gear ratio on S1-hw (rotor side)."""
     rb, sc, g = dj.T3KR(), dj.scenario(name), dj.paper_gains("rdcal_ag")
     task = pick_and_throw(sc.a_max, rb, n_steps=300)
     key = jax.random.key(2)
@@ -41,9 +43,14 @@ def test_closed_loop_is_simulate(name):
     tr = closed_loop(rb, "rdcal_ag", g, sc, key, task, controller_inertia(rb, sc))
     np.testing.assert_allclose(tr.q, r.q, rtol=0, atol=1e-12)
     np.testing.assert_allclose(tr.tau, r.tau, rtol=0, atol=1e-9)
-    if name == "S1":  # rigid: the encoder reads q plus the noise simulate draws
+    if name == "S1":
         noise = sc.noise_std * jax.random.normal(key, (300, 4))
-        np.testing.assert_allclose(tr.q_m, r.q + noise, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(r.q_m, r.q + noise, rtol=0, atol=1e-15)
+    else:
+        quantum = 2 * np.pi / (float(sc.encoder_counts) * rb.gear_ratio)
+        counts = np.asarray(r.q_m) / quantum
+        np.testing.assert_allclose(counts, np.round(counts), rtol=0, atol=1e-6)
+        assert np.max(np.abs(np.asarray(r.q_m) - np.asarray(r.q))) > quantum  # the rotor, not the link
 
 
 def test_fit_recovers_planted_parameters_and_delay(setup):

@@ -24,7 +24,7 @@ def log_file(tmp_path_factory):
     roll = dj.simulate(rb, "dcal", g, sc, key, task)
     tr = closed_loop(rb, "dcal", g, sc, key, task, controller_inertia(rb, sc))
     path = str(tmp_path_factory.mktemp("log") / "run.csv")
-    dj.save_log(roll, path, controller="dcal", gains=g, scenario=sc, q_m=tr.q_m, controller_I_arm=1.0)
+    dj.save_log(roll, path, controller="dcal", gains=g, scenario=sc, controller_I_arm=1.0)
     return path, roll, tr, sc
 
 
@@ -50,20 +50,19 @@ def test_plain_csv_with_header_row(log_file):
         assert list(rows[0]) == json.load(f)["columns"]
 
 
-def test_rigid_q_m_from_the_key():
-    """Without two-mass joints or counts, save_log rebuilds q_m = q + noise(key): closed_loop's."""
+def test_the_log_holds_what_the_encoder_read():
+    """Rigid joints: q_m = q plus simulate's noise; the log keeps the Rollout's own reading."""
     rb, sc, g = dj.T3KR(), dj.scenario("S1"), dj.paper_gains("dcal")
     task = pick_and_throw(sc.a_max, rb, n_steps=40)
     key = jax.random.key(5)
     roll = dj.simulate(rb, "dcal", g, sc, key, task)
-    tr = closed_loop(rb, "dcal", g, sc, key, task, controller_inertia(rb, sc))
     import tempfile
     with tempfile.TemporaryDirectory() as d:
         p = os.path.join(d, "r.csv")
-        dj.save_log(roll, p, controller="dcal", gains=g, scenario=sc, key=key)
-        assert np.array_equal(dj.load_log(p).q_m, np.asarray(tr.q_m))
-        with pytest.raises(ValueError, match="q_m="):
-            dj.save_log(roll, p, controller="dcal", gains=g, scenario=dj.scenario("S1-hw"), key=key)
+        dj.save_log(roll, p, controller="dcal", gains=g, scenario=sc)
+        q_m = dj.load_log(p).q_m
+    np.testing.assert_allclose(q_m, np.asarray(roll.q) + sc.noise_std * np.asarray(jax.random.normal(key, (40, 4))),
+                               rtol=0, atol=1e-15)
 
 
 def _damaged(src, tmp_path, name, edit_rows=None, edit_header=None):

@@ -69,26 +69,21 @@ def _main(argv):
     out = cli.OutputFolder(a.out, NAME, overwrite=a.overwrite)
     cli.compile_cache()  # a program run again loads what it compiled
     import jax
-    import numpy as np
 
-    from ..closed_loop import closed_loop, controller_inertia
+    from ..closed_loop import controller_inertia
     from ..logs import save_log
-    from ..simulation import simulate, substeps_for
+    from ..simulation import simulate
     from ..trajectory import default_horizon, pick_and_throw
     with cli.Stop(PROG) as stop:
         task = pick_and_throw(sc.a_max, robot, n_steps=a.n_steps or default_horizon())
         key = jax.random.key(a.seed)
         roll = simulate(robot, law, gains, sc, key, task)
         I_hat = controller_inertia(robot, sc)
-        tr = closed_loop(robot, law, gains, sc, key, task, I_hat, False, substeps_for(robot, sc, task.dt))
-        gap = float(np.max(np.abs(np.asarray(tr.q) - np.asarray(roll.q))))
-        if not gap < 1e-9:
-            raise RuntimeError(f"closed_loop and simulate disagree by {gap:.3g} rad; not writing a log")
         stop.check(f"start again with: {PROG} ... --out {a.out} --overwrite")
         out.begin()
         path = out.path_of("log.csv")
         out.path_of("log.json")
-        save_log(roll, path, controller=law, gains=gains, scenario=sc, robot=robot, q_m=tr.q_m,
+        save_log(roll, path, controller=law, gains=gains, scenario=sc, robot=robot,
                  controller_I_arm=float(I_hat), seed=a.seed, scenario_source=label, diverged=bool(roll.diverged))
         out.commit()
     from ..metrics import summary_rmse
