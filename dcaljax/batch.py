@@ -17,6 +17,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
+from .checks import positive_int
 from . import controllers as ctl
 from .devices import batch_sharding, pad_index, put_batch
 from .robot import T3KR
@@ -76,9 +77,7 @@ def simulate_batch(robot: T3KR, controller: str, gains: dict, scenarios: Scenari
         raise ValueError(f"task must be None, a Task or a TaskPlan, got {type(task).__name__}")
     if task is not None and n_steps is not None:
         raise ValueError("n_steps sets the horizon of the runs' own tasks; a given task has its own")
-    if n_steps is not None and (isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer))
-                                or n_steps <= 0):
-        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    positive_int(n_steps, "n_steps", none_ok=True)
     if ns is None:  # one shared scenario
         if task is None:
             task = task_plan(scenarios.a_max, robot, n_steps=n_steps or default_horizon())

@@ -17,6 +17,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from .checks import positive_int
+
 
 def _started() -> bool:
     try:
@@ -31,8 +33,7 @@ def use_cpu_devices(n: int | None = None) -> int:
     will show. Call before the first JAX computation: once the backend has started the count is
     fixed, and a different n raises RuntimeError (the count it has is returned when equal)."""
     n = (os.cpu_count() or 1) if n is None else n
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-        raise ValueError(f"the number of devices must be a positive integer, got {n!r}")
+    positive_int(n, "the number of devices")
     if _started():
         have = len(jax.devices("cpu"))
         if have != n:

@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .checks import positive_int
 from . import controllers as ctl
 from .devices import batch_sharding, pad_index, put_batch
 from .metrics import landing_error, peak_torque, rmse_cartesian, rmse_joint, saturation_fraction
@@ -126,8 +127,7 @@ def check_scenarios(scenarios: Scenario) -> int:
 
 def chunk_size(n: int, chunk: int | None, n_devices: int) -> int:
     """Runs per vmapped call: min(chunk or n, n) rounded up to a multiple of the device count."""
-    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk <= 0):
-        raise ValueError(f"chunk must be a positive integer or None, got {chunk!r}")
+    positive_int(chunk, "chunk", none_ok=True, hint=" or None")
     c = min(chunk or n, n)
     return -(-c // n_devices) * n_devices
 
@@ -180,9 +180,7 @@ def monte_carlo(controllers, gains, scenarios: Scenario, key, chunk: int | None 
     robot = robot or T3KR()
     n = check_scenarios(scenarios)
     n_sub = substeps_for(robot, scenarios)  # RK4 substeps that resolve the stiffest run's joint mode (1: rigid)
-    if n_steps is not None and (isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer))
-                                or n_steps <= 0):
-        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    positive_int(n_steps, "n_steps", none_ok=True)
     n_steps = int(n_steps or default_horizon())
     devices = list(devices or jax.devices())
     nd = len(devices)

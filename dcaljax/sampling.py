@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .checks import positive_int
 from .robot import G0
 from .scenarios import DELAY_MAX, HW_FIELDS, Scenario, scenario
 from .trajectory import default_geometry, min_accel_for
@@ -126,8 +127,7 @@ def sample_scenarios(key, n: int, *, saturate: bool = False, vel_tau: float = 0.
     hw=False for the same key (paired studies). A range for a field of HW_OPTIONAL (torque_bw_hz,
     Hz) draws it too, from a stream of its own: the other draws stay the same numbers.
     """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
-        raise ValueError(f"n must be a positive integer, got {n!r}")
+    positive_int(n, "n")
     for name, v in (("vel_tau", vel_tau), ("m_hat0", m_hat0)):
         if isinstance(v, (bool, str)) or not isinstance(v, (int, float, np.number)) or not (0 <= float(v) < math.inf):
             raise ValueError(f"{name} must be a finite non-negative number, got {v!r}")

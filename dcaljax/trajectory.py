@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .checks import positive_int
 from .kinematics import ik_derivatives, reachable
 from .robot import G0, T3KR
 
@@ -307,8 +308,8 @@ def task_plan(a_max=A_MIN_DESIGN, robot: T3KR | None = None, n_steps: int | None
     check_geometry(robot, geo, a_max)
     if n_steps is None:
         n_steps = default_horizon(geo, dt)
-    elif isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps <= 0:
-        raise ValueError(f"n_steps must be a positive integer (None: the default horizon), got {n_steps!r}")
+    else:
+        positive_int(n_steps, "n_steps", hint=" (None: the default horizon)")
     return _plan_of(robot, a_max, geo, n_steps, dt, v_move)
 
 
