@@ -82,20 +82,20 @@ def rmse_cartesian(out: Rollout):
     """RMSE_Tc = sqrt(mean(e_x^2 + e_y^2 + e_z^2)) in mm, eq. (15)."""
     if out.X is not None:
         e = (out.X - out.X_d)[..., :3]
-        v = jnp.sqrt(jnp.sum(out.mask * jnp.sum(e * e, -1), -1) / jnp.sum(out.mask, -1))
+        v = 1e3 * jnp.sqrt(jnp.sum(out.mask * jnp.sum(e * e, -1), -1) / jnp.sum(out.mask, -1))
     else:
-        v = jnp.sqrt(out.summary.se_cart / out.summary.n)
-    return _nan_if_diverged(out, 1e3 * v)
+        v = summary_rmse(out.summary)[0]
+    return _nan_if_diverged(out, v)
 
 
 def rmse_joint(out: Rollout):
     """RMSE_J = sqrt(mean(sum_i e_qi^2)) in deg, eq. (16)."""
     if out.q is not None:
         e = out.q - out.q_d
-        v = jnp.sqrt(jnp.sum(out.mask * jnp.sum(e * e, -1), -1) / jnp.sum(out.mask, -1))
+        v = jnp.rad2deg(jnp.sqrt(jnp.sum(out.mask * jnp.sum(e * e, -1), -1) / jnp.sum(out.mask, -1)))
     else:
-        v = jnp.sqrt(out.summary.se_joint / out.summary.n)
-    return _nan_if_diverged(out, jnp.rad2deg(v))
+        v = summary_rmse(out.summary)[1]
+    return _nan_if_diverged(out, v)
 
 
 def peak_torque(out: Rollout, motor_side: bool = True):

@@ -8,6 +8,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from .controllers import PAPER_LAWS
 from .robot import G0
 from .trajectory import TaskGeometry, Task, ballistic_flight, default_geometry
 
@@ -199,7 +200,7 @@ def paper_figures(robot, task, rollouts, scen_names, laws, labels, path_of):
     paths = [path_of("fig2_task.png")]
     plot_task(task, paths[0])
     fig = {"S1": (3, 4, 5, 6), "S2": (7, 8, 9, 10)}
-    main = [law for law in ("dcal", "arise", "rdcal_ag") if law in laws]
+    main = [law for law in PAPER_LAWS if law in laws]
     for sn in scen_names:
         e, m, g, t = fig[sn]
         runs = {labels[law]: rollouts[(law, sn)] for law in main}

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import dcaljax as dj
+from dcaljax.metrics import summary_rmse
 from dcaljax.scenarios import Scenario, stack
 from dcaljax.trajectory import Task, default_horizon
 
@@ -96,8 +97,7 @@ def _terms(cfg: _Cfg, data, s):
     T = s.n * tasks.dt
     bad = s.diverged | ~jnp.isfinite(s.se_cart)
     nan = lambda v: jnp.where(bad, jnp.nan, v)
-    rmse_tc = nan(1e3 * jnp.sqrt(s.se_cart / s.n))
-    rmse_j = nan(jnp.rad2deg(jnp.sqrt(s.se_joint / s.n)))
+    rmse_tc, rmse_j = (nan(v) for v in summary_rmse(s))
     mse = nan(1e6 * s.se_cart / s.n)
     metric = {"rmse_tc": rmse_tc, "rmse_j": rmse_j, "mse": mse}[cfg.metric]
     pen_tau = s.over2 / (lim**2 * T)
