@@ -1,7 +1,7 @@
 """Scenario files: a Scenario (and the robot it runs on) as JSON, as `tune.identify` writes them.
 
     {"format": "dcaljax-scenario", "version": 1,
-     "scenario": {field: number, list, "inf" or null (absent hardware field)},
+     "scenario": {field: number, list, "inf" or null (absent hardware or sensing field)},
      "robot": {T3KR field: number, ...}   (optional: only the fields that differ from T3KR())
      ...}                                 (other keys: provenance, ignored)
 
@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from .robot import T3KR
-from .scenarios import HW_FIELDS, Scenario, make_scenario, validate
+from .scenarios import HW_FIELDS, SENSING_FIELDS, Scenario, make_scenario, validate
 
 FORMAT, VERSION = "dcaljax-scenario", 1
 _SHAPES = dict(payloads=(8,), viscous=(4,), coulomb=(4,), tau_dist=(4,))
@@ -33,7 +33,7 @@ def scenario_to_json(sc: Scenario) -> dict:
     for k, v in zip(Scenario._fields, sc):
         if v is None:
             doc[k] = None
-        elif k == "delay_steps":
+        elif k in ("delay_steps", "sensing"):
             doc[k] = int(np.asarray(v))
         else:
             a = np.asarray(v, float)
@@ -62,7 +62,7 @@ def scenario_from_json(doc, source: str = "scenario") -> Scenario:
     for k in Scenario._fields:
         v = doc.get(k)
         if v is None:
-            if k not in HW_FIELDS:
+            if k not in HW_FIELDS + SENSING_FIELDS:
                 raise ValueError(f"{source}: scenario field {k} is null")
             continue
         try:
@@ -72,7 +72,7 @@ def scenario_from_json(doc, source: str = "scenario") -> Scenario:
             raise ValueError(f"{source}: scenario field {k} is not a number: {str(v)[:40]}") from None
         if a.shape not in ((), _SHAPES.get(k, ())):
             raise ValueError(f"{source}: scenario field {k} must have shape {_SHAPES.get(k, ())}, got {a.shape}")
-        kw[k] = int(a) if k == "delay_steps" and a == np.round(a) else a
+        kw[k] = int(a) if k in ("delay_steps", "sensing") and a == np.round(a) else a
     try:
         return validate(make_scenario(**kw))
     except (ValueError, TypeError) as e:
