@@ -58,6 +58,10 @@ class Config:
     the named scenarios alone) and what follows from it unless given: `draws` hardware training
     draws besides the scenarios, the `risk` over them, `constrain_torque` (the limit on every
     training scenario), `validate` held-out hardware Monte Carlo draws and the margins (0: none).
+    `scenario_file`: train on the scenario (and robot) of this file instead of `scenarios` (then
+    empty), with `draws` hardware draws around it (`plant.training_around`). `deflection`: the laws
+    are the deflection-compensated `<law>_defl` (`controller` names it; with 'all', `controllers`
+    are those of ALL_LAWS), k_hat tuned with the other gains.
     The defaults of these fields are those of runs made before they existed."""
     controller: str
     controllers: tuple[str, ...]
@@ -92,6 +96,8 @@ class Config:
     risk: str = "mean"
     constrain_torque: bool = False
     validate: int = 0
+    scenario_file: Optional[str] = None
+    deflection: bool = False
 
     def check(self):
         """ValueError naming the option of the first bad field."""
@@ -151,9 +157,21 @@ def _check_robust(c: Config):
                          "or --plant hw")
 
 
+def all_laws(deflection: bool) -> tuple:
+    """The laws of --controller all (their `_defl` twins with --deflection)."""
+    return tuple(f"{n}_defl" for n in ALL_LAWS) if deflection else ALL_LAWS
+
+
 def _check_names(c: Config):
-    cli.names(",".join(c.scenarios), SCENARIOS, "--scenarios", "scenario")
-    want = ALL_LAWS if c.controller == "all" else (c.controller,)
+    if c.scenario_file is None:
+        cli.names(",".join(c.scenarios), SCENARIOS, "--scenarios", "scenario")
+    elif c.scenarios or c.monte_carlo:
+        raise ValueError("--scenario-file names the training scenario; it cannot be combined with --scenarios "
+                         "or --monte-carlo")
+    want = all_laws(c.deflection) if c.controller == "all" else (c.controller,)
+    _need(isinstance(c.deflection, bool), "deflection", "a flag", c.deflection)
+    if c.deflection and c.controller != "all" and not c.controller.endswith("_defl"):
+        raise ValueError(f"--deflection: controller {c.controller!r} is not a deflection-compensated law")
     if c.controller != "all":
         try:
             ctl.check_name(c.controller)
@@ -181,9 +199,12 @@ def _check_names(c: Config):
 def plant_fields(a) -> tuple[dict, dict]:
     """(PLANTS entry, Config fields plant, draws, risk, constrain_torque, validate) of parsed options
     `a`: --plant, else hw unless --scenarios or --monte-carlo name the training set (then None);
+    with --scenario-file (a.scenario_file_hw: whether its scenario has hardware fields) hw or None;
     explicit --draws, --risk, --validate, --no-torque-constraint win; named --scenarios draw nothing."""
     named = a.scenarios is not None or a.monte_carlo is not None
     plant = a.plant if a.plant is not None else (None if named else DEFAULTS["plant"])
+    if getattr(a, "scenario_file_hw", None) is not None:  # --scenario-file: the file's plant
+        plant = "hw" if a.scenario_file_hw else None
     P = PLANTS[plant]
     pick = lambda k: getattr(a, k) if getattr(a, k) is not None else P[k]
     return P, dict(plant=plant, draws=a.draws if a.draws is not None else (0 if a.scenarios else P["draws"]),

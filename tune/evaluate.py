@@ -24,6 +24,9 @@ def eval_names(cfg) -> tuple:
     all rigid (and with --monte-carlo), EVAL_HW when they are all hardware scenarios, both when mixed."""
     if cfg.monte_carlo:
         return EVAL
+    if getattr(cfg, "scenario_file", None) is not None:
+        from .robust import file_label
+        return (file_label(cfg),)
     hw = {any(getattr(dj.scenario(s), f) is not None for f in HW_FIELDS) for s in cfg.scenarios}
     return (EVAL if False in hw else ()) + (EVAL_HW if True in hw else ())
 
@@ -33,6 +36,11 @@ def train_names(cfg) -> list:
     if cfg.monte_carlo:
         return [f"{cfg.monte_carlo} Monte Carlo scenarios"]
     draws = getattr(cfg, "draws", 0)
+    if getattr(cfg, "scenario_file", None) is not None:
+        from . import plant, robust
+        around = draws and plant.is_hardware(robust.file_scenario(cfg))
+        return [f"{robust.file_label(cfg)} (scenario file {cfg.scenario_file})"] + \
+            ([f"{draws} hardware Monte Carlo training draws around it"] if around else [])
     return list(cfg.scenarios) + ([f"{draws} hardware Monte Carlo training draws"] if draws else [])
 
 
@@ -69,14 +77,16 @@ def gain_pct(b, a):
     return None if b is None or a is None or b == 0 else 100.0 * (b - a) / b
 
 
-def recorded(name, gains, sc_names, tasks, keys, schedule=None):
-    """The recorded rollouts of law `name` with `gains` in each scenario (for the figures)."""
-    robot = dj.T3KR()
+def recorded(name, gains, sc_names, tasks, keys, schedule=None, robot=None, scenarios=None):
+    """The recorded rollouts of law `name` with `gains` in each scenario (for the figures):
+    those named `sc_names`, or the Scenario objects `scenarios` when given, on `robot` (T3KR())."""
+    robot = robot or dj.T3KR()
     g = {k: jnp.asarray(v, float) for k, v in gains.items()}
     outs = []
     for i, s in enumerate(sc_names):
         task = jax.tree_util.tree_map(lambda a: a[i], tasks)
-        outs.append(dj.simulate(robot, name, g, dj.scenario(s), keys[i], task, schedule=schedule))
+        sc = dj.scenario(s) if scenarios is None else scenarios[i]
+        outs.append(dj.simulate(robot, name, g, sc, keys[i], task, schedule=schedule))
     return outs
 
 
@@ -96,8 +106,13 @@ def _never():
 def held_out(cfg, space, obj):
     """(scenario names, Objective, keys, starting gains) of the held-out evaluation."""
     names = eval_names(cfg)
+    if getattr(cfg, "scenario_file", None) is not None:  # the file's scenario on its robot
+        from . import robust
+        scs, rb = [robust.file_scenario(cfg)], robust.robot(cfg)
+    else:
+        scs, rb = names, None
     ev = obj if tuple(obj.names) == names and not cfg.monte_carlo else \
-        Objective(space, names, n_steps=cfg.n_steps, seed=cfg.seed)
+        Objective(space, scs, names=names, robot=rb, n_steps=cfg.n_steps, seed=cfg.seed)
     return names, ev, eval_keys(cfg.seed, cfg.eval_seeds, len(names)), to_floats(space.base_gains())
 
 
@@ -110,9 +125,17 @@ def prepare(cfg, name, space, obj) -> None:
         names, ev, keys, before = held_out(cfg, space, obj)
         ev.evaluate(before, keys)
         if cfg.plots:
-            recorded(name, before, names, ev.tasks, keys[0], space.schedule)
+            recorded(name, before, names, ev.tasks, keys[0], space.schedule, **record_kw(cfg))
     except Exception:  # noqa: BLE001 -- finish repeats the work and reports it
         pass
+
+
+def record_kw(cfg) -> dict:
+    """The `recorded` keywords of a run's held-out scenarios (its scenario file's scenario and robot)."""
+    if getattr(cfg, "scenario_file", None) is None:
+        return {}
+    from . import robust
+    return dict(robot=robust.robot(cfg), scenarios=[robust.file_scenario(cfg)])
 
 
 def finish(cfg, name, space, obj, start, best, state, log=print, should_stop=_never) -> dict | None:
@@ -120,6 +143,7 @@ def finish(cfg, name, space, obj, start, best, state, log=print, should_stop=_ne
     and S2, or S1-hw and S2-hw when trained on those (`eval_names`), and on held-out Monte Carlo
     scenarios with --monte-carlo; return the results of law `name`. None when should_stop()
     turns true between two evaluations."""
+    from . import robust
     names, ev, keys, before = held_out(cfg, space, obj)
     log(f"evaluating on {cfg.eval_seeds} held-out noise seeds x {', '.join(names)}")
     sb = stats(ev.evaluate(before, keys), names)
@@ -128,7 +152,7 @@ def finish(cfg, name, space, obj, start, best, state, log=print, should_stop=_ne
     sa = stats(ev.evaluate(best, keys), names)
     if should_stop():
         return None
-    tau_max = float(dj.T3KR().tau_max)
+    tau_max = float(robust.robot(cfg).tau_max)
     mc = _mc(cfg, name, before, best) if cfg.monte_carlo else None
     if should_stop():
         return None
@@ -144,7 +168,6 @@ def finish(cfg, name, space, obj, start, best, state, log=print, should_stop=_ne
     res["risk"], res["constrain_torque"] = getattr(cfg, "risk", "mean"), getattr(cfg, "constrain_torque", False)
     res["validation"] = res["targets"] = None
     if getattr(cfg, "validate", 0):
-        from . import robust
         log(f"validating on {cfg.validate} held-out hardware Monte Carlo draws, then the margins")
         v = robust.validation(cfg, name, before, best, log=log, should_stop=should_stop)
         if v is None:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from .evaluate import EVAL, recorded
+from .evaluate import EVAL, record_kw, recorded
 
 
 def _loss_figure(cfg, name, state, train_names, path):
@@ -64,7 +64,7 @@ def draw(cfg, name, state, before, after, ev_obj, keys, files, tau_max, train_na
     """loss.png and errors.png of law `name` (the rollouts of `before` and `after` gains on the
     first held-out key of each scenario of `names`)."""
     _loss_figure(cfg, name, state, train_names, files("loss.png"))
-    runs = {lab: recorded(name, g, names, ev_obj.tasks, keys[0], ev_obj.space.schedule)
+    runs = {lab: recorded(name, g, names, ev_obj.tasks, keys[0], ev_obj.space.schedule, **record_kw(cfg))
             for lab, g in (("before", before), ("tuned", after))}
     _error_figure(name, runs, names, tau_max, files("errors.png"))
 

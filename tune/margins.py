@@ -72,7 +72,7 @@ def margins(robot, controller: str, gains: dict, *, schedule: str | None = None,
     stiffness (ratio; its lowest probe 0.05 when stable there), alpha_lo, alpha_hi (bounded by
     1/alpha_range, alpha_range), and `stable_nominal`; all None where the nominal plant is not.
     n_steps: the task's first samples only (tests); default the full task."""
-    nominal = [dj.scenario(s) for s in scenarios]
+    nominal = [dj.scenario(s) if isinstance(s, str) else s for s in scenarios]
     stable = _probe(robot, controller, gains, schedule, n_keys, nominal, n_steps)
     say = log or (lambda s: None)
     out = dict(stable_nominal=stable(), delay=None, stiffness=None, alpha_lo=None, alpha_hi=None)

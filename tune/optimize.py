@@ -5,12 +5,20 @@
                             [--scenarios S1,S2] [--steps N] [--time-limit S] [--per-joint]
                             [--init gains.json] [--out DIR] [--resume DIR] [--seed N]
                             [--grad forward|reverse] [--lr X] [--monte-carlo N] [--devices N]
+                            [--scenario-file FILE] [--deflection]
 
 Training scenarios (tune/plant.py): by default S1-hw, S2-hw and --draws draws of the hardware Monte
 Carlo; `--plant rigid` or explicit `--scenarios` tune on the named scenarios alone (S1, S2: the
-ideal-plant study). Loss (tune/objective.py): the --risk (tune/risk.py) over the scenarios of
-RMSE_Tc + a torque-over-limit penalty + a chattering penalty (--w-tv; 0 disables it), each with a
-fixed training noise key (common random numbers); on the hardware plant the torque limit is a
+ideal-plant study). `--scenario-file FILE` trains on the scenario and robot of FILE (written by
+`python -m tune.identify` or `dcaljax.save_scenario`, e.g. an identified plant) instead: when it
+has hardware fields, with the hardware plant's settings and --draws hardware draws around it
+(its joint stiffness +-30 %, delay +-1 sample, bandwidth +-30 %, its encoder, damping and rotor
+reading: tune/plant.py `draws_around`), validated on held-out draws around it; the held-out report
+runs on it. `--deflection` tunes the deflection-compensated law `<controller>_defl` (dcaljax/
+controllers/deflection.py; with `all`, each law's) from the usual start gains plus k_hat = K_HAT0,
+k_hat a log-gain tuned with the others; gains.json names that law. Loss (tune/objective.py): the
+--risk (tune/risk.py) over the scenarios of RMSE_Tc + a torque-over-limit penalty + a chattering
+penalty (--w-tv; 0 disables it), each with a fixed training noise key (common random numbers); on the hardware plant the torque limit is a
 constraint on every training scenario, and the run ends with a held-out hardware Monte Carlo
 (--validate) and stability margins (tune/robust.py) in report.md, results.json, validation.png. Methods (tune/methods/): `lm` (default) Levenberg-Marquardt
 with Gauss-Newton curvature from forward-mode Jacobians after a short batched random warm-up;
@@ -38,11 +46,12 @@ from dcaljax import cli
 from dcaljax import controllers as ctl
 from dcaljax.gainsio import load_schedule
 from dcaljax.scenarios import NAMES as SCENARIOS
+from dcaljax.simulation import schedule_phases
 
 from . import checkpoint
 from .checkpoint import CHECKPOINT, CONFIG, check_folder
 from .config import ALL_LAWS, DEFAULTS, LR_CUT, PLANTS, STEPS, Config, default_tuned  # noqa: F401 -- the tuner's names
-from .config import plant_fields
+from .config import all_laws, plant_fields
 from .run import run
 
 NAME = "tune.optimize"
@@ -52,7 +61,7 @@ UsageError = cli.UsageError
 RUN_OPTIONS = ("controller", "scenarios", "method", "lr", "init", "out", "seed", "grad", "monte_carlo", "tune",
                "eval_seeds", "w_tau", "w_tv", "tau_margin", "box", "n_steps", "checkpoint_every",
                "warmup", "popsize", "sigma", "schedule", "plant", "risk", "draws",
-               "validate")  # --steps, --time-limit, --no-plots may change
+               "validate", "scenario_file")  # --steps, --time-limit, --no-plots may change
 METHOD_ONLY = {"lr": ("adam",), "grad": ("adam",), "warmup": ("lm",), "popsize": ("lm", "cmaes", "random"),
                "sigma": ("lm", "cmaes", "random")}
 
@@ -117,6 +126,14 @@ def _parser():
                    help=f"hardware training draws besides the scenarios (default: hw {PLANTS['hw']['draws']}, else 0)")
     p.add_argument("--validate", type=cli.non_negative_int, default=None, metavar="N",
                    help=f"held-out hardware Monte Carlo draws, and margins (default: hw {PLANTS['hw']['validate']}, else 0)")
+    p.add_argument("--scenario-file", type=cli.non_empty, default=None, metavar="FILE",
+                   help="train on the scenario and robot of FILE (python -m tune.identify, dcaljax.save_scenario) "
+                        "instead of the named scenarios: with hardware fields, the hardware plant's settings and "
+                        "--draws hardware draws around it (its stiffness +-30 %%, delay +-1, bandwidth +-30 %%); "
+                        "the held-out report and validation run on it")
+    p.add_argument("--deflection", action="store_true",
+                   help="tune the deflection-compensated law <controller>_defl: the start gains plus "
+                        "k_hat = 5e4 N m/rad, k_hat tuned with the others")
     p.add_argument("--no-torque-constraint", action="store_true",
                    help="the torque limit as a penalty only (the hardware plant's default is a constraint)")
     p.add_argument("--no-plots", action="store_true")
@@ -148,14 +165,36 @@ def config_from_args(a, devices: int) -> Config:
             schedule = init_schedule
         init_gains = {k: np.asarray(v, float).tolist() if np.ndim(v) else float(v) for k, v in g.items()}
     c = a.controller if a.controller is not None else (init_name or D["controller"])
+    if a.deflection:
+        if c.endswith("_defl"):
+            raise UsageError(f"--deflection: {c} is already deflection-compensated; drop --deflection")
+        if init_gains is not None:  # the gains of the law itself: k_hat starts at its nominal value
+            k = ctl.paper_gains(f"{init_name}_defl")["k_hat"]
+            init_gains = {**init_gains, "k_hat": [k] * schedule_phases(schedule) if schedule else k}
+            init_name = f"{init_name}_defl"
+        c = c if c == "all" else f"{c}_defl"
     if c == "all" and init_name is not None:
         raise UsageError("--init holds the gains of one law; it cannot be combined with --controller all")
     if c == "all" and a.tune is not None:
         raise UsageError("--tune names gains of one law; it cannot be combined with --controller all")
     if init_name is not None and init_name != c:
         raise UsageError(f"--init holds gains of {init_name!r}, not of --controller {c!r}")
+    a.scenario_file_hw = None
+    if a.scenario_file is not None:
+        if a.scenarios is not None or a.monte_carlo is not None or a.plant is not None:
+            opt = "--scenarios" if a.scenarios is not None else "--monte-carlo" if a.monte_carlo is not None \
+                else "--plant"
+            raise UsageError(f"--scenario-file names the training plant; it cannot be combined with {opt}")
+        from dcaljax.scenario_io import load_robot, load_scenario
+        from .plant import is_hardware
+        try:
+            a.scenario_file_hw = is_hardware(load_scenario(a.scenario_file))
+            load_robot(a.scenario_file)
+        except ValueError as e:
+            raise UsageError(f"--scenario-file: {' '.join(str(e).split())}") from None
     P, robust = plant_fields(a)
-    scen = cli.names(a.scenarios if a.scenarios is not None else P["scenarios"], SCENARIOS, "--scenarios", "scenario")
+    scen = () if a.scenario_file is not None else \
+        cli.names(a.scenarios if a.scenarios is not None else P["scenarios"], SCENARIOS, "--scenarios", "scenario")
     tune = None
     if a.tune is not None:
         try:
@@ -163,7 +202,7 @@ def config_from_args(a, devices: int) -> Config:
         except ValueError as e:
             raise UsageError(f"--controller: {e} or 'all'") from None
         tune = cli.names(a.tune, ctl.gain_names(c), "--tune", "gain")
-    cfg = Config(controller=c, controllers=ALL_LAWS if c == "all" else (c,), scenarios=scen, method=m,
+    cfg = Config(controller=c, controllers=all_laws(a.deflection) if c == "all" else (c,), scenarios=scen, method=m,
                  steps=a.steps if a.steps is not None else P.get("steps", STEPS)[m], lr=pick("lr"),
                  seed=pick("seed"),
                  grad=pick("grad"), monte_carlo=a.monte_carlo, eval_seeds=pick("eval_seeds"), w_tau=pick("w_tau"),
@@ -173,7 +212,7 @@ def config_from_args(a, devices: int) -> Config:
                  init_gains=init_gains, plots=not a.no_plots, per_joint=bool(a.per_joint),
                  time_limit=a.time_limit, warmup=a.warmup, sigma=a.sigma, devices=devices,
                  popsize=a.popsize if a.popsize is not None or m != "lm" else P.get("popsize"),
-                 schedule=schedule, **robust)
+                 schedule=schedule, scenario_file=a.scenario_file, deflection=bool(a.deflection), **robust)
     try:
         cfg.check()
     except UsageError:
@@ -187,7 +226,7 @@ def _resume_setup(a):
     """(OutputFolder, raw config document, folder holding it) of --resume DIR; UsageError for
     options that would change the run."""
     given = [k for k in RUN_OPTIONS if getattr(a, k) is not None] + (["per_joint"] if a.per_joint else []) \
-        + (["no_torque_constraint"] if a.no_torque_constraint else [])
+        + (["no_torque_constraint"] if a.no_torque_constraint else []) + (["deflection"] if a.deflection else [])
     if given or a.overwrite:
         opts = ", ".join("--" + k.replace("_", "-") for k in given + (["overwrite"] if a.overwrite else []))
         raise UsageError(f"--resume takes its settings from the run's {CONFIG}; do not pass {opts}")

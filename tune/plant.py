@@ -6,15 +6,23 @@
         the current loop's bandwidth drawn too (TRAIN_RANGES).
     plant "rigid": S1 and S2, the ideal plant.
 
+    a scenario file (`--scenario-file`, e.g. an identified plant): that scenario, plus hardware
+        draws around it (`draws_around`): the same draws with its own hardware fields as the
+        centre -- joint stiffness +-30 %, delay +-1 sample, bandwidth +-30 % (training only) about
+        its values, its encoder, joint damping and rotor reading.
+
 Training draws, validation draws and their noise keys come from disjoint streams of one seed
 (TRAIN_SALT, VALIDATE_SALT): the held-out Monte Carlo is never seen in training.
 """
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 import dcaljax as dj
 from dcaljax.montecarlo import sample_scenarios
+from dcaljax.scenarios import DELAY_MAX, HW_FIELDS, HW_OFF, SENSING_FIELDS
 
 from .validate import k01
 
@@ -53,3 +61,46 @@ def validation_draws(seed: int, n: int, **ranges):
     hardware ranges (`sample_scenarios(hw=True)`), a stream training never uses."""
     k = jax.random.fold_in(jax.random.key(seed), VALIDATE_SALT)
     return sample_scenarios(jax.random.fold_in(k, 0), n, hw=True, **ranges), jax.random.fold_in(k, 1)
+
+
+def is_hardware(sc) -> bool:
+    """Whether Scenario sc has a hardware field (a two-mass, delayed... plant)."""
+    return any(getattr(sc, f) is not None for f in HW_FIELDS)
+
+
+def draws_around(sc, key, n: int, bandwidth: bool = True):
+    """n hardware Monte Carlo draws (`sample_scenarios(hw=True)`, batched) centred on scenario sc's
+    hardware fields: joint stiffness +-30 % and delay +-1 sample (within 0..DELAY_MAX) about sc's,
+    the current loop's bandwidth +-30 % about sc's when `bandwidth` (and finite), sc's encoder,
+    joint damping, rotor reading and sensing; a field sc lacks takes the ideal plant's value (HW_OFF). The
+    other fields (payloads, a_max, I_arm error, noise, Gamma_d) are the usual draws."""
+    hw = {f: (HW_OFF[f] if getattr(sc, f) is None else float(np.asarray(getattr(sc, f)))) for f in HW_FIELDS}
+    d = round(hw["delay_steps"])
+    ranges = {"delay_steps": (max(0, d - 1), min(DELAY_MAX, d + 1))}
+    k, bw = hw["joint_stiffness"], hw["torque_bw_hz"]
+    if np.isfinite(k):
+        ranges["joint_stiffness"] = (0.7 * k, 1.3 * k)
+    if bandwidth and np.isfinite(bw):
+        ranges["torque_bw_hz"] = (0.7 * bw, 1.3 * bw)
+    out = sample_scenarios(key, n, hw=True, **ranges)
+    fixed = {f: v for f, v in hw.items() if f not in ranges}
+    rep = {f: jnp.full((n,), v, dtype=getattr(out, f).dtype) for f, v in fixed.items()}
+    rep.update({f: jnp.broadcast_to(jnp.asarray(getattr(sc, f)), (n,) + np.shape(getattr(sc, f)))
+                for f in SENSING_FIELDS if getattr(sc, f) is not None})  # its sensing, as it is
+    return out._replace(**rep)
+
+
+def training_around(sc, seed: int, n_draws: int, label: str) -> tuple[list, tuple]:
+    """(scenarios, names) of training on scenario sc (named `label`): sc, plus n_draws
+    `draws_around` it ('hw0', ...) when it is a hardware scenario, from the training stream."""
+    if not n_draws or not is_hardware(sc):
+        return [sc], (label,)
+    draws = draws_around(sc, jax.random.fold_in(jax.random.key(seed), TRAIN_SALT), n_draws)
+    return [sc] + unstack(draws, n_draws), (label,) + tuple(f"hw{i}" for i in range(n_draws))
+
+
+def validation_around(sc, seed: int, n: int):
+    """(batched Scenario, noise key) of `validation_draws`' stream, drawn around scenario sc
+    (`draws_around`, its bandwidth held as the default validation holds S1-hw's)."""
+    k = jax.random.fold_in(jax.random.key(seed), VALIDATE_SALT)
+    return draws_around(sc, jax.random.fold_in(k, 0), n, bandwidth=False), jax.random.fold_in(k, 1)

@@ -4,11 +4,13 @@
     v = validation(cfg, law, start, best)      held-out hardware Monte Carlo and margins of the
                                                tuned gains, the start and Table 2 with K x 0.1
 
-`cfg` is a `tune.config.Config` (fields scenarios, draws, seed, validate, n_steps, schedule);
+`cfg` is a `tune.config.Config` (fields scenarios, scenario_file, draws, seed, validate, n_steps,
+schedule); with a scenario file, its scenario and robot replace S1-hw, S2-hw and T3KR() throughout;
 nothing here writes a file.
 """
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -20,8 +22,28 @@ from . import margins, plant, validate
 RISK_HW = "cvar:0.25"  # the default risk on the hardware plant (docs/RESULTS.md section 5)
 
 
+def file_label(cfg) -> str | None:
+    """The name of the scenario of cfg's scenario file in reports (None without one)."""
+    f = getattr(cfg, "scenario_file", None)
+    return None if f is None else os.path.basename(f)
+
+
+def file_scenario(cfg):
+    """The Scenario of cfg's scenario file (ValueError naming the file if it cannot be read)."""
+    return dj.load_scenario(cfg.scenario_file)
+
+
+def robot(cfg):
+    """The robot of a run: that of its scenario file, else T3KR()."""
+    f = getattr(cfg, "scenario_file", None)
+    return dj.T3KR() if f is None else dj.load_robot(f)
+
+
 def training(cfg) -> tuple[list, tuple]:
-    """(scenarios, names): cfg.scenarios by name, plus cfg.draws hardware training draws."""
+    """(scenarios, names): cfg.scenarios by name, plus cfg.draws hardware training draws; with a
+    scenario file, its scenario plus cfg.draws hardware draws around it (`plant.training_around`)."""
+    if getattr(cfg, "scenario_file", None) is not None:
+        return plant.training_around(file_scenario(cfg), cfg.seed, cfg.draws, file_label(cfg))
     names = list(cfg.scenarios)
     if not getattr(cfg, "draws", 0):
         return names, tuple(names)
@@ -41,20 +63,25 @@ def validation(cfg, name, start, best, log=print, should_stop=lambda: False) -> 
     training never sees; the full task unless cfg.n_steps) and the margins (`margins.margins`)
     of each gain set; {"n", "sets": {label: summary}, "margins": {label: margins}, "runs":
     {label: per-draw arrays as lists}, "elapsed_s"}. None when should_stop() turns true."""
-    robot = dj.T3KR()
+    rb = robot(cfg)
     t0 = time.perf_counter()
-    scs, key = plant.validation_draws(cfg.seed, cfg.validate)
+    if getattr(cfg, "scenario_file", None) is not None:  # around the file's plant
+        scs, key = plant.validation_around(file_scenario(cfg), cfg.seed, cfg.validate)
+        nominal = (file_scenario(cfg),)
+    else:
+        scs, key = plant.validation_draws(cfg.seed, cfg.validate)
+        nominal = ("S1-hw", "S2-hw")
     schedule = "carry" if cfg.schedule else None
     out = {"n": cfg.validate, "seed": cfg.seed, "sets": {}, "margins": {}, "runs": {}}
     for lab, g in _sets(name, start, best).items():
         sch = schedule if lab == "tuned" else None
         prog = lambda d, n, lab=lab: log(f"validation {lab}: {d}/{n} draws, {time.perf_counter() - t0:.0f} s")
-        runs = validate.held_out(robot, name, g, scs, key, n_steps=cfg.n_steps, schedule=sch, progress=prog)
-        out["sets"][lab] = validate.summarize(runs, float(robot.tau_max))
+        runs = validate.held_out(rb, name, g, scs, key, n_steps=cfg.n_steps, schedule=sch, progress=prog)
+        out["sets"][lab] = validate.summarize(runs, float(rb.tau_max))
         out["runs"][lab] = {k: np.asarray(v, float).tolist() for k, v in runs.items()}
         if should_stop():
             return None
-        out["margins"][lab] = margins.margins(robot, name, g, schedule=sch, n_steps=cfg.n_steps,
+        out["margins"][lab] = margins.margins(rb, name, g, schedule=sch, n_steps=cfg.n_steps, scenarios=nominal,
                                               log=lambda s, lab=lab: log(f"{lab} {s}"))
         if should_stop():
             return None

@@ -28,7 +28,7 @@ def build_objective(cfg: Config, name):
         train, names = robust.training(cfg)  # the named scenarios and cfg.draws hardware draws
     obj = Objective(space, train, n_steps=cfg.n_steps, seed=cfg.seed, w_tau=cfg.w_tau, w_tv=cfg.w_tv,
                     tau_margin=cfg.tau_margin, names=names, keys=training_keys(cfg.seed, len(train)),
-                    risk=cfg.risk, constrain_torque=cfg.constrain_torque)
+                    risk=cfg.risk, constrain_torque=cfg.constrain_torque, robot=robust.robot(cfg))
     return space, obj
 
 

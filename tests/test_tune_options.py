@@ -1,0 +1,77 @@
+"""Two options of `python -m tune.optimize`: `--scenario-file` (tune around the plant of a
+scenario file, e.g. an identified one) and `--deflection` (the deflection-compensated law,
+k_hat tuned with the gains). Short in-process runs on the first samples of the task."""
+import json
+
+import numpy as np
+
+import dcaljax as dj
+from dcaljax.controllers.deflection import K_HAT0
+from tune import optimize as opt
+from tune import plant
+
+N_SHORT = 200
+SHORT = ("--n-steps", str(N_SHORT), "--eval-seeds", "1", "--no-plots", "--steps", "1", "--validate", "0",
+         "--popsize", "2", "--warmup", "0")
+
+
+def _main(*args):
+    return opt.main([*args, *SHORT])
+
+
+def _identified(tmp_path):
+    """A hardware scenario unlike S1-hw (softer joints, two samples of delay), saved as a file."""
+    sc = dj.scenario("S1-hw")._replace(joint_stiffness=4.0e4, delay_steps=2)
+    path = tmp_path / "identified.json"
+    dj.save_scenario(path, sc)
+    return path, sc
+
+
+def test_scenario_file_tunes_around_its_plant_and_names_it(tmp_path, capsys):
+    path, sc = _identified(tmp_path)
+    out = tmp_path / "run"
+    assert _main("--scenario-file", str(path), "--draws", "1", "--out", str(out)) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["scenario_file"] == str(path) and cfg["scenarios"] == [] and cfg["plant"] == "hw"
+    assert cfg["constrain_torque"] and cfg["risk"] != "mean"
+    res = json.loads((out / "results.json").read_text())
+    assert list(res["after"]) == ["identified.json"]  # the held-out report runs on the file's scenario
+    assert "identified.json" in (out / "report.md").read_text()
+    law, g = dj.load_gains(out / "gains.json")
+    assert law == "rdcal_ag" and "k_hat" not in g
+    capsys.readouterr()
+    assert opt.main(["--resume", str(out)]) == 0  # config.json reads back, the file's run is finished
+    assert "already finished" in capsys.readouterr().out
+    # the training draws are centred on the file's plant, not on S1-hw
+    scs, names = plant.training_around(dj.load_scenario(path), 0, 4, "x")
+    k = np.array([float(s.joint_stiffness) for s in scs[1:]])
+    assert names[0] == "x" and np.all((0.7 * 4e4 <= k) & (k <= 1.3 * 4e4)) and float(scs[0].joint_stiffness) == 4e4
+    assert {int(s.delay_steps) for s in scs[1:]} <= {1, 2, 3}
+
+
+def test_bad_scenario_file_and_conflicts_are_refused_in_one_line(tmp_path, capsys):
+    path, _ = _identified(tmp_path)
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "something else"}')
+    for args in (("--scenario-file", str(tmp_path / "missing.json")), ("--scenario-file", str(bad)),
+                 ("--scenario-file", str(path), "--scenarios", "S1"),
+                 ("--scenario-file", str(path), "--monte-carlo", "4"),
+                 ("--deflection", "--controller", "rdcal_ag_defl")):
+        assert _main(*args, "--out", str(tmp_path / "o")) == 2, args
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "error" in err[0], (args, err)
+        assert not (tmp_path / "o").exists() and not (tmp_path / "o.partial").exists()
+
+
+def test_deflection_tunes_the_compensated_law_with_k_hat(tmp_path):
+    out = tmp_path / "defl"
+    assert _main("--deflection", "--draws", "0", "--out", str(out)) == 0
+    law, g = dj.load_gains(out / "gains.json")
+    assert law == "rdcal_ag_defl" and "k_hat" in g and float(np.asarray(g["k_hat"])) > 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["controller"] == "rdcal_ag_defl" and "k_hat" in res["tuned"]
+    assert res["start_gains"]["k_hat"] == K_HAT0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["deflection"] is True and cfg["controller"] == "rdcal_ag_defl"
+    assert opt.config_from_args(opt._parser().parse_args(["--deflection", "--controller", "all"]), 1).controllers \
+        == tuple(f"{n}_defl" for n in opt.ALL_LAWS)
