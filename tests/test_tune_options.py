@@ -71,6 +71,9 @@ def test_deflection_tunes_the_compensated_law_with_k_hat(tmp_path):
     res = json.loads((out / "results.json").read_text())
     assert res["controller"] == "rdcal_ag_defl" and "k_hat" in res["tuned"]
     assert res["start_gains"]["k_hat"] == K_HAT0
+    from dcaljax.cli import montecarlo as mc  # the Monte Carlo study takes the file for the compensated law
+    a = mc._parser().parse_args(["--controllers", "rdcal_ag_defl", "--gains", str(out / "gains.json")])
+    assert mc.config_from_args(a).gains["rdcal_ag_defl"]["k_hat"] == float(np.asarray(g["k_hat"]))
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["deflection"] is True and cfg["controller"] == "rdcal_ag_defl"
     assert opt.config_from_args(opt._parser().parse_args(["--deflection", "--controller", "all"]), 1).controllers \
