@@ -56,6 +56,7 @@ def test_bad_scenario_file_and_conflicts_are_refused_in_one_line(tmp_path, capsy
     for args in (("--scenario-file", str(tmp_path / "missing.json")), ("--scenario-file", str(bad)),
                  ("--scenario-file", str(path), "--scenarios", "S1"),
                  ("--scenario-file", str(path), "--monte-carlo", "4"),
+                 ("--scenario-file", str(path), "--plant", "rigid"),
                  ("--deflection", "--controller", "rdcal_ag_defl")):
         assert _main(*args, "--out", str(tmp_path / "o")) == 2, args
         err = capsys.readouterr().err.strip().splitlines()
@@ -78,3 +79,11 @@ def test_deflection_tunes_the_compensated_law_with_k_hat(tmp_path):
     assert cfg["deflection"] is True and cfg["controller"] == "rdcal_ag_defl"
     assert opt.config_from_args(opt._parser().parse_args(["--deflection", "--controller", "all"]), 1).controllers \
         == tuple(f"{n}_defl" for n in opt.ALL_LAWS)
+
+
+def test_deflection_from_init_gains_adds_k_hat(tmp_path):
+    """--init with the plain law's gains: the compensated law starts from them plus k_hat = K_HAT0."""
+    p = tmp_path / "g.json"
+    dj.save_gains(p, "dcal", dj.paper_gains("dcal"))
+    cfg = opt.config_from_args(opt._parser().parse_args(["--deflection", "--init", str(p)]), 1)
+    assert cfg.controllers == ("dcal_defl",) and cfg.init_gains == {**dj.paper_gains("dcal"), "k_hat": K_HAT0}
