@@ -28,8 +28,8 @@ with Gauss-Newton curvature from forward-mode Jacobians after a short batched ra
 checkpoints at the next step and stops, so `--resume DIR` continues an interrupted or killed run
 and ends with the same gains) and becomes DIR when finished: gains.json, history.csv, report.md
 (before/after on held-out noise seeds in S1 and S2, or in S1-hw and S2-hw when trained on those,
-or in the --scenario-file's scenario: tune/evaluate.py `eval_names`), results.json, config.json, checkpoint.json, plots, and
-the manifest of the files it wrote (dcaljax.cli: `--overwrite` replaces only such a folder).
+or in the --scenario-file's scenario: tune/evaluate.py `eval_names`), results.json, config.json,
+checkpoint.json, plots, and the manifest of the files it wrote (dcaljax.cli: `--overwrite` replaces only such a folder).
 """
 from __future__ import annotations
 

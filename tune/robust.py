@@ -60,8 +60,9 @@ def _sets(name, start, best) -> dict:
 
 def validation(cfg, name, start, best, log=print, should_stop=lambda: False) -> dict | None:
     """Held-out hardware Monte Carlo (cfg.validate draws of `plant.validation_draws`, or of
-    `plant.validation_around` the scenario file's plant, on its robot: a stream the training never sees; the full task unless cfg.n_steps) and the margins (`margins.margins`)
-    of each gain set; {"n", "sets": {label: summary}, "margins": {label: margins}, "runs":
+    `plant.validation_around` the scenario file's plant, on its robot: a stream the training
+    never sees; the full task unless cfg.n_steps) and the margins (`margins.margins`, about the
+    nominal S1-hw and S2-hw or the file's scenario) of each gain set; {"n", "sets": {label: summary}, "margins": {label: margins}, "runs":
     {label: per-draw arrays as lists}, "elapsed_s"}. None when should_stop() turns true."""
     rb = robot(cfg)
     t0 = time.perf_counter()
