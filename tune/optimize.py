@@ -18,7 +18,8 @@ runs on it. `--deflection` tunes the deflection-compensated law `<controller>_de
 controllers/deflection.py; with `all`, each law's) from the usual start gains plus k_hat = K_HAT0,
 k_hat a log-gain tuned with the others; gains.json names that law. Loss (tune/objective.py): the
 --risk (tune/risk.py) over the scenarios of RMSE_Tc + a torque-over-limit penalty + a chattering
-penalty (--w-tv; 0 disables it), each with a fixed training noise key (common random numbers); on the hardware plant the torque limit is a
+penalty (--w-tv; 0 disables it), each with a fixed training noise key (common random numbers); on
+the hardware plant the torque limit is a
 constraint on every training scenario, and the run ends with a held-out hardware Monte Carlo
 (--validate) and stability margins (tune/robust.py) in report.md, results.json, validation.png. Methods (tune/methods/): `lm` (default) Levenberg-Marquardt
 with Gauss-Newton curvature from forward-mode Jacobians after a short batched random warm-up;

@@ -63,7 +63,8 @@ def validation(cfg, name, start, best, log=print, should_stop=lambda: False) -> 
     `plant.validation_around` the scenario file's plant, on its robot: a stream the training
     never sees; the full task unless cfg.n_steps) and the margins (`margins.margins`, about the
     nominal S1-hw and S2-hw or the file's scenario) of each gain set; {"n", "sets": {label:
-    summary}, "margins": {label: margins}, "runs": {label: per-draw arrays as lists}, "elapsed_s"}. None when should_stop() turns true."""
+    summary}, "margins": {label: margins}, "runs": {label: per-draw arrays as lists}, "elapsed_s"}.
+    None when should_stop() turns true."""
     rb = robot(cfg)
     t0 = time.perf_counter()
     if getattr(cfg, "scenario_file", None) is not None:  # around the file's plant
