@@ -1,4 +1,5 @@
 """The benchmarks of dcaljax, one program each: `python -m benchmarks.NAME --help`."""
+
 import sys
 
 if sys.argv[:1] == ["-m"]:  # `python -m benchmarks.NAME` is starting (runpy imports this first): until its main

@@ -1,4 +1,5 @@
 """Shared helpers of the benchmarks: timing (median, min-max), machine description, tasks."""
+
 from __future__ import annotations
 
 import os
@@ -63,9 +64,13 @@ def machine() -> dict:
     except OSError:
         load = None
     prov = {k: v for k, v in cli.provenance().items() if k != "config"}  # versions, commit, devices
-    return {"cpu": cpu, "cores": os.cpu_count(), **prov,
-            "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-            "loadavg_at_start": None if load is None else [round(v, 2) for v in load]}
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        **prov,
+        "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "loadavg_at_start": None if load is None else [round(v, 2) for v in load],
+    }
 
 
 def s1_task(robot=None, n_steps=None, dtype=None):
@@ -84,13 +89,15 @@ def s1_task(robot=None, n_steps=None, dtype=None):
 def _float_as(tree, dtype):
     """The float leaves of `tree` (a Scenario) as `dtype`, the others unchanged."""
     import jax.numpy as jnp
+
     floating = lambda v: isinstance(v, float) or jnp.issubdtype(jnp.asarray(v).dtype, jnp.floating)
     return jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype) if floating(v) else v, tree)
 
 
 def git_rev(path=".") -> str:
     try:
-        return subprocess.run(["git", "-C", path, "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()
+        return subprocess.run(
+            ["git", "-C", path, "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "?"

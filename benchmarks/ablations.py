@@ -7,6 +7,7 @@
 2. DCAL with Table 2 gains at dt = 0.4 ms and 0.1 ms (same task path, 4x the samples);
 3. Table 2's torque gains read as motor-side gains: multiplied by N^2 on the joint side.
 """
+
 import sys
 
 import jax
@@ -44,7 +45,9 @@ def _main(argv) -> int:
     print("2. DCAL, Table 2, S1, key 1000:")
     for dt in (DT, DT / 4):
         n = int(round(default_horizon() * DT / dt))
-        print(f"   dt = {dt * 1e3:.1f} ms  {rmse(robot, 'dcal', dj.paper_gains('dcal'), s1, dj.pick_and_throw(s1.a_max, robot, n_steps=n, dt=dt))}")
+        print(
+            f"   dt = {dt * 1e3:.1f} ms  {rmse(robot, 'dcal', dj.paper_gains('dcal'), s1, dj.pick_and_throw(s1.a_max, robot, n_steps=n, dt=dt))}"
+        )
     n2 = float(robot.gear_ratio) ** 2
     print(f"3. torque gains x N^2 = {n2:g}, S1:")
     for law in ("dcal", "rdcal_ag"):

@@ -16,6 +16,7 @@ Both are frozen-time heuristics of a time-varying loop: indicators, not proofs.
 
     python -m benchmarks.adaptation_mode [--k-scale 1,0.1]
 """
+
 import argparse
 import sys
 
@@ -74,8 +75,10 @@ def _main(argv) -> int:
         raise cli.UsageError(f"--k-scale {a.k_scale!r}: each factor {e}") from None
     cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     robot = dj.T3KR()
-    print("| scenario | law | K | damping c | omega max (rad/s) | zeta min | time with zeta < 0.1 "
-          "| K_max median | time with K > K_max |")
+    print(
+        "| scenario | law | K | damping c | omega max (rad/s) | zeta min | time with zeta < 0.1 "
+        "| K_max median | time with K > K_max |"
+    )
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for sn in ("S1", "S2"):
         w2, m_eff = mode(robot, dj.scenario(sn))
@@ -86,8 +89,10 @@ def _main(argv) -> int:
                 om = np.sqrt(k * w2 / m_eff)
                 zeta = c / (2 * np.sqrt(k * w2 * m_eff))
                 km = k_max(law, g, w2, m_eff)
-                print(f"| {sn} | {law} | {k:g} | {c:g} | {om.max():.0f} | {zeta.min():.3f} | "
-                      f"{100 * np.mean(zeta < 0.1):.0f} % | {np.median(km):.1f} | {100 * np.mean(k > km):.0f} % |")
+                print(
+                    f"| {sn} | {law} | {k:g} | {c:g} | {om.max():.0f} | {zeta.min():.3f} | "
+                    f"{100 * np.mean(zeta < 0.1):.0f} % | {np.median(km):.1f} | {100 * np.mean(k > km):.0f} % |"
+                )
 
 
 if __name__ == "__main__":

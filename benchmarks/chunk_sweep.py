@@ -12,6 +12,7 @@
 The chunk size is swapped by replacing `simulation._chunked_scan` in this process (compiled
 functions are cleared in between); the library is not changed.
 """
+
 from __future__ import annotations
 
 import json
@@ -75,8 +76,12 @@ def gradient_cost(mode, n_steps, repeats):
     u = jnp.zeros(len(names))
     fwd = timed(jax.jit(loss), u, repeats=repeats)
     grd = timed(jax.jit(jax.grad(loss)), u, repeats=repeats)
-    return {"checkpoint": mode, "forward_s": stats(fwd), "grad_s": stats(grd),
-            "ratio": stats(grd)["median"] / stats(fwd)["median"]}
+    return {
+        "checkpoint": mode,
+        "forward_s": stats(fwd),
+        "grad_s": stats(grd),
+        "ratio": stats(grd)["median"] / stats(fwd)["median"],
+    }
 
 
 def main(argv=None) -> int:
@@ -106,14 +111,20 @@ def _main(argv) -> int:
             r = rollout_rate(c, a.steps, a.repeats)
             R["chunks"].append(r)
             s = r["steps_per_s"]
-            print(f"chunk {c if c else 'none (one scan)'}: {s['median'] / 1e3:.0f} k steps/s "
-                  f"(range {s['min'] / 1e3:.0f}-{s['max'] / 1e3:.0f} k)", flush=True)
+            print(
+                f"chunk {c if c else 'none (one scan)'}: {s['median'] / 1e3:.0f} k steps/s "
+                f"(range {s['min'] / 1e3:.0f}-{s['max'] / 1e3:.0f} k)",
+                flush=True,
+            )
         if not a.no_grad:
             for mode in GRAD_MODES:
                 r = gradient_cost(mode, a.grad_steps, a.repeats)
                 R["gradient"].append(r)
-                print(f"reverse gradient, checkpoint {r['checkpoint']}: {r['grad_s']['median']:.3f} s, forward "
-                      f"{r['forward_s']['median']:.4f} s: {r['ratio']:.1f}x", flush=True)
+                print(
+                    f"reverse gradient, checkpoint {r['checkpoint']}: {r['grad_s']['median']:.3f} s, forward "
+                    f"{r['forward_s']['median']:.4f} s: {r['ratio']:.1f}x",
+                    flush=True,
+                )
     finally:
         _use(_ORIGINAL)
     output.write_json(json_path, R, PROG)

@@ -13,6 +13,7 @@ loop's chunk (no tail loop); the precomputation is the rest. The peak FLOP/s of 
 (2) measured as the rate of a 2048 x 2048 f64 matmul, and the fraction of each that a vmapped
 batch of rollouts reaches is rate x (one step + precomputation / steps).
 """
+
 from __future__ import annotations
 
 import json
@@ -31,7 +32,6 @@ from ._timing import machine, rate, s1_task, timed
 PROG = "python -m benchmarks.compute_limit"
 
 
-
 KEYS = ("flops", "transcendentals", "bytes accessed")
 
 
@@ -48,15 +48,23 @@ def cost_per_step(n_steps=2000, law="dcal"):
     """One loop step = cost(unroll=2) - cost(unroll=1); cross-check (cost(4) - cost(2)) / 2;
     precomputation = cost(unroll=1) - one step. n_steps must be a multiple of CHUNK (no tail loop)."""
     from dcaljax.simulation import CHUNK
+
     if n_steps % CHUNK:
         raise ValueError(f"n_steps must be a multiple of {CHUNK} (no tail loop), got {n_steps}")
     c = {u: program_cost(n_steps, law, u) for u in (1, 2, 4)}
     step = {k: c[2][k] - c[1][k] for k in KEYS}
     check = {k: (c[4][k] - c[2][k]) / 2 for k in KEYS}
     pre = {k: c[1][k] - step[k] for k in KEYS}
-    return {"n_steps": n_steps, "program_unroll1": c[1], "program_unroll2": c[2], "program_unroll4": c[4],
-            "step": step, "step_check": check, "precompute": pre,
-            "whole_program_over_steps": {k: c[1][k] / n_steps for k in KEYS}}
+    return {
+        "n_steps": n_steps,
+        "program_unroll1": c[1],
+        "program_unroll2": c[2],
+        "program_unroll4": c[4],
+        "step": step,
+        "step_check": check,
+        "precompute": pre,
+        "whole_program_over_steps": {k: c[1][k] / n_steps for k in KEYS},
+    }
 
 
 def cpu_peak_estimate():
@@ -75,8 +83,14 @@ def cpu_peak_estimate():
     fma = 2 if "fma" in flags or "avx512f" in flags else 1
     cores = os.cpu_count() or 1
     peak = None if mhz is None else cores * mhz * 1e6 * lanes * fma * 2
-    return {"cores": cores, "mhz": mhz, "f64_lanes": lanes, "flops_per_fma": fma, "fma_units_assumed": 2,
-            "peak_f64_flops": peak}
+    return {
+        "cores": cores,
+        "mhz": mhz,
+        "f64_lanes": lanes,
+        "flops_per_fma": fma,
+        "fma_units_assumed": 2,
+        "peak_f64_flops": peak,
+    }
 
 
 def matmul_rate(n=2048, repeats=5):
@@ -101,16 +115,21 @@ def _main(argv) -> int:
     if a.batch < 1 or a.steps < 1 or a.repeats < 1:
         p.error("--batch, --steps and --repeats must be >= 1")
     from .throughput import measure_batch
+
     R = {"machine": machine(), "args": vars(a)}
     print("machine:", json.dumps(R["machine"]))
     R["cost"] = cost = cost_per_step(2000)
     st, pre, ck = cost["step"], cost["precompute"], cost["step_check"]
-    print(f"one loop step (XLA cost model, cost(unroll=2) - cost(unroll=1)): {st['flops']:.0f} FLOPs, "
-          f"{st['transcendentals']:.0f} transcendentals, {st['bytes accessed']:.0f} bytes "
-          f"(check (cost(4) - cost(2)) / 2: {ck['flops']:.0f} FLOPs, {ck['transcendentals']:.0f} transcendentals)")
-    print(f"precomputation of a 2,000-step rollout: {pre['flops']:.0f} FLOPs, {pre['transcendentals']:.0f} "
-          f"transcendentals (the old whole-program / steps figure: {cost['whole_program_over_steps']['flops']:.0f} "
-          f"FLOPs per step)")
+    print(
+        f"one loop step (XLA cost model, cost(unroll=2) - cost(unroll=1)): {st['flops']:.0f} FLOPs, "
+        f"{st['transcendentals']:.0f} transcendentals, {st['bytes accessed']:.0f} bytes "
+        f"(check (cost(4) - cost(2)) / 2: {ck['flops']:.0f} FLOPs, {ck['transcendentals']:.0f} transcendentals)"
+    )
+    print(
+        f"precomputation of a 2,000-step rollout: {pre['flops']:.0f} FLOPs, {pre['transcendentals']:.0f} "
+        f"transcendentals (the old whole-program / steps figure: {cost['whole_program_over_steps']['flops']:.0f} "
+        f"FLOPs per step)"
+    )
     R["peak_estimate"] = est = cpu_peak_estimate()
     R["matmul"] = mm = matmul_rate(repeats=a.repeats)
     b = measure_batch("dcal", a.batch, a.steps, a.repeats)
@@ -120,11 +139,15 @@ def _main(argv) -> int:
     achieved = b["env_steps_per_s"]["median"] * per_env_step
     R["achieved_flops"] = achieved
     pk = est["peak_f64_flops"]
-    print(f"peak estimate: {est['cores']} cores x {est['mhz']} MHz x {est['f64_lanes']} f64 lanes x 2 (FMA) x 2 units "
-          f"= {pk / 1e9 if pk else float('nan'):.1f} GFLOP/s; measured 2048^3 f64 matmul {mm['median'] / 1e9:.1f} GFLOP/s")
-    print(f"batch B={a.batch}: {b['env_steps_per_s']['median'] / 1e3:.1f} k env-steps/s x {per_env_step:.0f} "
-          f"FLOPs = {achieved / 1e9:.2f} GFLOP/s = {100 * achieved / pk if pk else float('nan'):.2f} % of the estimate, "
-          f"{100 * achieved / mm['median']:.2f} % of the matmul rate")
+    print(
+        f"peak estimate: {est['cores']} cores x {est['mhz']} MHz x {est['f64_lanes']} f64 lanes x 2 (FMA) x 2 units "
+        f"= {pk / 1e9 if pk else float('nan'):.1f} GFLOP/s; measured 2048^3 f64 matmul {mm['median'] / 1e9:.1f} GFLOP/s"
+    )
+    print(
+        f"batch B={a.batch}: {b['env_steps_per_s']['median'] / 1e3:.1f} k env-steps/s x {per_env_step:.0f} "
+        f"FLOPs = {achieved / 1e9:.2f} GFLOP/s = {100 * achieved / pk if pk else float('nan'):.2f} % of the estimate, "
+        f"{100 * achieved / mm['median']:.2f} % of the matmul rate"
+    )
     output.write_json(json_path, R, PROG)
     return 0
 

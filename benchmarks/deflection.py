@@ -10,6 +10,7 @@ link encoder (20 bits, 1e-5 rad noise) and with both encoders (position from the
 from the rotor). Prints a markdown table: mean / p95 RMSE_Tc, diverged runs, runs within the
 motor torque limit.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,26 +27,53 @@ from dcaljax.montecarlo import monte_carlo
 
 # RDCAL-AG tuned on S1-hw + S2-hw, nominal and perturbed (docs/RESULTS.md section 7, `tune --robust`):
 # its multipliers of Table 2 as printed there.
-ROBUST = {"Lambda_pm": 5.06, "Lambda_p_bar": 0.35, "Lambda_vm": 4.31, "Lambda_v_bar": 552.0, "lam": 0.011,
-          "sigma": 1.29, "K": 0.22, "beta": 0.53}
+ROBUST = {
+    "Lambda_pm": 5.06,
+    "Lambda_p_bar": 0.35,
+    "Lambda_vm": 4.31,
+    "Lambda_v_bar": 552.0,
+    "lam": 0.011,
+    "sigma": 1.29,
+    "K": 0.22,
+    "beta": 0.53,
+}
 LINK = {"link_counts": 2.0**20, "link_noise_std": 1e-5}
 
 
 def gains_sets():
     k01 = lambda law: {**dj.paper_gains(law), "K": 0.1 * dj.paper_gains(law)["K"]}
     robust = {k: v * ROBUST.get(k, 1.0) for k, v in dj.paper_gains("rdcal_ag").items()}
-    return {"robust": ("RDCAL-AG, hw-robust", "rdcal_ag", robust), "dcal": ("DCAL, Table 2 K x 0.1", "dcal", k01("dcal")),
-            "rdcal": ("RDCAL-AG, Table 2 K x 0.1", "rdcal_ag", k01("rdcal_ag"))}
+    return {
+        "robust": ("RDCAL-AG, hw-robust", "rdcal_ag", robust),
+        "dcal": ("DCAL, Table 2 K x 0.1", "dcal", k01("dcal")),
+        "rdcal": ("RDCAL-AG, Table 2 K x 0.1", "rdcal_ag", k01("rdcal_ag")),
+    }
 
 
 def rows(label, law, g, sc, k_hat=K_HAT0):
     yield label, "off", law, g, sc
     for f, name in ((1.0, "feedforward"), (0.7, "feedforward, k_hat -30 %"), (1.3, "feedforward, k_hat +30 %")):
         yield label, name, law + "_defl", {**g, "k_hat": f * k_hat}, sc
-    yield label, "link encoder", law, g, sc._replace(sensing=np.full(np.shape(sc.a_max), 1, np.int32), **{
-        k: np.full(np.shape(sc.a_max), v) for k, v in LINK.items()})
-    yield label, "both encoders", law, g, sc._replace(sensing=np.full(np.shape(sc.a_max), 2, np.int32), **{
-        k: np.full(np.shape(sc.a_max), v) for k, v in LINK.items()})
+    yield (
+        label,
+        "link encoder",
+        law,
+        g,
+        sc._replace(
+            sensing=np.full(np.shape(sc.a_max), 1, np.int32),
+            **{k: np.full(np.shape(sc.a_max), v) for k, v in LINK.items()},
+        ),
+    )
+    yield (
+        label,
+        "both encoders",
+        law,
+        g,
+        sc._replace(
+            sensing=np.full(np.shape(sc.a_max), 2, np.int32),
+            **{k: np.full(np.shape(sc.a_max), v) for k, v in LINK.items()},
+        ),
+    )
 
 
 def main(argv=None):
@@ -72,8 +100,14 @@ def main(argv=None):
     todo = [sets[k] for k in a.sets.split(",") if k]
     if a.gains:
         law, g = dj.load_gains(a.gains)
-        todo.append((f"tuned with k_hat ({os.path.basename(os.path.dirname(a.gains))})", law[:-len("_defl")],
-                     {k: v for k, v in g.items() if k != "k_hat"}, g["k_hat"]))
+        todo.append(
+            (
+                f"tuned with k_hat ({os.path.basename(os.path.dirname(a.gains))})",
+                law[: -len("_defl")],
+                {k: v for k, v in g.items() if k != "k_hat"},
+                g["k_hat"],
+            )
+        )
     for label, law, g, *k_hat in todo:
         for label, variant, name, gv, s in rows(label, law, g, sc, *k_hat):
             if a.only and not variant.startswith(tuple(a.only.split(","))):
@@ -83,13 +117,23 @@ def main(argv=None):
             ok = ~np.asarray(r["diverged"])
             within = ok & (np.max(np.asarray(r["peak_torque"]), -1) <= limit)
             rc = np.asarray(r["rmse_cartesian"])[ok]
-            row = dict(gains=label, variant=variant, law=name, mean=float(np.mean(rc)) if rc.size else None,
-                       p95=float(np.percentile(rc, 95)) if rc.size else None, diverged=int((~ok).sum()),
-                       within=float(within.mean()), seconds=time.perf_counter() - t0)
+            row = dict(
+                gains=label,
+                variant=variant,
+                law=name,
+                mean=float(np.mean(rc)) if rc.size else None,
+                p95=float(np.percentile(rc, 95)) if rc.size else None,
+                diverged=int((~ok).sum()),
+                within=float(within.mean()),
+                seconds=time.perf_counter() - t0,
+            )
             out.append(row)
             f = lambda v: "—" if v is None else f"{v:.3f}"
-            print(f"| {label} | {variant} | {f(row['mean'])} | {f(row['p95'])} | {row['diverged']}/{a.n} | "
-                  f"{100 * row['within']:.1f} % |", flush=True)
+            print(
+                f"| {label} | {variant} | {f(row['mean'])} | {f(row['p95'])} | {row['diverged']}/{a.n} | "
+                f"{100 * row['within']:.1f} % |",
+                flush=True,
+            )
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(dict(n=a.n, seed=a.seed, rows=out), fh, indent=1)

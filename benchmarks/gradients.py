@@ -10,6 +10,7 @@ per log-gain). Each gradient variant also times the forward loss in its process,
 memory peak was read, and reports the time ratio gradient / forward. Targets: gradient <= 4x
 the forward time, peak memory < 2 GB. Exit code 1 when the best reverse variant misses one.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -60,12 +61,20 @@ def run_variant(variant, controller, n_steps, repeats):
             ts.append(time.perf_counter() - t0)
         return out, t_first - float(np.median(ts)), ts
 
-    res = {"variant": variant, "controller": controller, "n_steps": obj.n_steps, "scenarios": list(obj.names),
-           "n_gains": space.size, "rss_before_gb": rss0}
+    res = {
+        "variant": variant,
+        "controller": controller,
+        "n_steps": obj.n_steps,
+        "scenarios": list(obj.names),
+        "n_gains": space.size,
+        "rss_before_gb": rss0,
+    }
     if variant != "loss":
-        fn = {"reverse": obj.value_and_grad("reverse", checkpoint=False),
-              "reverse_ckpt": obj.value_and_grad("reverse", checkpoint=True),
-              "forward": obj.value_and_grad("forward")}[variant]
+        fn = {
+            "reverse": obj.value_and_grad("reverse", checkpoint=False),
+            "reverse_ckpt": obj.value_and_grad("reverse", checkpoint=True),
+            "forward": obj.value_and_grad("forward"),
+        }[variant]
         (loss, grad, _), tc, ts = bench(fn)
         res.update(compile_s=tc, run_s=ts, loss=float(loss), grad=np.asarray(grad).tolist(), peak_rss_gb=_rss_gb())
     (loss_f, _), tcf, tsf = bench(obj.loss)
@@ -101,13 +110,23 @@ def _main(argv) -> int:
         return 0
 
     from ._timing import machine
+
     info = machine()
     print("machine:", json.dumps(info))
     out = {"machine": info, "args": vars(a), "variants": {}}
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     for v in variants:
-        cmd = [sys.executable, "-m", "benchmarks.gradients", "--child", v, "--controller", a.controller,
-               "--repeats", str(a.repeats)] + ([] if a.n_steps is None else ["--n-steps", str(a.n_steps)])
+        cmd = [
+            sys.executable,
+            "-m",
+            "benchmarks.gradients",
+            "--child",
+            v,
+            "--controller",
+            a.controller,
+            "--repeats",
+            str(a.repeats),
+        ] + ([] if a.n_steps is None else ["--n-steps", str(a.n_steps)])
         r = subprocess.run(cmd, cwd=root, capture_output=True, text=True)
         if r.returncode:
             print(f"{v}: failed (exit {r.returncode})\n{r.stderr[-3000:]}")
@@ -120,22 +139,27 @@ def _main(argv) -> int:
         if v == "loss":
             print(f"{v:13s} {f}; peak RSS {res['peak_rss_gb']:.2f} GB")
         else:
-            print(f"{v:13s} grad {med(res['run_s']):.3f} s (range {min(res['run_s']):.3f}-{max(res['run_s']):.3f}, "
-                  f"compile {res['compile_s']:.1f} s) = {res['ratio']:.2f}x {f}; peak RSS {res['peak_rss_gb']:.2f} GB")
+            print(
+                f"{v:13s} grad {med(res['run_s']):.3f} s (range {min(res['run_s']):.3f}-{max(res['run_s']):.3f}, "
+                f"compile {res['compile_s']:.1f} s) = {res['ratio']:.2f}x {f}; peak RSS {res['peak_rss_gb']:.2f} GB"
+            )
     g = {k: v for k, v in out["variants"].items() if "ratio" in v}
     if "reverse" in g and "reverse_ckpt" in g:
         d = max(abs(x - y) for x, y in zip(g["reverse"]["grad"], g["reverse_ckpt"]["grad"]))
         print(f"max |grad(reverse) - grad(reverse_ckpt)| = {d:.3e}")
     if "reverse_ckpt" in g and "forward" in g:
         import numpy as np
+
         gr, gf = np.array(g["reverse_ckpt"]["grad"]), np.array(g["forward"]["grad"])
         print(f"max |grad(reverse) - grad(forward)| / max |grad| = {np.max(np.abs(gr - gf)) / np.max(np.abs(gf)):.3e}")
     ok = True
     rev = [v for k, v in g.items() if k.startswith("reverse")]
     for v in g.values():
         good = v["ratio"] <= TARGET_RATIO and v["peak_rss_gb"] < TARGET_RSS_GB
-        print(f"{'PASS' if good else 'MISS'}  {v['variant']}: {v['ratio']:.2f}x forward (target <= {TARGET_RATIO}), "
-              f"peak {v['peak_rss_gb']:.2f} GB (target < {TARGET_RSS_GB})")
+        print(
+            f"{'PASS' if good else 'MISS'}  {v['variant']}: {v['ratio']:.2f}x forward (target <= {TARGET_RATIO}), "
+            f"peak {v['peak_rss_gb']:.2f} GB (target < {TARGET_RSS_GB})"
+        )
     if rev:
         ok = any(v["ratio"] <= TARGET_RATIO and v["peak_rss_gb"] < TARGET_RSS_GB for v in rev)
     output.write_json(json_path, out, PROG)

@@ -10,6 +10,7 @@ evaluate always includes Table 2 and Table 2 with K x 0.1 (the law of each file 
 it; rdcal_ag for the built-in ones). Gains for the hardware plant are tuned by the tuner itself:
 `python -m tune.optimize` (its default plant is S1-hw / S2-hw with training draws, tune/plant.py).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,6 +40,7 @@ def _gains_k01(law):
 
 # ------------------------------------------------------------------------------ modes
 
+
 @jax.jit
 def _link_mass(robot, X, m_tp, I_l):
     """M_l(q) = I_l + J^T M_ip J at pose X (J = K^-1 from the closed-form IK Jacobian)."""
@@ -52,7 +54,9 @@ def joint_modes(robot, sc, X, m_tp):
     terms left out): (frequencies Hz (4,), modal damping ratios (4,)). Masses
     diag(J_m) (rotors) and M_l(q) = I_l + J^T M_ip J (link side), stiffness k [[I, -I], [-I, I]],
     damping c [[I, -I], [-I, I]]."""
-    J_m = float(robot.gear_ratio) ** 2 * float(robot.I_act) if float(sc.I_act_motor_side or 0) > 0 else float(robot.I_act)
+    J_m = (
+        float(robot.gear_ratio) ** 2 * float(robot.I_act) if float(sc.I_act_motor_side or 0) > 0 else float(robot.I_act)
+    )
     I_l = float(robot.I_arm) - float(robot.I_act)
     M_l = np.asarray(_link_mass(robot, X, m_tp, I_l))
     M = np.zeros((8, 8))
@@ -74,31 +78,45 @@ def cmd_modes(a):
     robot = dj.T3KR()
     task = dj.pick_and_throw(4.2 * dj.robot.G0, robot, n_steps=default_horizon())
     idx = np.flatnonzero(np.asarray(task.mask))[::100]
-    m_tp = robot.m_ip0 + np.where(np.asarray(task.obj) >= 0, np.asarray(dj.scenario("S1").payloads)[
-        np.maximum(np.asarray(task.obj), 0)], 0.0)
-    for label, sc in (("S1-hw (I_act as rotor, N^2 I_act = %.4f kg m^2)" % (float(robot.gear_ratio) ** 2 * robot.I_act),
-                       dj.scenario("S1-hw")),
-                      ("I_act joint side (0.000969 kg m^2), same k, c", dj.scenario("S1-hw", I_act_motor_side=0.0))):
+    m_tp = robot.m_ip0 + np.where(
+        np.asarray(task.obj) >= 0, np.asarray(dj.scenario("S1").payloads)[np.maximum(np.asarray(task.obj), 0)], 0.0
+    )
+    for label, sc in (
+        (
+            "S1-hw (I_act as rotor, N^2 I_act = %.4f kg m^2)" % (float(robot.gear_ratio) ** 2 * robot.I_act),
+            dj.scenario("S1-hw"),
+        ),
+        ("I_act joint side (0.000969 kg m^2), same k, c", dj.scenario("S1-hw", I_act_motor_side=0.0)),
+    ):
         f0, z0 = joint_modes(robot, sc, task.X[0], robot.m_ip0)
         fs = np.array([joint_modes(robot, sc, task.X[i], m_tp[i])[0] for i in idx])
         n = substeps_for(robot, sc)
         J_m = float(robot.gear_ratio) ** 2 * robot.I_act if float(sc.I_act_motor_side) > 0 else robot.I_act
         w_max = np.sqrt(float(sc.joint_stiffness) * (1 / J_m + 1 / (robot.I_arm - robot.I_act)))
         print(label)
-        print(f"  at P0, 7.28 kg: modes {', '.join(f'{v:.1f}' for v in f0)} Hz; damping ratios "
-              f"{', '.join(f'{v * 100:.1f} %' for v in z0)}")
-        print(f"  over the S1 task ({len(idx)} poses, with payloads): first mode {fs[:, 0].min():.1f}-"
-              f"{fs[:, 0].max():.1f} Hz, highest {fs[:, -1].min():.1f}-{fs[:, -1].max():.1f} Hz")
-        print(f"  bound omega_max = sqrt(k (1/J_m + 1/I_l)) = {w_max:.0f} rad/s ({w_max / 2 / np.pi:.0f} Hz): "
-              f"omega_max dt = {w_max * DT:.3f} at dt = 0.4 ms -> {n} RK4 substep(s) (omega h <= {OMEGA_H})")
+        print(
+            f"  at P0, 7.28 kg: modes {', '.join(f'{v:.1f}' for v in f0)} Hz; damping ratios "
+            f"{', '.join(f'{v * 100:.1f} %' for v in z0)}"
+        )
+        print(
+            f"  over the S1 task ({len(idx)} poses, with payloads): first mode {fs[:, 0].min():.1f}-"
+            f"{fs[:, 0].max():.1f} Hz, highest {fs[:, -1].min():.1f}-{fs[:, -1].max():.1f} Hz"
+        )
+        print(
+            f"  bound omega_max = sqrt(k (1/J_m + 1/I_l)) = {w_max:.0f} rad/s ({w_max / 2 / np.pi:.0f} Hz): "
+            f"omega_max dt = {w_max * DT:.3f} at dt = 0.4 ms -> {n} RK4 substep(s) (omega h <= {OMEGA_H})"
+        )
         print(f"  Nyquist of the 0.4 ms loop: {0.5 / DT:.0f} Hz")
         for law in ("dcal", "rdcal_ag"):
             out = dj.simulate(robot, law, _gains_k01(law), sc, jax.random.key(1000), task, record=False)
-            print(f"  {law}, Table 2 with K x 0.1, full S1 task, {n} substep(s): "
-                  + ("diverged" if bool(out.diverged) else f"RMSE_Tc {float(dj.rmse_cartesian(out)):.4f} mm"))
+            print(
+                f"  {law}, Table 2 with K x 0.1, full S1 task, {n} substep(s): "
+                + ("diverged" if bool(out.diverged) else f"RMSE_Tc {float(dj.rmse_cartesian(out)):.4f} mm")
+            )
 
 
 # ------------------------------------------------------------------------------ speed
+
 
 def cmd_speed(a):
     robot = dj.T3KR()
@@ -106,12 +124,16 @@ def cmd_speed(a):
     task = dj.pick_and_throw(4.2 * dj.robot.G0, robot, n_steps=default_horizon())
     n = int(task.t.shape[0])
     hw = hardware()
-    cases = {"rigid (S1)": dj.scenario("S1"), "hw (S1-hw)": dj.scenario("S1-hw"),
-             "delay only": dj.scenario("S1", delay_steps=hw["delay_steps"]),
-             "current loop only": dj.scenario("S1", torque_bw_hz=hw["torque_bw_hz"]),
-             "encoder only": dj.scenario("S1", encoder_counts=hw["encoder_counts"]),
-             "two-mass joints only": dj.scenario("S1", joint_stiffness=hw["joint_stiffness"],
-                                                 joint_damping=hw["joint_damping"], I_act_motor_side=1.0)}
+    cases = {
+        "rigid (S1)": dj.scenario("S1"),
+        "hw (S1-hw)": dj.scenario("S1-hw"),
+        "delay only": dj.scenario("S1", delay_steps=hw["delay_steps"]),
+        "current loop only": dj.scenario("S1", torque_bw_hz=hw["torque_bw_hz"]),
+        "encoder only": dj.scenario("S1", encoder_counts=hw["encoder_counts"]),
+        "two-mass joints only": dj.scenario(
+            "S1", joint_stiffness=hw["joint_stiffness"], joint_damping=hw["joint_damping"], I_act_motor_side=1.0
+        ),
+    }
     fns = {}
     for name, sc in cases.items():
         f = jax.jit(lambda k, sc=sc: dj.simulate(robot, law, g, sc, k, task, record=False).summary.se_cart)
@@ -126,14 +148,17 @@ def cmd_speed(a):
             jax.block_until_ready(f(jax.random.key(r)))
             ts[name].append(time.perf_counter() - t0)
     m = machine()
-    print(f"one full S1 rollout ({n} steps), {law}, record=False, {a.repeats} interleaved runs; "
-          f"{m.get('cpu', '?')}, load {os.getloadavg()[0]:.2f}")
+    print(
+        f"one full S1 rollout ({n} steps), {law}, record=False, {a.repeats} interleaved runs; "
+        f"{m.get('cpu', '?')}, load {os.getloadavg()[0]:.2f}"
+    )
     base = np.median(ts["rigid (S1)"])
     for name, t in ts.items():
         print(f"  {name:22s} {fmt_rate(rate(n, t), ' steps/s')}  time/step x{np.median(t) / base:.2f}")
 
 
 # ------------------------------------------------------------------------------ evaluate
+
 
 def rollouts(robot, law, g, sc, keys=KEYS):
     """RMSE_Tc (mm), peak motor torque (N m), diverged over the noise keys (vmapped, full task)."""
@@ -160,37 +185,54 @@ def load(spec):
 
 def cmd_evaluate(a):
     robot = dj.T3KR()
-    sets = [("Table 2", "rdcal_ag", dict(dj.paper_gains("rdcal_ag"))),
-            ("Table 2, K x 0.1", "rdcal_ag", _gains_k01("rdcal_ag")),
-            ("DCAL Table 2, K x 0.1", "dcal", _gains_k01("dcal"))] + [load(s) for s in a.gains]
-    print(f"RMSE_Tc [mm] mean ± std over noise keys {KEYS}, peak motor torque [N m] (limit "
-          f"{float(robot.tau_max)}), full task")
-    print("| gains | law | " + " | ".join(f"RMSE_Tc {s}" for s in SCENARIOS) + " | peak " + " / ".join(SCENARIOS)
-          + " |")
+    sets = [
+        ("Table 2", "rdcal_ag", dict(dj.paper_gains("rdcal_ag"))),
+        ("Table 2, K x 0.1", "rdcal_ag", _gains_k01("rdcal_ag")),
+        ("DCAL Table 2, K x 0.1", "dcal", _gains_k01("dcal")),
+    ] + [load(s) for s in a.gains]
+    print(
+        f"RMSE_Tc [mm] mean ± std over noise keys {KEYS}, peak motor torque [N m] (limit "
+        f"{float(robot.tau_max)}), full task"
+    )
+    print(
+        "| gains | law | " + " | ".join(f"RMSE_Tc {s}" for s in SCENARIOS) + " | peak " + " / ".join(SCENARIOS) + " |"
+    )
     print("|---|---|" + "---|" * (len(SCENARIOS) + 1))
     for name, law, g in sets:
         cells = [fmt(*rollouts(robot, law, g, dj.scenario(s))) for s in SCENARIOS]
-        print(f"| {name} | {law} | " + " | ".join(c[0] for c in cells) + " | " + " / ".join(c[1] for c in cells)
-              + " |", flush=True)
+        print(
+            f"| {name} | {law} | " + " | ".join(c[0] for c in cells) + " | " + " / ".join(c[1] for c in cells) + " |",
+            flush=True,
+        )
 
 
 # ------------------------------------------------------------------------------ robustness
 
+
 def perturbations():
     hw = hardware()
-    return {"nominal": {}, f"delay {hw['delay_steps']} -> {hw['delay_steps'] + 1}": dict(delay_steps=hw["delay_steps"] + 1),
-            "stiffness -30 %": dict(joint_stiffness=0.7 * hw["joint_stiffness"]),
-            "current loop 1/2": dict(torque_bw_hz=0.5 * hw["torque_bw_hz"]),
-            "I_arm error 10 % -> 20 %": dict(I_arm_error=0.20),
-            "all four at once": dict(delay_steps=hw["delay_steps"] + 1, joint_stiffness=0.7 * hw["joint_stiffness"],
-                                     torque_bw_hz=0.5 * hw["torque_bw_hz"], I_arm_error=0.20)}
+    return {
+        "nominal": {},
+        f"delay {hw['delay_steps']} -> {hw['delay_steps'] + 1}": dict(delay_steps=hw["delay_steps"] + 1),
+        "stiffness -30 %": dict(joint_stiffness=0.7 * hw["joint_stiffness"]),
+        "current loop 1/2": dict(torque_bw_hz=0.5 * hw["torque_bw_hz"]),
+        "I_arm error 10 % -> 20 %": dict(I_arm_error=0.20),
+        "all four at once": dict(
+            delay_steps=hw["delay_steps"] + 1,
+            joint_stiffness=0.7 * hw["joint_stiffness"],
+            torque_bw_hz=0.5 * hw["torque_bw_hz"],
+            I_arm_error=0.20,
+        ),
+    }
 
 
 def cmd_robustness(a):
     robot = dj.T3KR()
     name, law, g = load(a.gains)
-    print(f"{name} ({law}); RMSE_Tc [mm] mean ± std over keys {KEYS}; peak motor torque [N m] "
-          f"(limit {float(robot.tau_max)}); ratio = RMSE / nominal RMSE")
+    print(
+        f"{name} ({law}); RMSE_Tc [mm] mean ± std over keys {KEYS}; peak motor torque [N m] "
+        f"(limit {float(robot.tau_max)}); ratio = RMSE / nominal RMSE"
+    )
     print("| perturbation | RMSE_Tc S1-hw | ratio | peak S1-hw | RMSE_Tc S2-hw | ratio | peak S2-hw | diverged |")
     print("|---|---|---|---|---|---|---|---|")
     nom = {}
@@ -205,6 +247,7 @@ def cmd_robustness(a):
 
 
 # ------------------------------------------------------------------------------ deflection
+
 
 def cmd_deflection(a):
     """How much of RMSE_Tc the motor encoder cannot see: the joint deflection tau_j / k
@@ -237,8 +280,13 @@ def main(argv=None):
     de.add_argument("gains")
     a = p.parse_args(argv)
     cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
-    {"modes": cmd_modes, "speed": cmd_speed, "evaluate": cmd_evaluate,
-     "robustness": cmd_robustness, "deflection": cmd_deflection}[a.cmd](a)
+    {
+        "modes": cmd_modes,
+        "speed": cmd_speed,
+        "evaluate": cmd_evaluate,
+        "robustness": cmd_robustness,
+        "deflection": cmd_deflection,
+    }[a.cmd](a)
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ Draws (uniform): payloads 0.03-0.30 kg, I_arm x 0.9-1.1, viscous 0.3-1.5 N m s/r
 current loop 600-1500 Hz, delay 0 or 1 period (DCAL with Table 2's gains diverges at 2). The
 controller's model stays S1-hw's (the log's header records it).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,16 +21,26 @@ def draw(seed: int):
     import dcaljax as dj
     from dcaljax import identify as idf
     from dcaljax.closed_loop import controller_inertia
+
     rng = np.random.default_rng(seed)
     rb, sc = dj.T3KR(), dj.scenario("S1-hw")
     u = lambda lo, hi, n=None: rng.uniform(lo, hi, n)
-    p = dict(payloads=u(0.03, 0.30, 8), I_arm=rb.I_arm * u(0.9, 1.1), viscous=u(0.3, 1.5, 4), coulomb=u(0.5, 2.5, 4),
-             tau_dist=u(-1, 1, 4), joint_stiffness=u(3.5e4, 6.5e4), joint_damping=u(4, 9), torque_bw_hz=u(600, 1500))
+    p = dict(
+        payloads=u(0.03, 0.30, 8),
+        I_arm=rb.I_arm * u(0.9, 1.1),
+        viscous=u(0.3, 1.5, 4),
+        coulomb=u(0.5, 2.5, 4),
+        tau_dist=u(-1, 1, 4),
+        joint_stiffness=u(3.5e4, 6.5e4),
+        joint_damping=u(4, 9),
+        torque_bw_hz=u(600, 1500),
+    )
     delay = int(rng.integers(0, 2))
     I_hat = float(controller_inertia(rb, sc))
     rbt, sct = idf.plant(rb, sc, {k: jnp.asarray(v) for k, v in p.items()}, delay)
     # the scenario's I_arm_error expresses the unchanged controller model on the drawn plant
     from dcaljax.closed_loop import plant_inertia
+
     sct = sct._replace(I_arm_error=jnp.asarray(I_hat / float(plant_inertia(rbt, sct)) - 1))
     return rbt.replace(I_r=float(rbt.I_r)), sct
 
@@ -41,6 +52,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     import dcaljax as dj
     from dcaljax import cli
+
     cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     rb, sc = draw(a.seed)
     dj.save_scenario(a.out, sc, rb, source=f"python -m benchmarks.identify_plant --seed {a.seed}")

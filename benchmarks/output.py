@@ -8,6 +8,7 @@ before the run, strict JSON, marked with the program that wrote it) and its exit
         json_path = output.check_json(a, PROG)      # before any work: folder, overwrite, ownership
         ...; output.write_json(json_path, R, PROG)
 """
+
 from __future__ import annotations
 
 import argparse

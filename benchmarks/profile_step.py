@@ -10,6 +10,7 @@
    against the whole rollout.
 Each time is the median of --repeats runs of the compiled executable.
 """
+
 from __future__ import annotations
 
 import collections
@@ -29,7 +30,6 @@ from . import output
 from ._timing import machine, s1_task, stats, timed
 
 PROG = "python -m benchmarks.profile_step"
-
 
 
 def _rollout_fn(law):
@@ -109,11 +109,15 @@ def _main(argv) -> int:
     R["kernels"] = k = kernels_per_step(a.law, a.steps)
     print(f"inner loop body: {k.get('fusion', 0)} fusions (kernels) per step; all ops: {k}")
     R["rollout_s"] = ro = rollout_time(a.law, a.steps, a.repeats)
-    print(f"rollout ({a.law}, record=False, {a.steps} steps): {ro['median'] * 1e3:.1f} ms = "
-          f"{ro['median'] / a.steps * 1e6:.2f} us per step")
+    print(
+        f"rollout ({a.law}, record=False, {a.steps} steps): {ro['median'] * 1e3:.1f} ms = "
+        f"{ro['median'] / a.steps * 1e6:.2f} us per step"
+    )
     R["plant_s_per_step"] = pl = plant_time(a.steps, a.repeats)
-    print(f"RK4 on the plant alone: {pl['median'] * 1e6:.2f} us per step (range {pl['min'] * 1e6:.2f}-"
-          f"{pl['max'] * 1e6:.2f})")
+    print(
+        f"RK4 on the plant alone: {pl['median'] * 1e6:.2f} us per step (range {pl['min'] * 1e6:.2f}-"
+        f"{pl['max'] * 1e6:.2f})"
+    )
     R["precompute_s"] = pc = precompute_time(a.steps, a.repeats)
     print(f"precomputation: {pc['median'] * 1e3:.2f} ms of the rollout's {ro['median'] * 1e3:.1f} ms")
     output.write_json(json_path, R, PROG)

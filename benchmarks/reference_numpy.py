@@ -16,6 +16,7 @@ the noise samples drawn by dcaljax, so both see the same numbers).
 
 prints both loops' RMSEs on the first samples of S1 (Table 2 gains, noise key 0).
 """
+
 from __future__ import annotations
 
 import math
@@ -32,6 +33,7 @@ LAWS = ("dcal", "rdcal_ag", "arise", "dcal_sliding")
 class Geometry:
     """T3KR geometry and inertia as floats/arrays: rho (4, 3) chain directions, A (4, 3) shoulders,
     v (4, 3) platform offsets, half_m, L, l, I_arm, g, m_req, i_ip, m_ip0, tau_limit."""
+
     rho: np.ndarray
     A: np.ndarray
     v: np.ndarray
@@ -52,8 +54,20 @@ class Geometry:
         rho = np.stack([np.cos(alpha), np.sin(alpha), np.zeros(4)], -1)
         half_m = f(robot.r) * math.cos(f(robot.alpha0))
         v = f(robot.r) * rho - half_m * S_BAR[:, None] * np.array([1.0, 0.0, 0.0])
-        return cls(rho, f(robot.R) * rho, v, half_m, f(robot.L), f(robot.l), f(robot.I_arm), f(robot.g),
-                   f(robot.m_req), f(robot.i_ip), f(robot.m_ip0), f(robot.tau_limit))
+        return cls(
+            rho,
+            f(robot.R) * rho,
+            v,
+            half_m,
+            f(robot.L),
+            f(robot.l),
+            f(robot.I_arm),
+            f(robot.g),
+            f(robot.m_req),
+            f(robot.i_ip),
+            f(robot.m_ip0),
+            f(robot.tau_limit),
+        )
 
 
 def attachments(geo: Geometry, X):
@@ -81,12 +95,12 @@ def chain_kinematics(geo: Geometry, X, Xd):
     ez = np.array([0.0, 0.0, 1.0])
     E = geo.A + geo.L * (cq[:, None] * geo.rho + sq[:, None] * ez)
     u = C - E
-    dE = geo.L * (-sq[:, None] * geo.rho + cq[:, None] * ez)      # dE/dq
-    ddE = -geo.L * (cq[:, None] * geo.rho + sq[:, None] * ez)     # d2E/dq2
+    dE = geo.L * (-sq[:, None] * geo.rho + cq[:, None] * ez)  # dE/dq
+    ddE = -geo.L * (cq[:, None] * geo.rho + sq[:, None] * ez)  # d2E/dq2
     den = np.sum(u * dE, 1)
     K = np.concatenate([u, np.sum(u * dC, 1, keepdims=True)], 1) / den[:, None]
     qd = K @ Xd
-    Cd = Xd[:3] + dC * Xd[3]                                      # dC/dt
+    Cd = Xd[:3] + dC * Xd[3]  # dC/dt
     ud = Cd - dE * qd[:, None]
     # d2/dt2 |u|^2 = 0 with Xdd = 0: |ud|^2 + u . (ddC psi_dot^2 - dE qdd - ddE qd^2) = 0
     kdx = (np.sum(ud * ud, 1) + np.sum(u * (ddC * Xd[3] ** 2 - ddE * qd[:, None] ** 2), 1)) / den
@@ -174,8 +188,7 @@ def simulate(robot, controller: str, gains: dict, scenario, task, noise, exact_s
             e_v = de + g["lam"] * e
             Lp = g["Lambda_p_bar"] * np.abs(eta_p) + g["Lambda_pm"]
             Lv = g["Lambda_v_bar"] * np.abs(eta_v) + g["Lambda_vm"]
-            tau = (W[k] * m_hat + ff[k] + Lp * e + Lv * e_v + g["sigma"] * (e @ e) * e_v
-                   + g["beta"] * sgn(e_v))
+            tau = W[k] * m_hat + ff[k] + Lp * e + Lv * e_v + g["sigma"] * (e @ e) * e_v + g["beta"] * sgn(e_v)
             eta_p = eta_p + dt * (np.tanh(e) - eta_p)
             eta_v = eta_v + dt * (np.tanh(e_v) - eta_v)
         else:  # DCAL, and DCAL + sliding: eq. (12) [+ beta sgn(e_v)]
@@ -196,8 +209,15 @@ def simulate(robot, controller: str, gains: dict, scenario, task, noise, exact_s
         e_prev, de_f = e, de
     rmse_tc = 1e3 * math.sqrt(se_cart / cnt)
     rmse_j = math.degrees(math.sqrt(se_joint / cnt))
-    return {"rmse_tc": math.nan if diverged else rmse_tc, "rmse_j": math.nan if diverged else rmse_j,
-            "diverged": diverged, "n": cnt, "tau_peak": tau_peak, "sat_steps": sat_steps, "m_hat": m_hat}
+    return {
+        "rmse_tc": math.nan if diverged else rmse_tc,
+        "rmse_j": math.nan if diverged else rmse_j,
+        "diverged": diverged,
+        "n": cnt,
+        "tau_peak": tau_peak,
+        "sat_steps": sat_steps,
+        "m_hat": m_hat,
+    }
 
 
 PROG = "python -m benchmarks.reference_numpy"
@@ -207,6 +227,7 @@ def _main(argv) -> int:
     from dcaljax import cli
 
     from . import output
+
     p = output.parser(PROG, __doc__, json=False)
     p.add_argument("--controller", default="dcal", choices=LAWS)
     p.add_argument("--n-steps", type=cli.positive_int, default=1500, help="first samples of S1's task (default 1500)")
@@ -218,6 +239,7 @@ def _main(argv) -> int:
 
     import dcaljax as dj
     from dcaljax.trajectory import default_horizon
+
     robot, sc = dj.T3KR(), dj.scenario("S1")
     task = dj.pick_and_throw(sc.a_max, robot, n_steps=default_horizon())
     n = min(a.n_steps, task.t.shape[0])
@@ -226,16 +248,20 @@ def _main(argv) -> int:
     noise = np.asarray(sc.noise_std * jax.random.normal(key, (n, 4), task.X.dtype))  # as simulate draws it
     out = dj.simulate(robot, a.controller, g, sc, key, task, record=False)
     r = simulate(robot, a.controller, g, sc, task, noise)
-    print(f"{a.controller}, S1, first {n} samples: RMSE_Tc JAX {float(dj.rmse_cartesian(out)):.12g} mm, NumPy "
-          f"{r['rmse_tc']:.12g} mm; RMSE_J JAX {float(dj.rmse_joint(out)):.12g} deg, NumPy {r['rmse_j']:.12g} deg")
+    print(
+        f"{a.controller}, S1, first {n} samples: RMSE_Tc JAX {float(dj.rmse_cartesian(out)):.12g} mm, NumPy "
+        f"{r['rmse_tc']:.12g} mm; RMSE_J JAX {float(dj.rmse_joint(out)):.12g} deg, NumPy {r['rmse_j']:.12g} deg"
+    )
     return 0
 
 
 def main(argv=None) -> int:
     from . import output
+
     return output.run(PROG, _main, argv)
 
 
 if __name__ == "__main__":
     import sys
+
     sys.exit(main())

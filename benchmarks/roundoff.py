@@ -8,6 +8,7 @@
 2. Each law's RMSE_Tc and RMSE_J against the NumPy loop of benchmarks/reference_numpy.py on the
    first --window samples of S1 (same noise samples): the relative differences.
 """
+
 from __future__ import annotations
 
 import sys
@@ -30,8 +31,9 @@ LAWS = dj.controllers.PAPER
 
 def sensitivity(law, perturb):
     robot, sc, task = s1_task()
-    run = lambda t: float(dj.rmse_cartesian(dj.simulate(robot, law, dj.paper_gains(law), sc, jax.random.key(0), t,
-                                                        record=False)))
+    run = lambda t: float(
+        dj.rmse_cartesian(dj.simulate(robot, law, dj.paper_gains(law), sc, jax.random.key(0), t, record=False))
+    )
     a = run(task)
     b = run(task._replace(X=task.X.at[0, 0].add(perturb)))
     return {"rmse_tc": a, "rmse_tc_perturbed": b, "relative_change": abs(b / a - 1)}
@@ -45,8 +47,12 @@ def numpy_agreement(law, window):
     out = dj.simulate(robot, law, dj.paper_gains(law), sc, key, task, record=False)
     r = ref.simulate(robot, law, dj.paper_gains(law), sc, task, noise)
     tc, tj = float(dj.rmse_cartesian(out)), float(dj.rmse_joint(out))
-    return {"jax_rmse_tc": tc, "numpy_rmse_tc": r["rmse_tc"], "rel_tc": abs(tc / r["rmse_tc"] - 1),
-            "rel_j": abs(tj / r["rmse_j"] - 1)}
+    return {
+        "jax_rmse_tc": tc,
+        "numpy_rmse_tc": r["rmse_tc"],
+        "rel_tc": abs(tc / r["rmse_tc"] - 1),
+        "rel_j": abs(tj / r["rmse_j"] - 1),
+    }
 
 
 def main(argv=None) -> int:
@@ -65,12 +71,18 @@ def _main(argv) -> int:
     R = {"machine": machine(), "args": vars(a), "sensitivity": {}, "numpy": {}}
     for law in LAWS:
         s = R["sensitivity"][law] = sensitivity(law, a.perturb)
-        print(f"{law}: full S1 RMSE_Tc {s['rmse_tc']:.12g} mm, X0 + {a.perturb:g} m: {s['rmse_tc_perturbed']:.12g} "
-              f"mm, relative change {s['relative_change']:.2g}", flush=True)
+        print(
+            f"{law}: full S1 RMSE_Tc {s['rmse_tc']:.12g} mm, X0 + {a.perturb:g} m: {s['rmse_tc_perturbed']:.12g} "
+            f"mm, relative change {s['relative_change']:.2g}",
+            flush=True,
+        )
     for law in LAWS:
         r = R["numpy"][law] = numpy_agreement(law, a.window)
-        print(f"{law}: first {a.window} samples, JAX {r['jax_rmse_tc']:.12g} vs NumPy {r['numpy_rmse_tc']:.12g} mm: "
-              f"relative difference RMSE_Tc {r['rel_tc']:.2g}, RMSE_J {r['rel_j']:.2g}", flush=True)
+        print(
+            f"{law}: first {a.window} samples, JAX {r['jax_rmse_tc']:.12g} vs NumPy {r['numpy_rmse_tc']:.12g} mm: "
+            f"relative difference RMSE_Tc {r['rel_tc']:.2g}, RMSE_J {r['rel_j']:.2g}",
+            flush=True,
+        )
     output.write_json(json_path, R, PROG)
     return 0
 

@@ -12,6 +12,7 @@ count's (max relative difference). With --streamed, one chunk of the Monte Carlo
 the task sampled before the loop (the previous implementation) against the in-loop plan, in one
 process, interleaved.
 """
+
 from __future__ import annotations
 
 import json
@@ -70,6 +71,7 @@ print("RESULT " + json.dumps(out))
 
 def _reldiff(a, b):
     import numpy as np
+
     a, b = np.asarray(a, float), np.asarray(b, float)
     return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-300)))
 
@@ -91,30 +93,54 @@ def _main(argv) -> int:
     cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     counts = output.comma_ints(a.devices, "--devices")
     from benchmarks._timing import fmt_rate, machine
+
     R = dict(machine=machine(), args=vars(a), runs=[])
     for nd in counts:
-        r = subprocess.run([sys.executable, "-c", CHILD, str(nd), str(a.batch), str(a.mc), str(a.chunk),
-                            str(a.repeats), str(int(a.streamed))], capture_output=True, text=True)
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                CHILD,
+                str(nd),
+                str(a.batch),
+                str(a.mc),
+                str(a.chunk),
+                str(a.repeats),
+                str(int(a.streamed)),
+            ],
+            capture_output=True,
+            text=True,
+        )
         if r.returncode != 0:
             print(f"{nd} device(s) failed (exit {r.returncode}):\n{r.stderr[-3000:]}", file=sys.stderr)
             return 1
         o = json.loads(next(line for line in r.stdout.splitlines() if line.startswith("RESULT "))[7:])
         R["runs"].append(o)
         b, m = o["batch"], o["mc"]
-        print(f"{nd} device(s): batch B={b['B']} {fmt_rate(b['env_steps_per_s'], ' env-steps/s')}; "
-              f"Monte Carlo {m['n']} runs (chunk {m['chunk']}) {m['run_s']:.1f} s after {m['compile_s']:.1f} s "
-              f"compilation, {m['runs_per_s']:.1f} runs/s, {m['env_steps_per_s'] / 1e6:.2f} M env-steps/s", flush=True)
+        print(
+            f"{nd} device(s): batch B={b['B']} {fmt_rate(b['env_steps_per_s'], ' env-steps/s')}; "
+            f"Monte Carlo {m['n']} runs (chunk {m['chunk']}) {m['run_s']:.1f} s after {m['compile_s']:.1f} s "
+            f"compilation, {m['runs_per_s']:.1f} runs/s, {m['env_steps_per_s'] / 1e6:.2f} M env-steps/s",
+            flush=True,
+        )
         if "chunk_streamed_vs_planned" in o:
             c = o["chunk_streamed_vs_planned"]
-            print(f"  one chunk: streamed task {c['streamed']['median']:.2f} s, planned {c['planned']['median']:.2f} s "
-                  f"({c['planned']['median'] / c['streamed']['median']:.2f}x)")
+            print(
+                f"  one chunk: streamed task {c['streamed']['median']:.2f} s, planned {c['planned']['median']:.2f} s "
+                f"({c['planned']['median'] / c['streamed']['median']:.2f}x)"
+            )
         ref = R["runs"][0]
         if o is not ref:
-            d = dict(batch_rmse=_reldiff(b["rmse"], ref["batch"]["rmse"]), mc_rmse=_reldiff(m["rmse"], ref["mc"]["rmse"]),
-                     mc_peak=_reldiff(m["peak"], ref["mc"]["peak"]))
+            d = dict(
+                batch_rmse=_reldiff(b["rmse"], ref["batch"]["rmse"]),
+                mc_rmse=_reldiff(m["rmse"], ref["mc"]["rmse"]),
+                mc_peak=_reldiff(m["peak"], ref["mc"]["peak"]),
+            )
             o["max_rel_diff_vs_first"] = d
-            print("  max relative difference to {} device(s): ".format(ref["devices"])
-                  + ", ".join(f"{k} {v:.1e}" for k, v in d.items()))
+            print(
+                "  max relative difference to {} device(s): ".format(ref["devices"])
+                + ", ".join(f"{k} {v:.1e}" for k, v in d.items())
+            )
     print("load average at the end:", [round(v, 2) for v in __import__("os").getloadavg()])
     for o in R["runs"]:
         for k in ("batch", "mc"):

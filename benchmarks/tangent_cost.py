@@ -7,6 +7,7 @@ jacfwd over the first k log-gains (k = 1, 2, 4, 8; 32 per-joint), plus the Leven
 model (`Objective.gauss_newton`: jacfwd through recorded rollouts) and a 16-candidate batch.
 Each median of --reps calls after compilation, as a multiple of the (8-gain) forward pass, in one process.
 """
+
 from __future__ import annotations
 
 import os
@@ -22,15 +23,19 @@ from . import output
 PROG = "python -m benchmarks.tangent_cost"
 
 
-
 def main(argv=None) -> int:
     return output.run(PROG, _main, argv)
 
 
 def _main(argv) -> int:
     p = output.parser(PROG, __doc__, json=False)
-    p.add_argument("--devices", type=cli.positive_int, default=None, metavar="N",
-                   help="host devices the scenarios are sharded over (default: one per core)")
+    p.add_argument(
+        "--devices",
+        type=cli.positive_int,
+        default=None,
+        metavar="N",
+        help="host devices the scenarios are sharded over (default: one per core)",
+    )
     p.add_argument("--reps", type=cli.positive_int, default=3)
     a = p.parse_args(argv)
     cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
@@ -45,6 +50,7 @@ def _main(argv) -> int:
     from tune import optimize as opt
 
     from . import _timing
+
     D = opt.DEFAULTS
 
     def timed(f, *x):
@@ -73,8 +79,10 @@ def _main(argv) -> int:
         else:
             rows.append(("jacfwd, 32 tangents (per joint)", *timed(obj.value_and_grad("forward"), u)))
             rows.append(("gauss_newton (32, recorded)", *timed(obj.gauss_newton, u)))
-    print(f"`python -m benchmarks.tangent_cost --devices {nd}` ({len(jax.devices())} device(s), "
-          f"load {os.getloadavg()[0]:.1f}):\n")
+    print(
+        f"`python -m benchmarks.tangent_cost --devices {nd}` ({len(jax.devices())} device(s), "
+        f"load {os.getloadavg()[0]:.1f}):\n"
+    )
     print("| computation | time (s) | × forward pass | compile (s) |\n|---|---:|---:|---:|")
     for n, t, c in rows:
         print(f"| {n} | {t:.3f} | {t / base:.1f} | {c:.1f} |")

@@ -20,6 +20,7 @@ counts everything the method does after that: its rollouts, Jacobians and bookke
 Prints a markdown section for benchmarks/RESULTS.md, writes the traces (--json) and a plot of
 loss against wall time (--fig).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -57,6 +58,7 @@ def _compile(obj, method, opts, u0):
     """Compile what `method` will call (timed), so that its run is timed without compilation."""
     import jax
     import jax.numpy as jnp
+
     t = time.perf_counter()
     jax.block_until_ready(obj.loss(jnp.asarray(u0)))
     if method == "lm":
@@ -79,6 +81,7 @@ def run_one(obj, label, u0, seconds, seed):
     """One timed run of method `label` (a method or a VARIANTS name) from u0: (trace dict, best u)."""
     from tune import loop
     from tune.methods import get
+
     name, extra = VARIANTS.get(label, (label, {}))
     m = get(name)
     opts = {**m.defaults, **extra}
@@ -91,32 +94,55 @@ def run_one(obj, label, u0, seconds, seed):
     loss = np.array([r["loss"] for r in h], float)
     best = np.minimum.accumulate(np.where(np.isfinite(loss), loss, np.inf))
     t = np.array([r["elapsed_s"] for r in h], float)
-    return dict(method=label, t=t.tolist(), best=best.tolist(), rollouts=[r["rollouts"] for r in h],
-                steps=st["step"], compile_s=compile_s, init_s=st["compile_s"], final=float(best[-1])), \
-        np.asarray(st["best_u"])
+    return dict(
+        method=label,
+        t=t.tolist(),
+        best=best.tolist(),
+        rollouts=[r["rollouts"] for r in h],
+        steps=st["step"],
+        compile_s=compile_s,
+        init_s=st["compile_s"],
+        final=float(best[-1]),
+    ), np.asarray(st["best_u"])
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.tuning", description=__doc__.split("\n\n")[0],
-                                allow_abbrev=False)
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.tuning", description=__doc__.split("\n\n")[0], allow_abbrev=False
+    )
     p.add_argument("--time", default="30,45", help="seconds per run, one per size (default 30,45)")
-    p.add_argument("--methods", default="lm,adam,cmaes,random",
-                   help="methods of tune.methods, and lm-nowarmup (lm without its warm-up)")
+    p.add_argument(
+        "--methods",
+        default="lm,adam,cmaes,random",
+        help="methods of tune.methods, and lm-nowarmup (lm without its warm-up)",
+    )
     p.add_argument("--starts", type=int, default=4, help="Table 2 and STARTS-1 perturbed starts (default 4)")
-    p.add_argument("--sizes", default="8,32", help="from 8 (shared gains), 32 (per joint), 16 and 64 (the same "
-                                                  "scheduled over the task's two phases)")
+    p.add_argument(
+        "--sizes",
+        default="8,32",
+        help="from 8 (shared gains), 32 (per joint), 16 and 64 (the same scheduled over the task's two phases)",
+    )
     p.add_argument("--eval-seeds", type=int, default=4, help="held-out noise seeds for the final gains")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--plant", default="rigid", choices=("hw", "rigid"),
-                   help="rigid (default: the runs below in benchmarks/RESULTS.md) or hw, the robust problem")
+    p.add_argument(
+        "--plant",
+        default="rigid",
+        choices=("hw", "rigid"),
+        help="rigid (default: the runs below in benchmarks/RESULTS.md) or hw, the robust problem",
+    )
     p.add_argument("--draws", type=int, default=None, help="hw: training draws besides S1-hw, S2-hw (default 6)")
     p.add_argument("--risk", default=None, help="hw: mean, cvar:ALPHA or max (default: the tuner's)")
     p.add_argument("--validate", type=int, default=64, help="hw: held-out Monte Carlo draws per final (default 64)")
     p.add_argument("--json", default=None, help="write every trace to this JSON file")
     p.add_argument("--fig", default=os.path.join(HERE, "figures", "tuning.png"))
     p.add_argument("--n-steps", type=int, default=None, help=argparse.SUPPRESS)
-    p.add_argument("--devices", type=cli.positive_int, default=None, metavar="N",
-                   help="host devices each loss's scenarios and batches are sharded over (default: one per core)")
+    p.add_argument(
+        "--devices",
+        type=cli.positive_int,
+        default=None,
+        metavar="N",
+        help="host devices each loss's scenarios and batches are sharded over (default: one per core)",
+    )
     a = p.parse_args(argv)
     try:
         cli.use_devices(a.devices, a.devices is not None)  # before any JAX computation
@@ -133,6 +159,7 @@ def main(argv=None) -> int:
     from tune import eval_keys, from_params, to_params
     from tune import optimize as opt
     from tune.methods import NAMES
+
     bad = [m for m in methods if m not in NAMES and m not in VARIANTS]
     if bad:
         p.error(f"unknown method(s) {', '.join(bad)}")
@@ -144,28 +171,40 @@ def main(argv=None) -> int:
         obj, ev, space = _problem(a, size, D)
         u_t2 = to_params(space, space.base_gains())
         rng = np.random.default_rng(a.seed + 1)
-        starts = [("Table 2", u_t2)] + [(f"perturbed {i}", u_t2 + 0.5 * rng.standard_normal(u_t2.size))
-                                        for i in range(1, a.starts)]
+        starts = [("Table 2", u_t2)] + [
+            (f"perturbed {i}", u_t2 + 0.5 * rng.standard_normal(u_t2.size)) for i in range(1, a.starts)
+        ]
         for sname, u0 in starts:
             for m in methods:
                 tr, ub = run_one(obj, m, u0, seconds, a.seed)
                 if a.plant == "hw":
                     tr.update(size=size, start=sname, seconds=seconds, **_validate(a, space, ub))
                     results.append(tr)
-                    log(f"{size} gains, {sname}, {m}: best loss {tr['final']:.5g} after {tr['steps']} steps in "
-                        f"{tr['t'][-1]:.0f} s (compile {tr['compile_s']:.0f} s); validation {tr['validation']}")
+                    log(
+                        f"{size} gains, {sname}, {m}: best loss {tr['final']:.5g} after {tr['steps']} steps in "
+                        f"{tr['t'][-1]:.0f} s (compile {tr['compile_s']:.0f} s); validation {tr['validation']}"
+                    )
                     continue
                 e = ev.evaluate(from_params(space, ub), keys)
                 ok = ~np.asarray(e["diverged"], bool)
-                tr.update(size=size, start=sname, seconds=seconds,
-                          heldout_rmse_tc=[float(np.mean(np.asarray(e["rmse_tc"])[:, j][ok[:, j]])) if ok[:, j].any()
-                                           else None for j in range(2)],
-                          peak_motor=float(np.max(e["peak_motor"])), chatter=np.mean(e["chatter"], 0).tolist(),
-                          diverged=int((~ok).sum()))
+                tr.update(
+                    size=size,
+                    start=sname,
+                    seconds=seconds,
+                    heldout_rmse_tc=[
+                        float(np.mean(np.asarray(e["rmse_tc"])[:, j][ok[:, j]])) if ok[:, j].any() else None
+                        for j in range(2)
+                    ],
+                    peak_motor=float(np.max(e["peak_motor"])),
+                    chatter=np.mean(e["chatter"], 0).tolist(),
+                    diverged=int((~ok).sum()),
+                )
                 results.append(tr)
-                log(f"{size} gains, {sname}, {m}: best loss {tr['final']:.5g} after {tr['steps']} steps in "
+                log(
+                    f"{size} gains, {sname}, {m}: best loss {tr['final']:.5g} after {tr['steps']} steps in "
                     f"{tr['t'][-1]:.0f} s (compile {tr['compile_s']:.0f} s); held-out RMSE_Tc "
-                    f"{tr['heldout_rmse_tc']} mm, peak {tr['peak_motor']:.1f} N m")
+                    f"{tr['heldout_rmse_tc']} mm, peak {tr['peak_motor']:.1f} N m"
+                )
     if a.json:
         with open(a.json, "w") as f:
             json.dump(results, f, indent=1)
@@ -179,17 +218,36 @@ def _problem(a, size, D):
     from tune import Objective, make_space
     from tune import optimize as opt
     from tune import plant
+
     law = "rdcal_ag"
     if a.plant == "rigid":
         space = make_space(law, tune=opt.default_tuned(law), **SIZES[size])
-        obj = Objective(space, ["S1", "S2"], n_steps=a.n_steps, seed=a.seed, w_tau=D["w_tau"], w_tv=D["w_tv"],
-                        tau_margin=D["tau_margin"])
+        obj = Objective(
+            space,
+            ["S1", "S2"],
+            n_steps=a.n_steps,
+            seed=a.seed,
+            w_tau=D["w_tau"],
+            w_tv=D["w_tv"],
+            tau_margin=D["tau_margin"],
+        )
         return obj, Objective(space, ["S1", "S2"], n_steps=a.n_steps, seed=a.seed), space
     from tune.robust import RISK_HW
+
     space = make_space(law, base=plant.start_gains(law, "hw"), tune=opt.default_tuned(law), **SIZES[size])
     scs, names = plant.training_set("hw", a.seed, plant.N_DRAWS if a.draws is None else a.draws)
-    obj = Objective(space, scs, names=names, n_steps=a.n_steps, seed=a.seed, w_tau=D["w_tau"], w_tv=D["w_tv"],
-                    tau_margin=D["tau_margin"], risk=a.risk or RISK_HW, constrain_torque=True)
+    obj = Objective(
+        space,
+        scs,
+        names=names,
+        n_steps=a.n_steps,
+        seed=a.seed,
+        w_tau=D["w_tau"],
+        w_tv=D["w_tv"],
+        tau_margin=D["tau_margin"],
+        risk=a.risk or RISK_HW,
+        constrain_torque=True,
+    )
     return obj, None, space
 
 
@@ -197,28 +255,42 @@ def _validate(a, space, u):
     """The held-out hardware Monte Carlo summary of the gains at u (tune/validate.py)."""
     import dcaljax as dj
     from tune import from_params, plant, validate
+
     scs, key = plant.validation_draws(a.seed, a.validate)
     g = {k: np.asarray(v, float) for k, v in from_params(space, u).items()}
     runs = validate.held_out(dj.T3KR(), space.controller, g, scs, key, n_steps=a.n_steps, schedule=space.schedule)
     s = validate.summarize(runs, float(dj.T3KR().tau_max))
-    return dict(validation=s, heldout_rmse_tc=[s["rmse_tc_mean"]], diverged=s["n_diverged"],
-                peak_motor=s["peak_motor_max"] or float("nan"), chatter=[float("nan")] * 2)
+    return dict(
+        validation=s,
+        heldout_rmse_tc=[s["rmse_tc_mean"]],
+        diverged=s["n_diverged"],
+        peak_motor=s["peak_motor_max"] or float("nan"),
+        chatter=[float("nan")] * 2,
+    )
 
 
 def _plot(results, sizes, path):
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     fig, axs = plt.subplots(1, len(sizes), figsize=(6 * len(sizes), 4.2), squeeze=False)
-    colors = {"lm": "tab:blue", "adam": "tab:orange", "cmaes": "tab:green", "random": "tab:gray",
-              "lm-nowarmup": "tab:purple"}
+    colors = {
+        "lm": "tab:blue",
+        "adam": "tab:orange",
+        "cmaes": "tab:green",
+        "random": "tab:gray",
+        "lm-nowarmup": "tab:purple",
+    }
     for ax, size in zip(axs[0], sizes):
         seen = set()
         for r in (r for r in results if r["size"] == size):
             lab = r["method"] if r["method"] not in seen else None
             seen.add(r["method"])
-            ax.semilogy(r["t"], r["best"], color=colors.get(r["method"]), lw=1.6 if r["start"] == "Table 2" else 0.7,
-                        label=lab)
+            ax.semilogy(
+                r["t"], r["best"], color=colors.get(r["method"]), lw=1.6 if r["start"] == "Table 2" else 0.7, label=lab
+            )
         ax.set_xlabel("wall time after compilation (s)")
         ax.set_ylabel("best training loss")
         ax.set_title(f"{size} log-gains ({_kind(size)}); thick: Table 2 start")
@@ -231,26 +303,41 @@ def _plot(results, sizes, path):
 
 
 def _markdown(results, sizes, methods, a, jax):
-    L = ["## Tuning: methods head to head", "",
-         f"`python -m benchmarks.tuning --time {a.time} --methods {a.methods} --starts {a.starts} --sizes {a.sizes}`"
-         + (f" (task truncated to {a.n_steps} samples)" if a.n_steps else "")
-         + f" --plant {a.plant}"
-         + (f" — RDCAL-AG, the robust problem of `tune.optimize` (S1-hw, S2-hw + hardware draws, risk "
+    L = [
+        "## Tuning: methods head to head",
+        "",
+        f"`python -m benchmarks.tuning --time {a.time} --methods {a.methods} --starts {a.starts} --sizes {a.sizes}`"
+        + (f" (task truncated to {a.n_steps} samples)" if a.n_steps else "")
+        + f" --plant {a.plant}"
+        + (
+            f" — RDCAL-AG, the robust problem of `tune.optimize` (S1-hw, S2-hw + hardware draws, risk "
             f"{a.risk or 'default'}, torque constraint), {jax.devices()[0].platform.upper()}, "
             f"{len(jax.devices())} device(s), load {os.getloadavg()[0]:.1f} at the end. Held out: {a.validate} draws "
-            "of the hardware Monte Carlo the tuner never saw." if a.plant == "hw" else
-            f" — RDCAL-AG, the default loss of `tune.optimize` on S1+S2, {jax.devices()[0].platform.upper()}, "
+            "of the hardware Monte Carlo the tuner never saw."
+            if a.plant == "hw"
+            else f" — RDCAL-AG, the default loss of `tune.optimize` on S1+S2, {jax.devices()[0].platform.upper()}, "
             f"{len(jax.devices())} device(s), load {os.getloadavg()[0]:.1f} at the end. Held-out RMSE_Tc on "
-            f"{a.eval_seeds} noise seeds the tuner never saw."), ""]
+            f"{a.eval_seeds} noise seeds the tuner never saw."
+        ),
+        "",
+    ]
     fmt = lambda v, d=4: "—" if v is None else f"{v:.{d}g}"
     for size in sizes:
         rs = [r for r in results if r["size"] == size]
         L += [f"### {size} log-gains ({_kind(size)}), {rs[0]['seconds']:g} s per run", ""]
-        L += ["| start | method | steps | best training loss | time to CMA-ES's best loss (s) | held-out MC RMSE_Tc "
-              "mean / p95 (mm) | diverged | within the torque limit | compile (s) |",
-              "|---|---|---:|---:|---:|---|---:|---:|---:|"] if a.plant == "hw" else \
-             ["| start | method | steps | best loss | time to CMA-ES's best (s) | held-out RMSE_Tc S1 / S2 (mm) "
-              "| peak motor torque (N m) | chattering S1 / S2 (N m) | compile (s) |", "|---|---|---:|---:|---:|---|---:|---|---:|"]
+        L += (
+            [
+                "| start | method | steps | best training loss | time to CMA-ES's best loss (s) | held-out MC RMSE_Tc "
+                "mean / p95 (mm) | diverged | within the torque limit | compile (s) |",
+                "|---|---|---:|---:|---:|---|---:|---:|---:|",
+            ]
+            if a.plant == "hw"
+            else [
+                "| start | method | steps | best loss | time to CMA-ES's best (s) | held-out RMSE_Tc S1 / S2 (mm) "
+                "| peak motor torque (N m) | chattering S1 / S2 (N m) | compile (s) |",
+                "|---|---|---:|---:|---:|---|---:|---|---:|",
+            ]
+        )
         for start in dict.fromkeys(r["start"] for r in rs):
             grp = [r for r in rs if r["start"] == start]
             cm = [r for r in grp if r["method"] == "cmaes"]
@@ -261,13 +348,17 @@ def _markdown(results, sizes, methods, a, jax):
                 h = r["heldout_rmse_tc"]
                 if "validation" in r:  # the hardware plant: judged on the held-out Monte Carlo
                     v = r["validation"]
-                    L.append(f"| {start} | {r['method']} | {r['steps']} | {r['final']:.5g} | {fmt(reach, 3)} "
-                             f"| {fmt(v['rmse_tc_mean'])} / {fmt(v['rmse_tc_p95'])} | {v['n_diverged']}/{v['n']} "
-                             f"| {100 * v['within_limit']:.1f} % | {r['compile_s']:.0f} |")
+                    L.append(
+                        f"| {start} | {r['method']} | {r['steps']} | {r['final']:.5g} | {fmt(reach, 3)} "
+                        f"| {fmt(v['rmse_tc_mean'])} / {fmt(v['rmse_tc_p95'])} | {v['n_diverged']}/{v['n']} "
+                        f"| {100 * v['within_limit']:.1f} % | {r['compile_s']:.0f} |"
+                    )
                     continue
-                L.append(f"| {start} | {r['method']} | {r['steps']} | {r['final']:.5g} | {fmt(reach, 3)} "
-                         f"| {fmt(h[0])} / {fmt(h[1])} | {r['peak_motor']:.1f} | "
-                         f"{r['chatter'][0]:.2f} / {r['chatter'][1]:.2f} | {r['compile_s']:.0f} |")
+                L.append(
+                    f"| {start} | {r['method']} | {r['steps']} | {r['final']:.5g} | {fmt(reach, 3)} "
+                    f"| {fmt(h[0])} / {fmt(h[1])} | {r['peak_motor']:.1f} | "
+                    f"{r['chatter'][0]:.2f} / {r['chatter'][1]:.2f} | {r['compile_s']:.0f} |"
+                )
         L.append("")
         for m in methods:
             ratios = []
@@ -277,9 +368,16 @@ def _markdown(results, sizes, methods, a, jax):
                     ratios.append(g[m]["reach_cmaes_best_s"] / max(g["cmaes"]["reach_cmaes_best_s"], 1e-9))
             n_start = len(dict.fromkeys(r["start"] for r in rs))
             if m != "cmaes":
-                L.append(f"- {m}: reached CMA-ES's best loss from {len(ratios)}/{n_start} starts"
-                         + (f", in {np.median(ratios):.2f}x CMA-ES's time to it (median; "
-                            f"{min(ratios):.2f}-{max(ratios):.2f})" if ratios else "") + ".")
+                L.append(
+                    f"- {m}: reached CMA-ES's best loss from {len(ratios)}/{n_start} starts"
+                    + (
+                        f", in {np.median(ratios):.2f}x CMA-ES's time to it (median; "
+                        f"{min(ratios):.2f}-{max(ratios):.2f})"
+                        if ratios
+                        else ""
+                    )
+                    + "."
+                )
         L.append("")
     L += [f"![tuning]({os.path.relpath(a.fig, HERE)})", ""]
     return "\n".join(L)

@@ -5,23 +5,45 @@ JAX and changes nothing in its configuration: a program installs its signal hand
 chooses its precision (the project's numbers are float64 ones: `dcaljax.use_x64()`, which the
 command-line programs call through `dcaljax.cli.use_float64`) before JAX computes anything.
 """
+
 from importlib import import_module as _import_module
 from importlib.util import find_spec as _find_spec
 
 _EXPORTS = {
     "precision": ("use_x64", "x64"),
     "robot": ("T3KR",),
-    "kinematics": ("inverse_kinematics", "forward_kinematics", "jacobian", "jdot_qdot", "ik_jacobian",
-                   "ik_derivatives", "reachable"),
-    "dynamics": ("forward_dynamics", "inverse_dynamics", "total_energy", "mass_matrix", "regressor",
-                 "cartesian_forward_dynamics", "cartesian_energy", "cartesian_regressor"),
+    "kinematics": (
+        "inverse_kinematics",
+        "forward_kinematics",
+        "jacobian",
+        "jdot_qdot",
+        "ik_jacobian",
+        "ik_derivatives",
+        "reachable",
+    ),
+    "dynamics": (
+        "forward_dynamics",
+        "inverse_dynamics",
+        "total_energy",
+        "mass_matrix",
+        "regressor",
+        "cartesian_forward_dynamics",
+        "cartesian_energy",
+        "cartesian_regressor",
+    ),
     "trajectory": ("Task", "TaskPlan", "pick_and_throw", "task_plan", "scurve", "scurve_eval", "ballistic_flight"),
     "scenarios": ("Scenario", "scenario", "make_scenario"),
     "controllers": ("paper_gains", "validate_gains"),
     "simulation": ("Rollout", "Summary", "simulate"),
     "batch": ("simulate_batch",),
-    "metrics": ("rmse_cartesian", "rmse_joint", "peak_torque", "saturation_fraction", "landing_error",
-                "landing_points"),
+    "metrics": (
+        "rmse_cartesian",
+        "rmse_joint",
+        "peak_torque",
+        "saturation_fraction",
+        "landing_error",
+        "landing_points",
+    ),
     "gainsio": ("load_gains", "load_schedule", "save_gains"),
     "devices": ("use_cpu_devices", "shard_batch"),
     "fit": ("PaperFit", "paper_fit"),
@@ -36,6 +58,7 @@ __all__ = ["__version__", *_WHERE]
 def __getattr__(name):
     if name == "__version__":
         from .version import version
+
         value = version()
     elif name in _WHERE:
         value = getattr(_import_module(f".{_WHERE[name]}", __name__), name)

@@ -10,6 +10,7 @@ Runs are vmapped and their batch axis sharded over `jax.devices()` (a 1-D mesh),
 multiple of the device count; run i's numbers depend only on its own inputs, not on the batch
 size or the device count.
 """
+
 from __future__ import annotations
 
 from functools import partial
@@ -42,9 +43,19 @@ def _batch_size(scenarios: Scenario, keys) -> tuple[int | None, int | None]:
     return ns, nk
 
 
-def simulate_batch(robot: T3KR, controller: str, gains: dict, scenarios: Scenario, keys, task=None, *,
-                   n_steps: int | None = None, exact_sign: bool = False, substeps: int | None = None,
-                   devices=None) -> Rollout:
+def simulate_batch(
+    robot: T3KR,
+    controller: str,
+    gains: dict,
+    scenarios: Scenario,
+    keys,
+    task=None,
+    *,
+    n_steps: int | None = None,
+    exact_sign: bool = False,
+    substeps: int | None = None,
+    devices=None,
+) -> Rollout:
     """B record=False rollouts of one law with one set of gains, sharded over `devices`.
 
     scenarios: a batched Scenario (leading axis B, e.g. `sample_scenarios` or `scenarios.stack`)
@@ -92,8 +103,18 @@ def simulate_batch(robot: T3KR, controller: str, gains: dict, scenarios: Scenari
     sc_b = put(scenarios) if ns is not None else scenarios
     keys_b = put(keys)
     g = {k: jnp.asarray(v, float) for k, v in gains.items()}
-    out = _batched(robot, controller, g, sc_b, keys_b, task, ns is not None, int(n_steps or default_horizon()),
-                   exact_sign, int(substeps))
+    out = _batched(
+        robot,
+        controller,
+        g,
+        sc_b,
+        keys_b,
+        task,
+        ns is not None,
+        int(n_steps or default_horizon()),
+        exact_sign,
+        int(substeps),
+    )
     return jax.tree_util.tree_map(lambda a: a[:B] if Bp > B else a, out)
 
 
@@ -102,4 +123,5 @@ def _batched(robot, controller, gains, scenarios, keys, task, per_run, n_steps, 
     def one(sc, key):
         t = task_plan(sc.a_max, robot, n_steps=n_steps) if task is None else task
         return _simulate(robot, controller, gains, sc, key, t, exact_sign, False, False, 1, n_sub)
+
     return jax.vmap(one, in_axes=(0 if per_run else None, 0))(scenarios, keys)

@@ -1,4 +1,5 @@
 """Argument checks shared by the library's entry points: one message for each kind of bad value."""
+
 from __future__ import annotations
 
 import numbers

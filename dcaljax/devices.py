@@ -9,6 +9,7 @@ library functions only shard over `jax.devices()` as they find them.
     import dcaljax as dj
     dj.use_cpu_devices()          # before any JAX computation: os.cpu_count() host devices
 """
+
 from __future__ import annotations
 
 import os
@@ -23,6 +24,7 @@ from .checks import positive_int
 def _started() -> bool:
     try:
         from jax._src import xla_bridge
+
         return bool(xla_bridge.backends_are_initialized())
     except (ImportError, AttributeError):  # private API moved: assume not started
         return False
@@ -37,8 +39,10 @@ def use_cpu_devices(n: int | None = None) -> int:
     if _started():
         have = len(jax.devices("cpu"))
         if have != n:
-            raise RuntimeError(f"JAX has already started with {have} CPU device(s); call use_cpu_devices({n}) "
-                               "before the first JAX computation")
+            raise RuntimeError(
+                f"JAX has already started with {have} CPU device(s); call use_cpu_devices({n}) "
+                "before the first JAX computation"
+            )
         return have
     jax.config.update("jax_num_cpu_devices", int(n))
     return int(n)
@@ -66,6 +70,7 @@ def shard_batch(tree, n: int, devices=None):
         if not hasattr(a, "shape"):
             return a
         return jax.device_put(a, sh if a.ndim and a.shape[0] == n else rep)
+
     return jax.tree_util.tree_map(put, tree)
 
 
@@ -78,8 +83,10 @@ def pad_index(n: int, size: int, start: int = 0) -> np.ndarray:
 def put_batch(tree, sharding: NamedSharding | None):
     """tree's leaves (leading batch axis) placed along `sharding` (None: the default device).
     Host (numpy) leaves are placed shard by shard, which also works across processes."""
+
     def put(a):
         if sharding is not None and isinstance(a, np.ndarray):
             return jax.make_array_from_callback(a.shape, sharding, lambda ix: a[ix])
         return jax.device_put(a, sharding)
+
     return jax.tree_util.tree_map(put, tree)

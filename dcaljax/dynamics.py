@@ -6,12 +6,26 @@ including the payload (kg). The joint-space functions take q and solve the forwa
 model by Newton; the `cartesian_*` twins take the pose X and use the closed-form IK only
 (the simulator integrates the platform pose, see docs/MODEL.md).
 """
+
 from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .kinematics import (Chains, ChainState, chain_angles, chain_constants, chain_jacobian, chain_rates, chain_state,
-                         forward_kinematics, ik_derivatives, ik_jacobian, inverse_kinematics, jacobian, jdot_qdot)
+from .kinematics import (
+    Chains,
+    ChainState,
+    chain_angles,
+    chain_constants,
+    chain_jacobian,
+    chain_rates,
+    chain_state,
+    forward_kinematics,
+    ik_derivatives,
+    ik_jacobian,
+    inverse_kinematics,
+    jacobian,
+    jdot_qdot,
+)
 from .robot import T3KR
 
 
@@ -35,6 +49,7 @@ def _dtype(x):
 
 # ----------------------------------------------------------------------------- joint space
 
+
 def mass_matrix(robot: T3KR, q, m_tp, I_arm=None):
     """M(q) = I_arm + J^T M_ip J (4x4, kg m^2)."""
     dt = _dtype(q)
@@ -51,8 +66,9 @@ def coriolis_term(robot: T3KR, q, qd, m_tp):
 def gravity_term(robot: T3KR, q, m_tp):
     """G(q) = g M_r cos q + J^T M_ip G (4,)."""
     dt = _dtype(q)
-    return (robot.g * robot.m_req * jnp.cos(q)
-            + jacobian(robot, q).T @ (_M_ip(robot, m_tp, dt) * _gravity_vec(robot, dt)))
+    return robot.g * robot.m_req * jnp.cos(q) + jacobian(robot, q).T @ (
+        _M_ip(robot, m_tp, dt) * _gravity_vec(robot, dt)
+    )
 
 
 def forward_dynamics(robot: T3KR, q, qd, tau, m_tp, I_arm=None):
@@ -63,8 +79,7 @@ def forward_dynamics(robot: T3KR, q, qd, tau, m_tp, I_arm=None):
 
 def inverse_dynamics(robot: T3KR, q, qd, qdd, m_tp, I_arm=None):
     """tau = M(q) qdd + C qd + G, eq. (9)."""
-    return (mass_matrix(robot, q, m_tp, I_arm) @ qdd + coriolis_term(robot, q, qd, m_tp)
-            + gravity_term(robot, q, m_tp))
+    return mass_matrix(robot, q, m_tp, I_arm) @ qdd + coriolis_term(robot, q, qd, m_tp) + gravity_term(robot, q, m_tp)
 
 
 def regressor(robot: T3KR, q, qd, qdd):
@@ -89,6 +104,7 @@ def total_energy(robot: T3KR, q, qd, m_tp, I_arm=None):
 
 
 # ------------------------------------------------------------------------- Cartesian state
+
 
 def friction(qd, viscous, coulomb, v_c=1e-2):
     """Unmodelled joint friction Gamma_d = f_v qd + f_c tanh(qd / v_c) of eq. (1) (N m)."""
@@ -163,8 +179,9 @@ def platform_acceleration(ch: Chains, cs: ChainState, Xd, tau, I, g_m_req, M_ip,
     return spd_solve(Lam, f)
 
 
-def two_mass_acceleration(ch: Chains, cs: ChainState, Xd, theta, thetad, u, I_l, J_m, k, c, g_m_req, M_ip, G,
-                          viscous=0.0, coulomb=0.0):
+def two_mass_acceleration(
+    ch: Chains, cs: ChainState, Xd, theta, thetad, u, I_l, J_m, k, c, g_m_req, M_ip, G, viscous=0.0, coulomb=0.0
+):
     """(Xdd, thetadd) of the platform and the rotors of two-mass joints (docs/MODEL.md, *Hardware plant*).
 
     theta, thetad (4,): rotor angles and rates, joint side (motor angle / N); u (4,) drive torque;
@@ -192,8 +209,9 @@ def two_mass_energy(robot: T3KR, X, Xd, theta, thetad, m_tp, k, J_m, I_l=None):
     dt = _dtype(X)
     I_l = jnp.asarray(robot.I_arm - robot.I_act if I_l is None else I_l, dt)
     q = inverse_kinematics(robot, X)
-    return (cartesian_energy(robot, X, Xd, m_tp, I_l) + 0.5 * jnp.sum(J_m * thetad**2)
-            + 0.5 * jnp.sum(k * (theta - q) ** 2))
+    return (
+        cartesian_energy(robot, X, Xd, m_tp, I_l) + 0.5 * jnp.sum(J_m * thetad**2) + 0.5 * jnp.sum(k * (theta - q) ** 2)
+    )
 
 
 def cartesian_forward_dynamics(robot: T3KR, X, Xd, tau, m_tp, I_arm=None, viscous=0.0, coulomb=0.0):
@@ -208,9 +226,18 @@ def cartesian_forward_dynamics(robot: T3KR, X, Xd, tau, m_tp, I_arm=None, viscou
     X = jnp.asarray(X, dt)
     ch = chain_constants(robot, dt)
     I = _I_arm(robot, I_arm, dt)
-    return platform_acceleration(ch, chain_state(ch, X), jnp.asarray(Xd, dt), tau, I,
-                                 robot.g * robot.m_req * jnp.ones(4, dt), _M_ip(robot, m_tp, dt),
-                                 _gravity_vec(robot, dt), viscous, coulomb)
+    return platform_acceleration(
+        ch,
+        chain_state(ch, X),
+        jnp.asarray(Xd, dt),
+        tau,
+        I,
+        robot.g * robot.m_req * jnp.ones(4, dt),
+        _M_ip(robot, m_tp, dt),
+        _gravity_vec(robot, dt),
+        viscous,
+        coulomb,
+    )
 
 
 def cartesian_energy(robot: T3KR, X, Xd, m_tp, I_arm=None):

@@ -4,6 +4,7 @@ written atomically through `dcaljax.io`.
     save_gains(path, "rdcal_ag", gains)
     controller, gains = load_gains(path)
 """
+
 from __future__ import annotations
 
 import json
@@ -20,9 +21,14 @@ def save_gains(path, controller: str, gains: dict, schedule: str | None = None, 
     schedule the gains are for (stored as "schedule"; read back with `load_schedule`). `extra`
     items (JSON-serialisable) are stored beside them. ValueError on bad gains."""
     from .simulation import schedule_phases
+
     ctl.validate_gains(controller, gains, phases=schedule_phases(schedule))
-    doc = {"controller": controller, "gains": gains_to_json({k: gains[k] for k in ctl.gain_names(controller)}),
-           **({"schedule": schedule} if schedule else {}), **extra}
+    doc = {
+        "controller": controller,
+        "gains": gains_to_json({k: gains[k] for k in ctl.gain_names(controller)}),
+        **({"schedule": schedule} if schedule else {}),
+        **extra,
+    }
     write_json(path, doc, indent=2)
 
 
@@ -40,9 +46,11 @@ def load_gains(path) -> tuple[str, dict]:
     is refused here (read it with `load_schedule`)."""
     name, gains, schedule = load_schedule(path)
     if schedule is not None:
-        raise ValueError(f"gains file {path} holds gains scheduled over the task's phases ({schedule!r}); "
-                         f"read it with load_schedule and simulate(..., schedule={schedule!r}), or give "
-                         "gains constant over the task")
+        raise ValueError(
+            f"gains file {path} holds gains scheduled over the task's phases ({schedule!r}); "
+            f"read it with load_schedule and simulate(..., schedule={schedule!r}), or give "
+            "gains constant over the task"
+        )
     return name, gains
 
 
@@ -69,6 +77,7 @@ def load_schedule(path) -> tuple[str, dict, str | None]:
     if not isinstance(gains, dict):
         raise ValueError(f"gains file {path}: gains must be an object, got {type(gains).__name__}")
     from .simulation import schedule_phases
+
     try:
         phases = schedule_phases(schedule)
     except ValueError as e:
@@ -76,11 +85,21 @@ def load_schedule(path) -> tuple[str, dict, str | None]:
     number = lambda x: not isinstance(x, bool) and isinstance(x, (int, float))
     joints = lambda v: number(v) or (isinstance(v, list) and len(v) == 4 and all(map(number, v)))
     for k, v in gains.items():
-        ok = joints(v) if phases == 1 else (isinstance(v, list) and len(v) == phases and (
-            all(map(number, v)) or all(isinstance(x, list) and len(x) == 4 and all(map(number, x)) for x in v)))
+        ok = (
+            joints(v)
+            if phases == 1
+            else (
+                isinstance(v, list)
+                and len(v) == phases
+                and (all(map(number, v)) or all(isinstance(x, list) and len(x) == 4 and all(map(number, x)) for x in v))
+            )
+        )
         if not ok:
-            what = "a number or a list of 4 (per joint)" if phases == 1 else \
-                f"a list of {phases} (one per phase), of numbers or of lists of 4 (per joint)"
+            what = (
+                "a number or a list of 4 (per joint)"
+                if phases == 1
+                else f"a list of {phases} (one per phase), of numbers or of lists of 4 (per joint)"
+            )
             raise ValueError(f"gains file {path}: gain {k} must be {what}, got {str(v)[:60]}")
         try:
             finite = all(math.isfinite(float(x)) for x in np.ravel(np.asarray(v, dtype=object)))

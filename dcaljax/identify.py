@@ -10,6 +10,7 @@ where the log's plant has them, joint stiffness, damping and current-loop bandwi
 ones on log-parameters, tau_dist in N m, each inside bounds. The delay is enumerated; the noise
 level is the residual's white part. Jacobians by forward mode (one tangent per parameter).
 """
+
 from __future__ import annotations
 
 import time
@@ -25,18 +26,25 @@ from .simulation import substeps_for
 from .trajectory import pick_and_throw
 
 CI_Z = 1.959963984540054  # 95 % two-sided normal quantile
-UNIDENTIFIED_REL = 0.5     # a parameter whose 95 % interval exceeds +-50 % (+-0.5 N m for tau_dist) is not identified
+UNIDENTIFIED_REL = 0.5  # a parameter whose 95 % interval exceeds +-50 % (+-0.5 N m for tau_dist) is not identified
 # name: (shape, log-parameter?, lower, upper, start) -- start None: the log's scenario value
-PARAMS = {"payloads": ((8,), True, 1e-3, 5.0, None), "I_arm": ((), True, 0.05, 2.0, None),
-          "viscous": ((4,), True, 1e-3, 100.0, 1.0), "coulomb": ((4,), True, 1e-3, 100.0, 1.0),
-          "tau_dist": ((4,), False, -100.0, 100.0, None), "joint_stiffness": ((), True, 1e3, 2e5, None),
-          "joint_damping": ((), True, 1e-2, 1e3, None), "torque_bw_hz": ((), True, 10.0, 1e5, None)}
+PARAMS = {
+    "payloads": ((8,), True, 1e-3, 5.0, None),
+    "I_arm": ((), True, 0.05, 2.0, None),
+    "viscous": ((4,), True, 1e-3, 100.0, 1.0),
+    "coulomb": ((4,), True, 1e-3, 100.0, 1.0),
+    "tau_dist": ((4,), False, -100.0, 100.0, None),
+    "joint_stiffness": ((), True, 1e3, 2e5, None),
+    "joint_damping": ((), True, 1e-2, 1e3, None),
+    "torque_bw_hz": ((), True, 10.0, 1e5, None),
+}
 HW_PARAMS = ("joint_stiffness", "joint_damping", "torque_bw_hz")
 
 
 class Problem(NamedTuple):
     """One log made ready to fit: robot (the log's), controller, gains, sc (the fit's structure:
     no noise, no counts), task, I_hat (the controller's inertia), q_m (N, 4), n_sub."""
+
     robot: object
     controller: str
     gains: dict
@@ -53,8 +61,10 @@ def problem(robot, controller, gains, sc: Scenario, q_m, I_hat=None, n_sub=None)
     the horizon; its plant structure (which hardware fields exist, the encoder) the model's."""
     n = int(np.shape(q_m)[0])
     task = pick_and_throw(sc.a_max, robot, n_steps=n)
-    fit_sc = sc._replace(noise_std=jnp.zeros_like(sc.noise_std),
-                         encoder_counts=None if sc.encoder_counts is None else jnp.zeros_like(sc.encoder_counts))
+    fit_sc = sc._replace(
+        noise_std=jnp.zeros_like(sc.noise_std),
+        encoder_counts=None if sc.encoder_counts is None else jnp.zeros_like(sc.encoder_counts),
+    )
     if n_sub is None:  # enough for the stiffest plant the bounds allow
         hi = sc if sc.joint_stiffness is None else sc._replace(joint_stiffness=PARAMS["joint_stiffness"][3])
         n_sub = substeps_for(robot, hi)
@@ -74,6 +84,7 @@ def initial(names) -> dict:
     from .robot import T3KR
     from .scenarios import hardware
     from .trajectory import PAYLOADS
+
     nominal = dict(hardware(), payloads=PAYLOADS, I_arm=T3KR().I_arm, tau_dist=0.0)
     out = {}
     for k in names:
@@ -92,7 +103,7 @@ def from_x(x, names) -> dict:
     for k in names:
         shape, is_log = PARAMS[k][0], PARAMS[k][1]
         m = int(np.prod(shape))
-        v = x[i:i + m].reshape(shape)
+        v = x[i : i + m].reshape(shape)
         out[k], i = (jnp.exp(v) if is_log else v), i + m
     return out
 
@@ -127,15 +138,20 @@ def residual_fn(problems, names):
     """(x, delay, q_ms) -> r: every log's (q_m,log - q_m,sim) / NOISE_STD, flattened and
     concatenated; q_ms the logs' measured joints (traced like the delay: one compilation serves
     every candidate delay and every log of the same length)."""
+
     def r(x, delay, q_ms):
         p = from_x(x, names)
-        return jnp.concatenate([jnp.ravel(q - simulate_measured(pr, p, delay)) for pr, q in zip(problems, q_ms)]) \
+        return (
+            jnp.concatenate([jnp.ravel(q - simulate_measured(pr, p, delay)) for pr, q in zip(problems, q_ms)])
             / NOISE_STD
+        )
+
     return r
 
 
 class Fit(NamedTuple):
     """The best point of a fit: x, cost 0.5 |r|^2, r, Jacobian J at x, iterations, delay, costs."""
+
     x: np.ndarray
     cost: float
     r: np.ndarray
@@ -196,12 +212,14 @@ def compiled(problems, names, x0, has_delay):
     fc = jax.jit(rf).lower(jnp.asarray(x0), d0, q_ms).compile()
     jc = jax.jit(jax.jacfwd(rf)).lower(jnp.asarray(x0), d0, q_ms).compile()
     dl = (lambda d: jnp.asarray(d, jnp.int32)) if has_delay else (lambda d: None)
-    return (lambda x, d, q=None: fc(jnp.asarray(x), dl(d), q_ms if q is None else q)), \
-        (lambda x, d, q=None: jc(jnp.asarray(x), dl(d), q_ms if q is None else q)), time.perf_counter() - t0
+    return (
+        (lambda x, d, q=None: fc(jnp.asarray(x), dl(d), q_ms if q is None else q)),
+        (lambda x, d, q=None: jc(jnp.asarray(x), dl(d), q_ms if q is None else q)),
+        time.perf_counter() - t0,
+    )
 
 
-def identify(problems, delays=None, starts=2, iters=8, prefix=800, prefix_iters=8, seed=0, names=None,
-             callback=None):
+def identify(problems, delays=None, starts=2, iters=8, prefix=800, prefix_iters=8, seed=0, names=None, callback=None):
     """Fit the plant shared by `problems` (one per log), in two stages. 1: on the first `prefix`
     samples of every log, LM (`prefix_iters` Jacobians) for each candidate delay (`delays`; None:
     0..3 where the plant has one) from each of `starts` points: the nominal plant (`initial`) and
@@ -215,7 +233,7 @@ def identify(problems, delays=None, starts=2, iters=8, prefix=800, prefix_iters=
     x_start = to_x(initial(names), names)
     has_delay = sc0.delay_steps is not None
     delays = (list(range(4)) if has_delay else [None]) if delays is None else list(delays)
-    cb = (lambda stage: (lambda i, c: callback(stage, i, c))) if callback else (lambda stage: None)
+    cb = (lambda stage: lambda i, c: callback(stage, i, c)) if callback else (lambda stage: None)
     rng = np.random.default_rng(seed)
     points = [x_start] + [np.clip(x_start + rng.uniform(-0.3, 0.3, x_start.shape), lo, hi) for _ in range(starts - 1)]
     profile, best, times = {}, None, {"compile_s": 0.0, "fit_s": 0.0}
@@ -223,21 +241,38 @@ def identify(problems, delays=None, starts=2, iters=8, prefix=800, prefix_iters=
     f, jac, tc = compiled(problems, names, x_start, has_delay)
     times["compile_s"] += tc
     if len(delays) > 1 or len(points) > 1:
-        fs, js, tc = (f, jac, 0.0) if prefix >= n_min else \
-            compiled([truncated(pr, prefix) for pr in problems], names, x_start, has_delay)
+        fs, js, tc = (
+            (f, jac, 0.0)
+            if prefix >= n_min
+            else compiled([truncated(pr, prefix) for pr in problems], names, x_start, has_delay)
+        )
         times["compile_s"] += tc
         t0 = time.perf_counter()
         for d in delays:
             for j, x0 in enumerate(points):
-                fit = levenberg_marquardt(lambda x, d=d: fs(x, d), lambda x, d=d: js(x, d), x0, lo, hi, prefix_iters,
-                                          callback=cb(f"delay {d}, start {j + 1}"))
+                fit = levenberg_marquardt(
+                    lambda x, d=d: fs(x, d),
+                    lambda x, d=d: js(x, d),
+                    x0,
+                    lo,
+                    hi,
+                    prefix_iters,
+                    callback=cb(f"delay {d}, start {j + 1}"),
+                )
                 profile[d] = min(profile.get(d, np.inf), fit.cost)
                 if best is None or fit.cost < best.cost:
                     best = fit._replace(delay=d)
         times["fit_s"] += time.perf_counter() - t0
     delay = best.delay if best is not None else delays[0]
     t0 = time.perf_counter()
-    fit = levenberg_marquardt(lambda x: f(x, delay), lambda x: jac(x, delay), x_start if best is None else best.x,
-                              lo, hi, iters, callback=cb("whole logs"))
+    fit = levenberg_marquardt(
+        lambda x: f(x, delay),
+        lambda x: jac(x, delay),
+        x_start if best is None else best.x,
+        lo,
+        hi,
+        iters,
+        callback=cb("whole logs"),
+    )
     times["fit_s"] += time.perf_counter() - t0
     return fit._replace(delay=delay if has_delay else None), names, profile, times

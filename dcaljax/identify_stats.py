@@ -8,6 +8,7 @@ not determine, and every parameter with weight in it has an infinite variance (n
 std of its first differences / sqrt(2) (the closed loop's slow response to the noise cancels
 there), the floor a perfect fit would reach.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -37,7 +38,7 @@ def covariance(J, r, n_samples=None, lag=LAG):
     if lag and n_samples is not None:
         B, i = np.zeros((P, P)), 0
         for m in n_samples:
-            g = (J[i:i + 4 * m] * r[i:i + 4 * m, None]).reshape(m, 4, P).sum(1)
+            g = (J[i : i + 4 * m] * r[i : i + 4 * m, None]).reshape(m, 4, P).sum(1)
             B += g.T @ g
             L = min(lag, m // 4)
             for k in range(1, L + 1):
@@ -58,7 +59,7 @@ def noise_level(r, n_logs_samples) -> float:
     """The white noise std (rad) in residuals r (units of NOISE_STD), per log of (N_i, 4) samples."""
     parts, i = [], 0
     for n in n_logs_samples:
-        parts.append(np.diff(np.asarray(r[i:i + 4 * n]).reshape(n, 4), axis=0))
+        parts.append(np.diff(np.asarray(r[i : i + 4 * n]).reshape(n, 4), axis=0))
         i += 4 * n
     d = np.concatenate(parts)
     return float(np.sqrt(np.mean(d * d) / 2)) * NOISE_STD
@@ -79,14 +80,26 @@ def summary(fit, names, n_logs_samples) -> dict:
         else:
             lo, hi = x - CI_Z * s, x + CI_Z * s
             ok = np.isfinite(s) and CI_Z * s < UNIDENTIFIED_REL
-        params[lab] = dict(value=float(v), sigma_x=float(s) if np.isfinite(s) else None,
-                           ci95=[float(lo), float(hi)] if ok else None, identified=bool(ok),
-                           coordinate="log" if is_log else "N m")
+        params[lab] = dict(
+            value=float(v),
+            sigma_x=float(s) if np.isfinite(s) else None,
+            ci95=[float(lo), float(hi)] if ok else None,
+            identified=bool(ok),
+            coordinate="log" if is_log else "N m",
+        )
     sd = np.sqrt(np.where(np.isfinite(np.diag(cov)), np.diag(cov), np.nan))
     corr = cov / np.outer(sd, sd)
     corr = [[None if not np.isfinite(c) else round(float(c), 4) for c in row] for row in corr]
     rms = float(np.sqrt(np.mean(np.asarray(fit.r) ** 2))) * NOISE_STD
     noise = noise_level(fit.r, n_logs_samples)
-    return dict(params=params, correlation={"labels": labels(names), "matrix": corr},
-                residual_rms_rad=rms, noise_std_rad=noise, residual_over_noise=rms / noise, s2=s2,
-                cost=float(fit.cost), iterations=int(fit.iterations), n_residuals=int(np.size(fit.r)))
+    return dict(
+        params=params,
+        correlation={"labels": labels(names), "matrix": corr},
+        residual_rms_rad=rms,
+        noise_std_rad=noise,
+        residual_over_noise=rms / noise,
+        s2=s2,
+        cost=float(fit.cost),
+        iterations=int(fit.iterations),
+        n_residuals=int(np.size(fit.r)),
+    )

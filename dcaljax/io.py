@@ -7,6 +7,7 @@ JSON has no NaN or Infinity (Python's json writes them anyway, and other readers
 the file): `strict` writes NaN as null and +-inf as the strings "inf" / "-inf", which
 `dcaljax.cli.config_from_json` reads back as floats.
 """
+
 from __future__ import annotations
 
 import json
@@ -83,5 +84,3 @@ def write_json(path, obj, indent=1) -> None:
     text = dumps(obj, indent)  # before the file is opened: an unserialisable object leaves nothing
     with atomic_open(path) as f:
         f.write(text)
-
-

@@ -11,6 +11,7 @@ Conventions: J is the 4x4 Jacobian of Xdot = J qdot; K = dq/dX = J^-1 is the Jac
 the closed-form inverse model, which is what the simulator integrates with (no Newton
 iteration inside the time loop).
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -70,7 +71,8 @@ def inverse_kinematics(robot: T3KR, X):
             pose = np.asarray(X)[idx[:-1]]
             raise ValueError(
                 f"pose X={pose.tolist()} is outside the workspace: chain {idx[-1] + 1} cannot reach it "
-                f"(|c/n| = {abs(float(np.asarray(ratio)[idx])):.4f} > 1)")
+                f"(|c/n| = {abs(float(np.asarray(ratio)[idx])):.4f} > 1)"
+            )
     return jnp.arctan2(b, a) + jnp.arccos(ratio)
 
 
@@ -85,6 +87,7 @@ class Chains(NamedTuple):
 
     ca, sa: cos, sin alpha_i; shm: s_i m/2; ox, oy: (r - R) cos, sin alpha_i; L; k = L^2 - l^2.
     """
+
     ca: jax.Array
     sa: jax.Array
     shm: jax.Array
@@ -100,14 +103,16 @@ def chain_constants(robot: T3KR, dtype=None) -> Chains:
     ca, sa = jnp.cos(alpha), jnp.sin(alpha)
     shm = jnp.asarray(_S, dtype) * (robot.r * jnp.cos(robot.alpha0))
     c = lambda v: jnp.asarray(v, dtype)
-    return Chains(ca, sa, shm, (robot.r - robot.R) * ca, (robot.r - robot.R) * sa, c(robot.L),
-                  c(robot.L**2 - robot.l**2))
+    return Chains(
+        ca, sa, shm, (robot.r - robot.R) * ca, (robot.r - robot.R) * sa, c(robot.L), c(robot.L**2 - robot.l**2)
+    )
 
 
 class ChainState(NamedTuple):
     """Per-chain closed-form IK terms at a pose (each (..., 4)): d = C_i - A_i (dx, dy; d_z = z),
     a cos q + b sin q = c, s = sqrt(a^2 + b^2 - c^2) (= -dG/dq of G = a cos q + b sin q - c),
     and cos q, sin q of the elbow-out root (no trigonometric call)."""
+
     dx: jax.Array
     dy: jax.Array
     z: jax.Array
@@ -238,8 +243,9 @@ def forward_kinematics(robot: T3KR, q):
     X = _fk(robot, q)
     if _is_concrete(X):
         Xn = np.asarray(X)
-        if not (np.all(np.isfinite(Xn)) and np.allclose(np.asarray(inverse_kinematics(robot, X)), np.asarray(q),
-                                                        atol=1e-6)):
+        if not (
+            np.all(np.isfinite(Xn)) and np.allclose(np.asarray(inverse_kinematics(robot, X)), np.asarray(q), atol=1e-6)
+        ):
             raise ValueError(f"joint angles q={np.asarray(q).tolist()} have no assembly (forward model failed)")
     return X
 

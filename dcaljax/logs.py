@@ -10,6 +10,7 @@ Columns t, q_d, q_m and tau_cmd are required; q (true joints), tau_app and e (Ca
 X - X_d) are optional (a real robot's log has no true joints). `check_log` refuses a damaged log
 with one line naming the problem.
 """
+
 from __future__ import annotations
 
 import csv
@@ -20,8 +21,15 @@ from typing import NamedTuple
 import numpy as np
 
 FORMAT, VERSION, JOINTS = "dcaljax-log", 1, 4
-GROUPS = {"t": ("s", 1), "q_d": ("rad", 4), "q_m": ("rad", 4), "q": ("rad", 4), "tau_cmd": ("N m", 4),
-          "tau_app": ("N m", 4), "e": ("m", 3)}  # column group -> (unit, width)
+GROUPS = {
+    "t": ("s", 1),
+    "q_d": ("rad", 4),
+    "q_m": ("rad", 4),
+    "q": ("rad", 4),
+    "tau_cmd": ("N m", 4),
+    "tau_app": ("N m", 4),
+    "e": ("m", 3),
+}  # column group -> (unit, width)
 REQUIRED = ("t", "q_d", "q_m", "tau_cmd")
 DT_TOL = 1e-9  # s: |t_k - k dt| allowed (the repr of k * dt)
 
@@ -36,6 +44,7 @@ def columns(group: str, width: int | None = None) -> list[str]:
 class Log(NamedTuple):
     """A loaded log: header (dict, the JSON header) and arrays t (N,), q_d, q_m, tau_cmd (N, 4),
     q, tau_app (N, 4) and e (N, 3), None where the log has no such columns."""
+
     header: dict
     t: np.ndarray
     q_d: np.ndarray
@@ -56,16 +65,19 @@ def _versions() -> dict:
     import platform
 
     import jax
+
     try:
         from importlib.metadata import version
+
         own = version("dcaljax")
     except Exception:  # not installed: run from a source tree
         own = "source"
     return {"dcaljax": own, "jax": jax.__version__, "numpy": np.__version__, "python": platform.python_version()}
 
 
-def save_log(rollout, path, *, controller: str, gains: dict, scenario, robot=None, q_m=None,
-             **extra) -> tuple[str, str]:
+def save_log(
+    rollout, path, *, controller: str, gains: dict, scenario, robot=None, q_m=None, **extra
+) -> tuple[str, str]:
     """Write a recorded Rollout (`simulate(..., record=True)`) to `path` (RUN.csv) and its header
     (RUN.json); returns both paths. q_m (N, 4): the measured joints (None: the Rollout's own
     `q_m`, what the controller read). controller, gains, scenario, robot: what the run used (the header keeps
@@ -73,6 +85,7 @@ def save_log(rollout, path, *, controller: str, gains: dict, scenario, robot=Non
     from .gainsio import atomic_open, gains_to_json
     from .robot import T3KR
     from .scenario_io import robot_to_json, scenario_to_json
+
     if rollout.q is None:
         raise ValueError("save_log needs a recorded Rollout (simulate(..., record=True))")
     q = np.asarray(rollout.q, float)
@@ -85,15 +98,33 @@ def save_log(rollout, path, *, controller: str, gains: dict, scenario, robot=Non
         lim = float(rollout.tau_limit)
         tau_app = np.clip(tau, -lim, lim) if float(scenario.saturate) > 0 else tau
     e = np.asarray(rollout.X, float)[:, :3] - np.asarray(rollout.X_d, float)[:, :3]
-    data = dict(t=np.asarray(rollout.t, float)[:, None], q_d=np.asarray(rollout.q_d, float),
-                q_m=np.asarray(q_m, float), q=q, tau_cmd=tau, tau_app=tau_app, e=e)
+    data = dict(
+        t=np.asarray(rollout.t, float)[:, None],
+        q_d=np.asarray(rollout.q_d, float),
+        q_m=np.asarray(q_m, float),
+        q=q,
+        tau_cmd=tau,
+        tau_app=tau_app,
+        e=e,
+    )
     cols = [c for g in GROUPS for c in columns(g)]
     dt = float(np.asarray(rollout.t)[1] - np.asarray(rollout.t)[0]) if n > 1 else None
-    header = {"format": FORMAT, "version": VERSION, "dt": dt, "n_samples": n, "joints": JOINTS, "columns": cols,
-              "units": {g: u for g, (u, _) in GROUPS.items()}, "controller": controller,
-              "gains": gains_to_json(gains), "scenario": scenario_to_json(scenario),
-              "robot": robot_to_json(robot or T3KR()), "task": {"a_max": float(scenario.a_max), "n_steps": n},
-              "versions": _versions(), **extra}
+    header = {
+        "format": FORMAT,
+        "version": VERSION,
+        "dt": dt,
+        "n_samples": n,
+        "joints": JOINTS,
+        "columns": cols,
+        "units": {g: u for g, (u, _) in GROUPS.items()},
+        "controller": controller,
+        "gains": gains_to_json(gains),
+        "scenario": scenario_to_json(scenario),
+        "robot": robot_to_json(robot or T3KR()),
+        "task": {"a_max": float(scenario.a_max), "n_steps": n},
+        "versions": _versions(),
+        **extra,
+    }
     table = np.concatenate([data[g] for g in GROUPS], axis=1)
     with atomic_open(path, newline="") as f:
         w = csv.writer(f, lineterminator="\n")
@@ -191,7 +222,9 @@ def check_log(header, rows, source: str = "log") -> Log:
     off = np.abs(t - t[0] - dt * np.arange(n))
     if t[0] != 0 or off.max() > DT_TOL:
         k = int(np.argmax(off)) if t[0] == 0 else 0
-        raise bad(f"sample times do not match dt = {dt!r} s: row {k + 1} is at t = {t[k]!r} s, not {k * dt!r} s "
-                  f"(a log starts at t = 0 with one row every dt)")
+        raise bad(
+            f"sample times do not match dt = {dt!r} s: row {k + 1} is at t = {t[k]!r} s, not {k * dt!r} s "
+            f"(a log starts at t = 0 with one row every dt)"
+        )
     get = lambda g: table[:, [names.index(c) for c in columns(g)]] if columns(g)[0] in names else None
     return Log(header, t, get("q_d"), get("q_m"), get("tau_cmd"), get("q"), get("tau_app"), get("e"))

@@ -4,6 +4,7 @@ The closed loop accumulates a running `Summary` (`summary_init`, `summary_update
 indices read it, or a Rollout's trajectories where recorded, over the task's mask. A
 diverged run gives NaN, never a number that could be averaged in unnoticed.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, NamedTuple
@@ -27,6 +28,7 @@ class Summary(NamedTuple):
     over2 sum of relu(|tau| - limit)^2 dt (N^2 m^2 s); tv total variation sum |tau_k - tau_k-1|
     (N m); release_state (8, 8) true [X, Xdot] at each release sample; diverged.
     """
+
     n: jax.Array
     se_cart: jax.Array
     se_joint: jax.Array
@@ -55,13 +57,17 @@ def summary_update(s: Summary, mask, X, Xd, X_d, q, q_d, tau, tau_prev, lim, k, 
     hit = (k == release_index)[:, None]
     div = ~jnp.all(jnp.isfinite(X)) | (jnp.max(jnp.abs(eq)) > DIVERGENCE_RAD)
     div = div if bad is None else div | bad
-    return Summary(s.n + mask, s.se_cart + mask * jnp.sum(ex * ex), s.se_joint + mask * jnp.sum(eq * eq),
-                   jnp.maximum(s.tau_peak, mask * jnp.abs(tau)),
-                   s.sat_steps + mask * jnp.any(jnp.abs(tau) >= lim),
-                   s.over2 + mask * dt * jnp.sum(over * over),
-                   s.tv + mask * jnp.where(k > 0, jnp.sum(jnp.abs(tau - tau_prev)), 0.0),
-                   jnp.where(hit, jnp.concatenate([X, Xd])[None], s.release_state),
-                   s.diverged | div)
+    return Summary(
+        s.n + mask,
+        s.se_cart + mask * jnp.sum(ex * ex),
+        s.se_joint + mask * jnp.sum(eq * eq),
+        jnp.maximum(s.tau_peak, mask * jnp.abs(tau)),
+        s.sat_steps + mask * jnp.any(jnp.abs(tau) >= lim),
+        s.over2 + mask * dt * jnp.sum(over * over),
+        s.tv + mask * jnp.where(k > 0, jnp.sum(jnp.abs(tau - tau_prev)), 0.0),
+        jnp.where(hit, jnp.concatenate([X, Xd])[None], s.release_state),
+        s.diverged | div,
+    )
 
 
 def _per_run(a, v):

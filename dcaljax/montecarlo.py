@@ -20,12 +20,14 @@ process runs the same program on the same (deterministic) scenarios, each host c
 the shard of every chunk that lives on its devices, and the results are all-gathered; only
 process 0 writes files.
 """
+
 from __future__ import annotations
 
 if __name__ == "__main__":  # `python -m dcaljax.montecarlo`: the command line, before this module imports JAX
     import sys
 
     from dcaljax.cli.montecarlo import main
+
     sys.exit(main())
 
 import time
@@ -51,29 +53,46 @@ METRICS = ("rmse_cartesian", "rmse_joint", "peak_torque", "saturation_fraction",
 
 # --------------------------------------------------------------------------- the runs
 
+
 def _run_metrics(robot, controller, gains, sc, i, key, n_steps, exact_sign, substeps=1):
     """One run: its task at sc.a_max, the closed loop (`substeps` RK4 steps per period), the metrics."""
     task = task_plan(sc.a_max, robot, n_steps=n_steps)  # evaluated inside the loop: no per-run arrays
-    out = simulate(robot, controller, gains, sc, jax.random.fold_in(key, i), task, exact_sign=exact_sign,
-                   record=False, substeps=substeps)
+    out = simulate(
+        robot,
+        controller,
+        gains,
+        sc,
+        jax.random.fold_in(key, i),
+        task,
+        exact_sign=exact_sign,
+        record=False,
+        substeps=substeps,
+    )
     rc, rj = rmse_cartesian(out), rmse_joint(out)
     released = (task.release_index >= 0) & (task.release_index < n_steps)  # a short horizon may cut throws
     diverged = out.diverged | ~jnp.isfinite(rc) | ~jnp.isfinite(rj)
-    return dict(rmse_cartesian=rc, rmse_joint=rj, peak_torque=peak_torque(out), saturation_fraction=
-                saturation_fraction(out), landing_error=jnp.where(released, landing_error(out), jnp.nan),
-                diverged=diverged)
+    return dict(
+        rmse_cartesian=rc,
+        rmse_joint=rj,
+        peak_torque=peak_torque(out),
+        saturation_fraction=saturation_fraction(out),
+        landing_error=jnp.where(released, landing_error(out), jnp.nan),
+        diverged=diverged,
+    )
 
 
 @partial(jax.jit, static_argnums=(1, 6, 7, 8))
 def _chunk(robot, controller, gains, sc, idx, key, n_steps, exact_sign, substeps=1):
     return jax.vmap(lambda s, i: _run_metrics(robot, controller, gains, s, i, key, n_steps, exact_sign, substeps))(
-        sc, idx)
+        sc, idx
+    )
 
 
 class MonteCarlo(NamedTuple):
     """runs[controller][metric]: per-run numpy arrays (n,) ((n, 4) peak_torque, (n, 8)
     landing_error); summary[controller]: `summarize` of them; timing[controller]: compile_s,
     run_s (after compilation), runs_per_s; devices, chunk (per chunk, a multiple of devices)."""
+
     runs: dict
     summary: dict
     timing: dict
@@ -87,14 +106,16 @@ def _gains_for(controllers, gains):
         gains = {controllers[0]: gains}  # a flat gains dict of the only law
     extra = [c for c in gains if c not in controllers]
     if extra:
-        raise ValueError(f"gains given for {', '.join(map(str, extra))}, not among the controllers "
-                         f"{', '.join(controllers)}")
+        raise ValueError(
+            f"gains given for {', '.join(map(str, extra))}, not among the controllers {', '.join(controllers)}"
+        )
     return {c: ctl.validate_gains(c, dict(gains[c]) if c in gains else ctl.paper_gains(c)) for c in controllers}
 
 
 def _gather(x):
     if jax.process_count() > 1:
         from jax.experimental import multihost_utils
+
         return np.asarray(multihost_utils.process_allgather(x, tiled=True))
     return np.asarray(x)
 
@@ -120,8 +141,10 @@ def check_scenarios(scenarios: Scenario) -> int:
     a = np.asarray(scenarios.a_max) / G0
     low = np.flatnonzero(a < min_a_max_g() - 1e-9)
     if low.size:
-        raise ValueError(f"run {low[0]}: scenario field a_max is {a[low[0]]:.4g} G, below the task's minimum "
-                         f"{min_a_max_g():.4f} G ({low.size} run(s) in all)")
+        raise ValueError(
+            f"run {low[0]}: scenario field a_max is {a[low[0]]:.4g} G, below the task's minimum "
+            f"{min_a_max_g():.4f} G ({low.size} run(s) in all)"
+        )
     return n
 
 
@@ -145,10 +168,21 @@ def _check_done(done: dict, controllers, n: int, c: int) -> dict:
     return done
 
 
-def monte_carlo(controllers, gains, scenarios: Scenario, key, chunk: int | None = 128, *, n_steps: int | None = None,
-                robot: T3KR | None = None, devices=None, exact_sign: bool = False,
-                progress: Callable | None = None, done: dict | None = None,
-                on_chunk: Callable | None = None) -> MonteCarlo:
+def monte_carlo(
+    controllers,
+    gains,
+    scenarios: Scenario,
+    key,
+    chunk: int | None = 128,
+    *,
+    n_steps: int | None = None,
+    robot: T3KR | None = None,
+    devices=None,
+    exact_sign: bool = False,
+    progress: Callable | None = None,
+    done: dict | None = None,
+    on_chunk: Callable | None = None,
+) -> MonteCarlo:
     """Simulate every scenario of the batch with every law of `controllers`.
 
     controllers: a name or a sequence of names; gains: {name: gains} (missing laws get
@@ -192,8 +226,9 @@ def monte_carlo(controllers, gains, scenarios: Scenario, key, chunk: int | None 
 
     def batch(start):
         idx = pad_index(n, c, start)  # a last short chunk repeats the last run
-        return put_batch(jax.tree_util.tree_map(lambda a: a[idx], host), sharding), put_batch(idx.astype(np.int32),
-                                                                                              sharding)
+        return put_batch(jax.tree_util.tree_map(lambda a: a[idx], host), sharding), put_batch(
+            idx.astype(np.int32), sharding
+        )
 
     runs, summary, timing = {}, {}, {}
     for name in controllers:
@@ -226,8 +261,9 @@ def _stats(x):
     x = x[np.isfinite(x)]
     if x.size == 0:
         return dict(mean=None, median=None, p95=None, max=None)
-    return dict(mean=float(np.mean(x)), median=float(np.median(x)), p95=float(np.percentile(x, 95)),
-                max=float(np.max(x)))
+    return dict(
+        mean=float(np.mean(x)), median=float(np.median(x)), p95=float(np.percentile(x, 95)), max=float(np.max(x))
+    )
 
 
 def summarize(runs: dict) -> dict:
@@ -240,7 +276,9 @@ def summarize(runs: dict) -> dict:
     land = np.asarray(runs["landing_error"], float)[ok]
     worst = np.array([np.max(r[np.isfinite(r)]) if np.isfinite(r).any() else np.nan for r in land])
     return {
-        "n_runs": int(div.size), "n_diverged": int(div.sum()), "diverged_runs": np.flatnonzero(div).tolist(),
+        "n_runs": int(div.size),
+        "n_diverged": int(div.sum()),
+        "diverged_runs": np.flatnonzero(div).tolist(),
         "rmse_cartesian_mm": _stats(runs["rmse_cartesian"][ok]),
         "rmse_joint_deg": _stats(runs["rmse_joint"][ok]),
         "peak_motor_torque_Nm": _stats(np.max(runs["peak_torque"][ok], axis=-1) if ok.any() else []),
@@ -256,10 +294,15 @@ def rank_correlations(sc: Scenario, runs: dict) -> dict:
     over the runs that did not diverge: which condition the law is sensitive to.
     {law: {factor: rho or None}}."""
     rank = lambda v: np.argsort(np.argsort(v)).astype(float)
-    f = {"a_max": np.asarray(sc.a_max), "payload": np.mean(np.asarray(sc.payloads), 1),
-         "I_arm_error": np.asarray(sc.I_arm_error), "noise_std": np.asarray(sc.noise_std),
-         "viscous": np.mean(np.asarray(sc.viscous), 1), "coulomb": np.mean(np.asarray(sc.coulomb), 1),
-         "abs_tau_dist": np.mean(np.abs(np.asarray(sc.tau_dist)), 1)}
+    f = {
+        "a_max": np.asarray(sc.a_max),
+        "payload": np.mean(np.asarray(sc.payloads), 1),
+        "I_arm_error": np.asarray(sc.I_arm_error),
+        "noise_std": np.asarray(sc.noise_std),
+        "viscous": np.mean(np.asarray(sc.viscous), 1),
+        "coulomb": np.mean(np.asarray(sc.coulomb), 1),
+        "abs_tau_dist": np.mean(np.abs(np.asarray(sc.tau_dist)), 1),
+    }
     for k in ("joint_stiffness", "delay_steps"):  # the hardware factors, where sampled (per-run mean)
         if getattr(sc, k) is not None:
             f[k] = np.asarray(getattr(sc, k), float).reshape(len(f["a_max"]), -1).mean(1)
@@ -267,6 +310,8 @@ def rank_correlations(sc: Scenario, runs: dict) -> dict:
     for name, r in runs.items():
         ok = ~np.asarray(r["diverged"], bool)
         y = np.asarray(r["rmse_cartesian"])[ok]
-        out[name] = {k: (float(np.corrcoef(rank(x[ok]), rank(y))[0, 1]) if ok.sum() > 2 and np.ptp(x[ok]) > 0
-                         else None) for k, x in f.items()}
+        out[name] = {
+            k: (float(np.corrcoef(rank(x[ok]), rank(y))[0, 1]) if ok.sum() > 2 and np.ptp(x[ok]) > 0 else None)
+            for k, x in f.items()
+        }
     return out

@@ -5,12 +5,14 @@ beside the paper's values, writes it as JSON and draws the figures as PNGs (the 
 line lives in `dcaljax.cli.paper`; this module computes and formats, `plots.paper_figures`
 draws). Diverged runs are reported as such, never averaged into a number.
 """
+
 from __future__ import annotations
 
 if __name__ == "__main__":  # `python -m dcaljax.paper`: the command line, before this module imports JAX
     import sys
 
     from dcaljax.cli.paper import main
+
     sys.exit(main())
 
 import logging
@@ -30,12 +32,18 @@ from .trajectory import default_horizon, pick_and_throw
 _LOG = logging.getLogger(__name__)  # progress lines; the programs pass their own `log`
 
 LAWS = ctl.PAPER  # the paper's three laws and the Fig. 11 ablation
-LABELS = {"dcal": "Standard DCAL", "arise": "Adaptive RISE", "rdcal_ag": "Proposed RDCAL-AG",
-          "dcal_sliding": "DCAL + sliding"}
+LABELS = {
+    "dcal": "Standard DCAL",
+    "arise": "Adaptive RISE",
+    "rdcal_ag": "Proposed RDCAL-AG",
+    "dcal_sliding": "DCAL + sliding",
+}
 # Table 3 of the paper: RMSE_Tc (mm) and RMSE_J (deg) for S1, S2.
-PAPER = {"dcal": {"tc": (0.0981, 0.1252), "j": (0.0136, 0.0149)},
-         "arise": {"tc": (0.0888, 0.0877), "j": (0.0090, 0.0101)},
-         "rdcal_ag": {"tc": (0.0545, 0.0629), "j": (0.0073, 0.0074)}}
+PAPER = {
+    "dcal": {"tc": (0.0981, 0.1252), "j": (0.0136, 0.0149)},
+    "arise": {"tc": (0.0888, 0.0877), "j": (0.0090, 0.0101)},
+    "rdcal_ag": {"tc": (0.0545, 0.0629), "j": (0.0073, 0.0074)},
+}
 SEED0 = 1000  # evaluation noise seeds SEED0, SEED0+1, ... (the tests use small seeds)
 
 
@@ -49,8 +57,20 @@ def study_gains(laws, gains=None, k_scale=1.0):
     return out
 
 
-def run_study(robot, laws, scen_names, n_seeds, gains, log=_LOG.info, record=True, progress=None, stop=None,
-              scenarios=None, controllers=None, schedules=None):
+def run_study(
+    robot,
+    laws,
+    scen_names,
+    n_seeds,
+    gains,
+    log=_LOG.info,
+    record=True,
+    progress=None,
+    stop=None,
+    scenarios=None,
+    controllers=None,
+    schedules=None,
+):
     """Simulate every (law, scenario) on n_seeds noise seeds with gains[law]; return (results,
     the recorded rollouts of the first seed for the figures, empty unless `record`).
     scenarios: {name: Scenario} in place of `scenario(name)`; controllers: {law: controller
@@ -75,11 +95,15 @@ def run_study(robot, laws, scen_names, n_seeds, gains, log=_LOG.info, record=Tru
             pk = np.asarray(jax.vmap(peak_torque)(lean))
             land = np.asarray(jax.vmap(landing_error)(lean))
             ok = ~div
-            stat = lambda a: ([float(np.mean(a[ok])), float(np.std(a[ok]))] if ok.any() else None)
+            stat = lambda a: [float(np.mean(a[ok])), float(np.std(a[ok]))] if ok.any() else None
             results.setdefault(law, {})[sn] = {
-                "rmse_tc_mm": stat(tc), "rmse_j_deg": stat(tj), "diverged": int(div.sum()), "seeds": n_seeds,
+                "rmse_tc_mm": stat(tc),
+                "rmse_j_deg": stat(tj),
+                "diverged": int(div.sum()),
+                "seeds": n_seeds,
                 "peak_motor_torque_Nm": float(np.max(pk[ok])) if ok.any() else None,
-                "landing_error_mm": stat(land.mean(1)) if ok.any() else None}
+                "landing_error_mm": stat(land.mean(1)) if ok.any() else None,
+            }
             if record:
                 rollouts[(law, sn)] = simulate(robot, name, g, sc, keys[0], task, schedule=sched)
             log(f"  {sn} {law:13s} {time.time() - t0:6.1f} s  " + _fmt(results[law][sn], "rmse_tc_mm") + " mm")
@@ -109,8 +133,7 @@ def _improvement(res, a, b, key, sn):
 def table3(res, scen_names) -> str:
     """Markdown Table 3: ours (mean ± std over seeds) beside the paper's values."""
     cols = [f"RMSE_Tc {s} [mm]" for s in scen_names] + [f"RMSE_J {s} [deg]" for s in scen_names]
-    lines = ["| law | " + " | ".join(f"{c} ours | paper" for c in cols) + " |",
-             "|---|" + "---|---|" * len(cols)]
+    lines = ["| law | " + " | ".join(f"{c} ours | paper" for c in cols) + " |", "|---|" + "---|---|" * len(cols)]
     idx = {"S1": 0, "S2": 1}
     for law in res:
         cells = []
@@ -119,8 +142,10 @@ def table3(res, scen_names) -> str:
                 paper = PAPER.get(law, {}).get(pk)
                 cells.append(_fmt(res[law][sn], key) + " | " + (f"{paper[idx[sn]]:.4f}" if paper else "—"))
         lines.append(f"| {LABELS[law]} | " + " | ".join(cells) + " |")
-    paper_imp = {("rdcal_ag", "dcal"): {"tc": (44.4, 49.7), "j": (46.3, 50.3)},
-                 ("rdcal_ag", "arise"): {"tc": (38.6, 28.3), "j": (18.8, 26.7)}}
+    paper_imp = {
+        ("rdcal_ag", "dcal"): {"tc": (44.4, 49.7), "j": (46.3, 50.3)},
+        ("rdcal_ag", "arise"): {"tc": (38.6, 28.3), "j": (18.8, 26.7)},
+    }
     for (a, b), pv in paper_imp.items():
         cells = []
         for key, pk in (("rmse_tc_mm", "tc"), ("rmse_j_deg", "j")):
@@ -129,22 +154,35 @@ def table3(res, scen_names) -> str:
         lines.append(f"| Improvement w.r.t. {LABELS[b].split()[-1]} | " + " | ".join(cells) + " |")
     if "dcal_sliding" in res:
         for sn in scen_names:
-            lines.append(f"\nFig. 11 ({sn}): DCAL + sliding improves DCAL by "
-                         f"{_improvement(res, 'dcal_sliding', 'dcal', 'rmse_tc_mm', sn)} (paper, S2: 8 %); RDCAL-AG "
-                         f"improves DCAL + sliding by {_improvement(res, 'rdcal_ag', 'dcal_sliding', 'rmse_tc_mm', sn)}"
-                         " (paper, S2: 46 %).")
+            lines.append(
+                f"\nFig. 11 ({sn}): DCAL + sliding improves DCAL by "
+                f"{_improvement(res, 'dcal_sliding', 'dcal', 'rmse_tc_mm', sn)} (paper, S2: 8 %); RDCAL-AG "
+                f"improves DCAL + sliding by {_improvement(res, 'rdcal_ag', 'dcal_sliding', 'rmse_tc_mm', sn)}"
+                " (paper, S2: 46 %)."
+            )
     return "\n".join(lines)
 
 
 def torque_table(res, scen_names, limit=T3KR.tau_max) -> str:
     """Markdown table of peak motor torques (against the motor-side `limit`, N m) and landing errors."""
-    lines = ["| law | " + " | ".join(f"peak motor torque {s} [N m]" for s in scen_names) + " | landing error "
-             + " | ".join(scen_names) + " [mm] |", "|---|" + "---|" * (2 * len(scen_names))]
+    lines = [
+        "| law | "
+        + " | ".join(f"peak motor torque {s} [N m]" for s in scen_names)
+        + " | landing error "
+        + " | ".join(scen_names)
+        + " [mm] |",
+        "|---|" + "---|" * (2 * len(scen_names)),
+    ]
     for law in res:
         pk = [res[law][s]["peak_motor_torque_Nm"] for s in scen_names]
         ld = [res[law][s]["landing_error_mm"] for s in scen_names]
-        lines.append(f"| {LABELS[law]} | " + " | ".join("diverged" if p is None else
-                                                          f"{p:.1f} ({'within' if p <= limit else 'ABOVE'} {limit:g})"
-                                                          for p in pk)
-                     + " | " + " | ".join("—" if d is None else f"{d[0]:.1f}" for d in ld) + " |")
+        lines.append(
+            f"| {LABELS[law]} | "
+            + " | ".join(
+                "diverged" if p is None else f"{p:.1f} ({'within' if p <= limit else 'ABOVE'} {limit:g})" for p in pk
+            )
+            + " | "
+            + " | ".join("—" if d is None else f"{d[0]:.1f}" for d in ld)
+            + " |"
+        )
     return "\n".join(lines)

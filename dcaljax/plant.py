@@ -8,6 +8,7 @@ link q coupled by a spring-damper) integrated by `n_sub` RK4 substeps, and the m
 the encoder on the rotor (two-mass joints), white noise and whole encoder counts. A Scenario
 field that is None leaves its effect out of the graph.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -22,7 +23,7 @@ from .robot import T3KR
 from .scenarios import DELAY_MAX, Scenario
 from .trajectory import DT
 
-OMEGA_H = 0.5    # RK4 substeps are chosen so that omega_max h <= OMEGA_H at the two-mass joint mode
+OMEGA_H = 0.5  # RK4 substeps are chosen so that omega_max h <= OMEGA_H at the two-mass joint mode
 OMEGA_H_MAX = 1.0  # a run with omega_max h above this (traced stiffness, too few substeps) is flagged diverged
 
 
@@ -30,6 +31,7 @@ class PlantState(NamedTuple):
     """The hardware plant's own state (None: the effect is absent). theta, thetad (4,) rotor
     angle and rate, joint side (two-mass joints); tau_a (4,) the current loop's torque; buf
     (DELAY_MAX, 4) the last commands, newest first (delay)."""
+
     theta: jax.Array | None = None
     thetad: jax.Array | None = None
     tau_a: jax.Array | None = None
@@ -41,6 +43,7 @@ class Plant(NamedTuple):
     effects are in the graph (static); I_plant the rigid-equivalent joint inertia, I_true (4,) per joint; J_m, I_l
     rotor and link inertia; k, c, rigid the joint spring, damper and the joints with k = inf;
     w_c, ideal the current loop's corner (rad/s) and where it is infinite; d the delay."""
+
     robot: T3KR
     sc: Scenario
     ch: tuple
@@ -141,8 +144,22 @@ def make_plant(robot, sc: Scenario, ch, dt, n_sub: int) -> Plant:
     if sc.delay_steps is not None:
         hw["d"] = jnp.clip(jnp.asarray(sc.delay_steps).astype(jnp.int32), 0, DELAY_MAX)
     grav = jnp.zeros(4, dtype).at[2].set(robot.g)
-    return Plant(robot, sc, ch, dt, n_sub, flex, sc.torque_bw_hz is not None, sc.delay_steps is not None,
-                 sc.encoder_counts is not None, I_plant, I_plant * one, robot.g * robot.m_req * one, grav, **hw)
+    return Plant(
+        robot,
+        sc,
+        ch,
+        dt,
+        n_sub,
+        flex,
+        sc.torque_bw_hz is not None,
+        sc.delay_steps is not None,
+        sc.encoder_counts is not None,
+        I_plant,
+        I_plant * one,
+        robot.g * robot.m_req * one,
+        grav,
+        **hw,
+    )
 
 
 def plant_init(P: Plant, X0, Xd0, m_tp0) -> tuple[PlantState, jax.Array]:
@@ -217,8 +234,9 @@ def plant_step(P: Plant, X, Xd, cs, s: PlantState, tau_app, M_ip):
     cs: chain_state at X (already computed by the loop)."""
     sc = P.sc
     if not P.hw:
-        acc = lambda c, v, u: platform_acceleration(P.ch, c, v, u, P.I_true, P.g_m_req, M_ip, P.grav, sc.viscous,
-                                                    sc.coulomb)
+        acc = lambda c, v, u: platform_acceleration(
+            P.ch, c, v, u, P.I_true, P.g_m_req, M_ip, P.grav, sc.viscous, sc.coulomb
+        )
         u = tau_app - sc.tau_dist
         Xn, Xdn = rk4(lambda x, v: acc(chain_state(P.ch, x), v, u), X, Xd, P.dt, acc(cs, Xd, u))
         return Xn, Xdn, s, tau_app
@@ -227,14 +245,39 @@ def plant_step(P: Plant, X, Xd, cs, s: PlantState, tau_app, M_ip):
         one = jnp.ones(4, P.dt.dtype)
 
         def f(t, Q, V):
-            Xdd, thdd = two_mass_acceleration(P.ch, chain_state(P.ch, Q[:4]), V[:4], Q[4:], V[4:],
-                                              drive(t) - sc.tau_dist, P.I_l * one, P.J_m * one, P.k, P.c,
-                                              P.g_m_req, M_ip, P.grav, sc.viscous, sc.coulomb)
+            Xdd, thdd = two_mass_acceleration(
+                P.ch,
+                chain_state(P.ch, Q[:4]),
+                V[:4],
+                Q[4:],
+                V[4:],
+                drive(t) - sc.tau_dist,
+                P.I_l * one,
+                P.J_m * one,
+                P.k,
+                P.c,
+                P.g_m_req,
+                M_ip,
+                P.grav,
+                sc.viscous,
+                sc.coulomb,
+            )
             return jnp.concatenate([Xdd, thdd])
+
         Q, V = jnp.concatenate([X, s.theta]), jnp.concatenate([Xd, s.thetad])
     else:
-        f = lambda t, Q, V: platform_acceleration(P.ch, chain_state(P.ch, Q), V, drive(t) - sc.tau_dist, P.I_true,
-                                                  P.g_m_req, M_ip, P.grav, sc.viscous, sc.coulomb)
+        f = lambda t, Q, V: platform_acceleration(
+            P.ch,
+            chain_state(P.ch, Q),
+            V,
+            drive(t) - sc.tau_dist,
+            P.I_true,
+            P.g_m_req,
+            M_ip,
+            P.grav,
+            sc.viscous,
+            sc.coulomb,
+        )
         Q, V = X, Xd
     h = P.dt / P.n_sub
     if P.n_sub == 1:

@@ -2,6 +2,7 @@
 
 No pyplot state: each function builds its own matplotlib Figure and saves it to the path it
 is given (the command-line programs choose the paths)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -49,15 +50,19 @@ def plot_task(task: Task, path, geo: TaskGeometry | None = None):
     ax3 = fig.add_subplot(gs[0], projection="3d")
     ax2 = fig.add_subplot(gs[1])
     for a, b in _runs(carried):
-        seg = X[a:min(b + 1, len(X))]  # overlap one sample so the path has no gaps
+        seg = X[a : min(b + 1, len(X))]  # overlap one sample so the path has no gaps
         c = CARRY if carried[a] else EMPTY
         ax3.plot(*seg.T, color=c, lw=1.6)
         ax2.plot(*seg[:, :2].T, color=c, lw=1.8)
     for f in flights:
         ax3.plot(*f.T, color=FLIGHT, lw=0.9, ls="--")
         ax2.plot(*f[:, :2].T, color=FLIGHT, lw=0.9, ls="--")
-    for pts, c, mk, size in [(geo.P0[None], "k", "s", 40), (geo.picks, "k", "o", 30), (P_r, ORANGE, "^", 40),
-                             (target[None], "tab:purple", "*", 220)]:
+    for pts, c, mk, size in [
+        (geo.P0[None], "k", "s", 40),
+        (geo.picks, "k", "o", 30),
+        (P_r, ORANGE, "^", 40),
+        (target[None], "tab:purple", "*", 220),
+    ]:
         ax3.scatter(*pts.T, color=c, marker=mk, s=size, depthshade=False, zorder=5)
         ax2.scatter(*pts[:, :2].T, color=c, marker=mk, s=size, zorder=5)
 
@@ -68,8 +73,14 @@ def plot_task(task: Task, path, geo: TaskGeometry | None = None):
     ax3.text(*target + [0, 0, 0.05], r"$P_f$", fontsize=11, ha="center")
     for i, (p, r) in enumerate(zip(geo.picks, P_r)):
         ax2.annotate(f"P{i + 1}", p[:2], xytext=(-16, 5), textcoords="offset points", fontsize=8)
-        ax2.annotate(f"Pr{i + 1}", r[:2], xytext=(-8, 7 if (r[1] > 0) == (i >= 4) else -13), textcoords="offset points",
-                     fontsize=8, color=ORANGE)
+        ax2.annotate(
+            f"Pr{i + 1}",
+            r[:2],
+            xytext=(-8, 7 if (r[1] > 0) == (i >= 4) else -13),
+            textcoords="offset points",
+            fontsize=8,
+            color=ORANGE,
+        )
     ax2.annotate("P0", geo.P0[:2], xytext=(6, -4), textcoords="offset points", fontsize=8)
 
     lo, hi = np.concatenate([X] + flights).min(0), np.concatenate([X] + flights).max(0)
@@ -84,16 +95,20 @@ def plot_task(task: Task, path, geo: TaskGeometry | None = None):
     ax2.set_aspect("equal")
     ax2.set(xlabel="x (m)", ylabel="y (m)", title=f"Top view (x-y); flights continue to $P_f$ at x = {target[0]:.2f} m")
     ax2.grid(alpha=0.3)
-    handles = [Line2D([], [], color=CARRY, lw=2, label="object carried"),
-               Line2D([], [], color=EMPTY, lw=2, label="no payload"),
-               Line2D([], [], color=FLIGHT, lw=1, ls="--", label="ballistic flight"),
-               Line2D([], [], color="k", marker="o", ls="", label="picks $P_1..P_8$"),
-               Line2D([], [], color=ORANGE, marker="^", ls="", label="releases $P_{r1}..P_{r8}$"),
-               Line2D([], [], color="tab:purple", marker="*", ms=12, ls="", label="target $P_f$"),
-               Line2D([], [], color="k", marker="s", ls="", label="home $P_0$")]
+    handles = [
+        Line2D([], [], color=CARRY, lw=2, label="object carried"),
+        Line2D([], [], color=EMPTY, lw=2, label="no payload"),
+        Line2D([], [], color=FLIGHT, lw=1, ls="--", label="ballistic flight"),
+        Line2D([], [], color="k", marker="o", ls="", label="picks $P_1..P_8$"),
+        Line2D([], [], color=ORANGE, marker="^", ls="", label="releases $P_{r1}..P_{r8}$"),
+        Line2D([], [], color="tab:purple", marker="*", ms=12, ls="", label="target $P_f$"),
+        Line2D([], [], color="k", marker="s", ls="", label="home $P_0$"),
+    ]
     fig.legend(handles=handles, loc="outside lower center", ncol=7, fontsize=9, frameon=False)
-    fig.suptitle(f"Fig. 2 - pick-and-throw reference, a_max = {_a_max_of(task) / G0:.1f} G, "
-                 f"duration {float(task.duration):.2f} s")
+    fig.suptitle(
+        f"Fig. 2 - pick-and-throw reference, a_max = {_a_max_of(task) / G0:.1f} G, "
+        f"duration {float(task.duration):.2f} s"
+    )
     fig.savefig(path, dpi=150)
     return fig
 
@@ -204,17 +219,24 @@ def paper_figures(robot, task, rollouts, scen_names, laws, labels, path_of):
     for sn in scen_names:
         e, m, g, t = fig[sn]
         runs = {labels[law]: rollouts[(law, sn)] for law in main}
-        paths.append(plot_cartesian_errors(runs, path_of(f"fig{e}_errors_{sn}.png"), f"{sn}: Cartesian tracking errors"))
+        paths.append(
+            plot_cartesian_errors(runs, path_of(f"fig{e}_errors_{sn}.png"), f"{sn}: Cartesian tracking errors")
+        )
         paths.append(plot_mass(runs, path_of(f"fig{m}_mass_{sn}.png"), f"{sn}: estimated mass"))
         if "rdcal_ag" in laws:
-            paths.append(plot_gains(rollouts[("rdcal_ag", sn)], path_of(f"fig{g}_gains_{sn}.png"),
-                                    f"{sn}: adaptive gains of RDCAL-AG"))
-        paths.append(plot_torques(runs, path_of(f"fig{t}_torques_{sn}.png"), f"{sn}: motor torques",
-                                  float(robot.tau_max)))
+            paths.append(
+                plot_gains(
+                    rollouts[("rdcal_ag", sn)], path_of(f"fig{g}_gains_{sn}.png"), f"{sn}: adaptive gains of RDCAL-AG"
+                )
+            )
+        paths.append(
+            plot_torques(runs, path_of(f"fig{t}_torques_{sn}.png"), f"{sn}: motor torques", float(robot.tau_max))
+        )
     if "S2" in scen_names and {"dcal", "dcal_sliding", "rdcal_ag"} <= set(laws):
         runs = {labels[law]: rollouts[(law, "S2")] for law in ("dcal", "dcal_sliding", "rdcal_ag")}
-        paths.append(plot_cartesian_errors(runs, path_of("fig11_sliding_S2.png"),
-                                           "S2: DCAL, DCAL + sliding term, RDCAL-AG"))
+        paths.append(
+            plot_cartesian_errors(runs, path_of("fig11_sliding_S2.png"), "S2: DCAL, DCAL + sliding term, RDCAL-AG")
+        )
     return paths
 
 
@@ -266,11 +288,24 @@ def plot_mc_scatter(x, xlabel: str, runs: dict, path):
 def mc_figures(sc, runs: dict, path_of):
     """The Monte Carlo figures rmse_box.png, rmse_vs_payload.png, rmse_vs_amax.png of a study
     on the batched Scenario sc; path_of(file name) -> the path to save it at. Returns the paths."""
-    return [plot_mc_box(sc, runs, path_of("rmse_box.png")),
-            plot_mc_scatter(np.mean(np.asarray(sc.payloads), 1), "mean payload per object (kg)", runs,
-                            path_of("rmse_vs_payload.png")),
-            plot_mc_scatter(np.asarray(sc.a_max) / G0, "a$_{max}$ (G)", runs, path_of("rmse_vs_amax.png"))]
+    return [
+        plot_mc_box(sc, runs, path_of("rmse_box.png")),
+        plot_mc_scatter(
+            np.mean(np.asarray(sc.payloads), 1), "mean payload per object (kg)", runs, path_of("rmse_vs_payload.png")
+        ),
+        plot_mc_scatter(np.asarray(sc.a_max) / G0, "a$_{max}$ (G)", runs, path_of("rmse_vs_amax.png")),
+    ]
 
 
-__all__ = ["plot_task", "release_states", "plot_cartesian_errors", "plot_mass", "plot_gains", "plot_torques",
-           "paper_figures", "plot_mc_box", "plot_mc_scatter", "mc_figures"]
+__all__ = [
+    "plot_task",
+    "release_states",
+    "plot_cartesian_errors",
+    "plot_mass",
+    "plot_gains",
+    "plot_torques",
+    "paper_figures",
+    "plot_mc_box",
+    "plot_mc_scatter",
+    "mc_figures",
+]

@@ -13,6 +13,7 @@ for float64 explicitly (`simulate(..., dtype=jnp.float64)`) without x64 is refus
 than silently truncated. The environment variable JAX_ENABLE_X64=1 (read by JAX when it is
 imported) does the same as `use_x64()`.
 """
+
 from __future__ import annotations
 
 import jax
@@ -34,6 +35,8 @@ def x64() -> bool:
 def check_dtype(dtype, name: str = "dtype"):
     """ValueError for a float64 dtype while x64 is off (JAX would truncate it to float32)."""
     if dtype is not None and np.dtype(dtype) == np.float64 and not x64():
-        raise ValueError(f"{name} float64 needs JAX's x64 mode: call dcaljax.use_x64() (or "
-                         "jax.config.update('jax_enable_x64', True)) first thing in the program")
+        raise ValueError(
+            f"{name} float64 needs JAX's x64 mode: call dcaljax.use_x64() (or "
+            "jax.config.update('jax_enable_x64', True)) first thing in the program"
+        )
     return dtype

@@ -4,4 +4,5 @@ if __name__ == "__main__":
     import sys
 
     from dcaljax.cli.record import main
+
     sys.exit(main())

@@ -6,6 +6,7 @@ The torque is held over [t_k, t_k + dt]: the model terms of the reference (W_u a
 feedforward) are averaged over the hold (trapezoid), which removes the half-sample lag of a
 zero-order hold.
 """
+
 from __future__ import annotations
 
 from typing import Callable, NamedTuple
@@ -23,6 +24,7 @@ class Step(NamedTuple):
     """The reference at step k as the loop uses it: ref (joint motion, W_u, feedforward), X the
     desired pose, noise (4,) the sensor noise, m_tp the true platform mass, mask, held (an
     object is gripped: the gain schedule's phase; None where unused)."""
+
     ref: ctl.Ref
     X: jax.Array
     noise: jax.Array
@@ -35,6 +37,7 @@ class Step(NamedTuple):
 class Reference(NamedTuple):
     """A reference source: first (the Step at k = 0), Xd0 the initial velocity, cur0 the carry
     of a planned reference (() when streamed), xs the scan inputs, at(cur, x) -> (Step, cur)."""
+
     first: Step
     Xd0: jax.Array
     cur0: tuple
@@ -55,8 +58,13 @@ def _planned(task: TaskPlan, mass, ff_of, noise, grav, dtype) -> Reference:
         qd, kdx = chain_rates(ch_ref, cs, Xd)
         q, qdd = chain_angles(cs), kdx + jnp.einsum("ij,j->i", K, Xdd)
         W = small_solve(K.T, (Xdd + grav).at[3].set(0.0))
-        return ((q, qd, qdd, W, ff_of(q, qdd)), X, mass(carried_object(carried)), (t < task.duration).astype(dtype),
-                jnp.any(carried))
+        return (
+            (q, qd, qdd, W, ff_of(q, qdd)),
+            X,
+            mass(carried_object(carried)),
+            (t < task.duration).astype(dtype),
+            jnp.any(carried),
+        )
 
     def at(cur, x):
         nk, k = x

@@ -3,6 +3,7 @@
 Units are SI (m, kg, kg m^2, N m). Every field is a pytree leaf, so a robot can be
 vmapped over (e.g. a batch of geometries) or differentiated with respect to.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -58,16 +59,22 @@ class T3KR:
             if v is None or isinstance(v, jax.core.Tracer):
                 continue
             kind = getattr(getattr(v, "dtype", None), "kind", None)
-            if isinstance(v, (bool, str, bytes)) or kind in ("b", "U", "S", "O") or (
-                    kind is None and not isinstance(v, (int, float, list, tuple))):
+            if (
+                isinstance(v, (bool, str, bytes))
+                or kind in ("b", "U", "S", "O")
+                or (kind is None and not isinstance(v, (int, float, list, tuple)))
+            ):
                 raise ValueError(f"T3KR.{name} must be a real number, got {v!r}")
             try:
                 a = np.asarray(v, float)
             except (TypeError, ValueError, OverflowError):
                 raise ValueError(f"T3KR.{name} must be a real number, got {v!r}") from None
             domain = "positive" if name in _POSITIVE else "non-negative" if name in _NON_NEGATIVE else None
-            if not np.all(np.isfinite(a)) or (domain == "positive" and np.any(a <= 0)) or (
-                    domain == "non-negative" and np.any(a < 0)):
+            if (
+                not np.all(np.isfinite(a))
+                or (domain == "positive" and np.any(a <= 0))
+                or (domain == "non-negative" and np.any(a < 0))
+            ):
                 raise ValueError(f"T3KR.{name} must be finite{' and ' + domain if domain else ''}, got {v!r}")
 
     # Derived quantities of eq. (7)-(8).

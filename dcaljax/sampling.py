@@ -6,6 +6,7 @@ plus a constant torque, which the paper names but never simulates) uniformly fro
 with hw=True also the hardware plant of S1-hw with its joint stiffness and delay drawn from
 `HW_RANGES`. Scenario i depends only on fold_in(key, i).
 """
+
 from __future__ import annotations
 
 import math
@@ -24,13 +25,13 @@ from .trajectory import default_geometry, min_accel_for
 # object / per joint for the vector fields). Units: kg, G (9.81 m/s^2), relative, rad,
 # N m s/rad, N m, N m (joint side, where the limit is gear_ratio * tau_max = 578 N m).
 RANGES = {
-    "payload": (0.0, 0.4),        # each of the 8 object masses (paper: 0.05-0.2 kg)
-    "a_max_g": (4.2, 9.0),        # maximum acceleration of the reference, S1 .. S2
-    "I_arm_error": (-0.2, 0.2),   # I_hat = (1 + err) I_arm, both signs (paper: +10 %)
-    "noise_std": (0.0, 3e-5),     # white noise on the measured joint positions (nominal 1e-5)
-    "viscous": (0.0, 2.0),        # Gamma_d: viscous friction per joint
-    "coulomb": (0.0, 5.0),        # Gamma_d: Coulomb friction per joint
-    "tau_dist": (-10.0, 10.0),    # Gamma_d: constant torque per joint
+    "payload": (0.0, 0.4),  # each of the 8 object masses (paper: 0.05-0.2 kg)
+    "a_max_g": (4.2, 9.0),  # maximum acceleration of the reference, S1 .. S2
+    "I_arm_error": (-0.2, 0.2),  # I_hat = (1 + err) I_arm, both signs (paper: +10 %)
+    "noise_std": (0.0, 3e-5),  # white noise on the measured joint positions (nominal 1e-5)
+    "viscous": (0.0, 2.0),  # Gamma_d: viscous friction per joint
+    "coulomb": (0.0, 5.0),  # Gamma_d: Coulomb friction per joint
+    "tau_dist": (-10.0, 10.0),  # Gamma_d: constant torque per joint
 }
 _NON_NEGATIVE = ("payload", "noise_std", "viscous", "coulomb")
 # The hardware plant (opt-in: `sample_scenarios(hw=True)`, CLI --hw): S1-hw's fields (`hw_fixed`)
@@ -38,7 +39,7 @@ _NON_NEGATIVE = ("payload", "noise_std", "viscous", "coulomb")
 # chains are alike); "inf inf" keeps rigid joints with the other effects on.
 HW_RANGES = {
     "joint_stiffness": (3.5e4, 6.5e4),  # N m/rad, joint side: S1-hw's 5e4 +- 30 %
-    "delay_steps": (0, 2),              # whole control periods, each integer lo..hi equally likely
+    "delay_steps": (0, 2),  # whole control periods, each integer lo..hi equally likely
 }
 # Hardware fields that stay S1-hw's unless a range is given (drawn from a stream of their own,
 # so the default draws do not change): e.g. torque_bw_hz=(700, 1300), the current loop's bandwidth.
@@ -79,8 +80,10 @@ def check_ranges(*, hw: bool = False, **ranges) -> dict:
         lo, hi = float(lo), float(hi)
         rigid = name == "joint_stiffness" and lo == hi == math.inf
         if not rigid and not (math.isfinite(lo) and math.isfinite(hi)):
-            raise ValueError(f"range {name} must be finite, got ({lo}, {hi})"
-                             + (" (inf inf: rigid joints)" if name == "joint_stiffness" else ""))
+            raise ValueError(
+                f"range {name} must be finite, got ({lo}, {hi})"
+                + (" (inf inf: rigid joints)" if name == "joint_stiffness" else "")
+            )
         if lo > hi:
             raise ValueError(f"range {name} is inverted: lo = {lo} > hi = {hi}")
         out[name] = (lo, hi)
@@ -91,26 +94,38 @@ def check_ranges(*, hw: bool = False, **ranges) -> dict:
         raise ValueError(f"range I_arm_error must stay > -1 (a positive inertia), got {out['I_arm_error']}")
     a_min = min_a_max_g()
     if out["a_max_g"][0] < a_min - 1e-9:
-        raise ValueError(f"range a_max_g starts at {out['a_max_g'][0]} G, below the task's minimum {a_min:.4f} G "
-                         "(the S-curve cannot reach the release speeds before the release points)")
+        raise ValueError(
+            f"range a_max_g starts at {out['a_max_g'][0]} G, below the task's minimum {a_min:.4f} G "
+            "(the S-curve cannot reach the release speeds before the release points)"
+        )
     if out["a_max_g"][1] > A_MAX_G_MAX:
-        raise ValueError(f"range a_max_g ends at {out['a_max_g'][1]} G, above {A_MAX_G_MAX:g} G, where the "
-                         "reference's own rigid-body torque passes the drives' limit")
+        raise ValueError(
+            f"range a_max_g ends at {out['a_max_g'][1]} G, above {A_MAX_G_MAX:g} G, where the "
+            "reference's own rigid-body torque passes the drives' limit"
+        )
     if hw:
         if out["joint_stiffness"][0] <= 0:
             raise ValueError(f"range joint_stiffness must be positive (N m/rad), got {out['joint_stiffness']}")
         d = out["delay_steps"]
         if any(v != round(v) for v in d) or d[0] < 0 or d[1] > DELAY_MAX:
-            raise ValueError(f"range delay_steps must be whole numbers of control periods in 0..{DELAY_MAX}, "
-                             f"got {d}")
+            raise ValueError(f"range delay_steps must be whole numbers of control periods in 0..{DELAY_MAX}, got {d}")
         out["delay_steps"] = (int(d[0]), int(d[1]))
         if "torque_bw_hz" in out and out["torque_bw_hz"][0] <= 0:
             raise ValueError(f"range torque_bw_hz must be positive (Hz), got {out['torque_bw_hz']}")
     return out
 
 
-def sample_scenarios(key, n: int, *, saturate: bool = False, vel_tau: float = 0.0, m_hat0: float = 0.0,
-                     hw: bool = False, dtype=None, **ranges) -> Scenario:
+def sample_scenarios(
+    key,
+    n: int,
+    *,
+    saturate: bool = False,
+    vel_tau: float = 0.0,
+    m_hat0: float = 0.0,
+    hw: bool = False,
+    dtype=None,
+    **ranges,
+) -> Scenario:
     """n random scenarios as one batched Scenario (leading axis n).
 
     Ranges (lo, hi) override RANGES (uniform draws, scalar = fixed): payload (kg, each of
@@ -133,8 +148,16 @@ def sample_scenarios(key, n: int, *, saturate: bool = False, vel_tau: float = 0.
             raise ValueError(f"{name} must be a finite non-negative number, got {v!r}")
     r = check_ranges(hw=bool(hw), **ranges)
     fixed = tuple(hw_fixed().items()) if hw else None
-    return _sample(key, int(n), tuple(r.items()), float(saturate), float(vel_tau), float(m_hat0),
-                   jnp.dtype(dtype or jnp.result_type(float)), fixed)
+    return _sample(
+        key,
+        int(n),
+        tuple(r.items()),
+        float(saturate),
+        float(vel_tau),
+        float(m_hat0),
+        jnp.dtype(dtype or jnp.result_type(float)),
+        fixed,
+    )
 
 
 @partial(jax.jit, static_argnums=(1, 2, 3, 4, 5, 6, 7))
@@ -149,22 +172,36 @@ def _sample(key, n, ranges, saturate, vel_tau, m_hat0, dtype, hw_fixed=None):
     def one(i):  # one uniform draw of all 23 numbers of run i
         ki = jax.random.fold_in(key, i)
         v = lo + (hi - lo) * jax.random.uniform(ki, lo.shape, dtype)
-        f = lambda k: v[ends[k] - sizes[k]:ends[k]]
+        f = lambda k: v[ends[k] - sizes[k] : ends[k]]
         z = jnp.zeros((), dtype)
-        sc = Scenario(a_max=G0 * f("a_max_g")[0], payloads=f("payload"), I_arm_error=f("I_arm_error")[0],
-                      noise_std=f("noise_std")[0], vel_tau=z + vel_tau, viscous=f("viscous"), coulomb=f("coulomb"),
-                      tau_dist=f("tau_dist"), saturate=z + saturate, m_hat0=z + m_hat0)
+        sc = Scenario(
+            a_max=G0 * f("a_max_g")[0],
+            payloads=f("payload"),
+            I_arm_error=f("I_arm_error")[0],
+            noise_std=f("noise_std")[0],
+            vel_tau=z + vel_tau,
+            viscous=f("viscous"),
+            coulomb=f("coulomb"),
+            tau_dist=f("tau_dist"),
+            saturate=z + saturate,
+            m_hat0=z + m_hat0,
+        )
         if hw_fixed is None:
             return sc
         kk, kd = jax.random.split(jax.random.fold_in(ki, 1))  # a stream of its own: the draws above stay
         (k_lo, k_hi), (d_lo, d_hi) = r["joint_stiffness"], r["delay_steps"]
         k = z + k_lo if k_lo == k_hi else k_lo + (k_hi - k_lo) * jax.random.uniform(kk, (), dtype)
-        sc = sc._replace(joint_stiffness=k, delay_steps=jax.random.randint(kd, (), d_lo, d_hi + 1, jnp.int32),
-                         **{name: z + val for name, val in hw_fixed})
+        sc = sc._replace(
+            joint_stiffness=k,
+            delay_steps=jax.random.randint(kd, (), d_lo, d_hi + 1, jnp.int32),
+            **{name: z + val for name, val in hw_fixed},
+        )
         for j, name in enumerate(HW_OPTIONAL):  # opt-in draws, each from a stream of its own
             if name in r:
                 b_lo, b_hi = r[name]
-                sc = sc._replace(**{name: b_lo + (b_hi - b_lo) * jax.random.uniform(jax.random.fold_in(ki, 2 + j), (), dtype)})
+                sc = sc._replace(
+                    **{name: b_lo + (b_hi - b_lo) * jax.random.uniform(jax.random.fold_in(ki, 2 + j), (), dtype)}
+                )
         return sc
 
     return jax.vmap(one)(jnp.arange(n))

@@ -8,6 +8,7 @@
     save_scenario(path, sc, robot=None, **extra);  sc = load_scenario(path);  robot = load_robot(path)
 Floats are written as Python's repr (a load gives back the same bits).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -44,8 +45,11 @@ def scenario_to_json(sc: Scenario) -> dict:
 def robot_to_json(robot: T3KR) -> dict:
     """The fields of `robot` that differ from T3KR()'s, as floats."""
     base = T3KR()
-    return {f.name: float(getattr(robot, f.name)) for f in dataclasses.fields(T3KR)
-            if float(getattr(robot, f.name)) != float(getattr(base, f.name))}
+    return {
+        f.name: float(getattr(robot, f.name))
+        for f in dataclasses.fields(T3KR)
+        if float(getattr(robot, f.name)) != float(getattr(base, f.name))
+    }
 
 
 def scenario_from_json(doc, source: str = "scenario") -> Scenario:
@@ -55,8 +59,9 @@ def scenario_from_json(doc, source: str = "scenario") -> Scenario:
     missing = [k for k in Scenario._fields[:10] if k not in doc]
     extra = sorted(set(doc) - set(Scenario._fields))
     if missing or extra:
-        what = ["lacks " + ", ".join(missing)] * bool(missing) + \
-            ["has unknown fields " + ", ".join(extra)] * bool(extra)
+        what = ["lacks " + ", ".join(missing)] * bool(missing) + ["has unknown fields " + ", ".join(extra)] * bool(
+            extra
+        )
         raise ValueError(f"{source}: scenario {'; '.join(what)}")
     kw = {}
     for k in Scenario._fields:
@@ -66,8 +71,10 @@ def scenario_from_json(doc, source: str = "scenario") -> Scenario:
                 raise ValueError(f"{source}: scenario field {k} is null")
             continue
         try:
-            a = np.asarray([math.inf if x == "inf" else x for x in v] if isinstance(v, list)
-                           else (math.inf if v == "inf" else v), float)
+            a = np.asarray(
+                [math.inf if x == "inf" else x for x in v] if isinstance(v, list) else (math.inf if v == "inf" else v),
+                float,
+            )
         except (TypeError, ValueError):
             raise ValueError(f"{source}: scenario field {k} is not a number: {str(v)[:40]}") from None
         if a.shape not in ((), _SHAPES.get(k, ())):
@@ -119,9 +126,15 @@ def save_scenario(path, sc: Scenario, robot: T3KR | None = None, **extra) -> Non
     """Write `sc` (and `robot`'s fields that differ from T3KR()) to `path` atomically; `extra`
     JSON items (provenance) beside them. ValueError for an invalid or batched Scenario."""
     from .gainsio import write_json
+
     validate(sc)
     if np.ndim(sc.a_max) != 0:
         raise ValueError("save_scenario writes one scenario, got a batched one")
-    doc = {"format": FORMAT, "version": VERSION, "scenario": scenario_to_json(sc),
-           **({"robot": robot_to_json(robot)} if robot is not None else {}), **extra}
+    doc = {
+        "format": FORMAT,
+        "version": VERSION,
+        "scenario": scenario_to_json(sc),
+        **({"robot": robot_to_json(robot)} if robot is not None else {}),
+        **extra,
+    }
     write_json(path, doc, indent=1)

@@ -1,5 +1,6 @@
 """Simulation scenarios: S1 (payload changes, 4.2 G) and S2 (speed, 9 G) of paper Section 4.2,
 and their hardware-faithful twins S1-hw, S2-hw (docs/MODEL.md, *Hardware plant*)."""
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -40,6 +41,7 @@ class Scenario(NamedTuple):
     revolution of the link encoder (at the joint, no gear; 0: no quantisation); link_noise_std ()
     rad, its white noise (the rotor encoder keeps noise_std and encoder_counts).
     """
+
     a_max: jax.Array
     payloads: jax.Array
     I_arm_error: jax.Array
@@ -64,12 +66,29 @@ class Scenario(NamedTuple):
 HW_FIELDS = ("delay_steps", "torque_bw_hz", "encoder_counts", "joint_stiffness", "joint_damping", "I_act_motor_side")
 SENSING_FIELDS = ("sensing", "link_counts", "link_noise_std")
 SENSING_OFF = dict(sensing=0, link_counts=0.0, link_noise_std=0.0)  # the rotor encoder alone
-HW_OFF = dict(delay_steps=0, torque_bw_hz=np.inf, encoder_counts=0.0, joint_stiffness=np.inf, joint_damping=0.0,
-              I_act_motor_side=0.0)  # the value of each hardware field that gives the ideal plant
+HW_OFF = dict(
+    delay_steps=0,
+    torque_bw_hz=np.inf,
+    encoder_counts=0.0,
+    joint_stiffness=np.inf,
+    joint_damping=0.0,
+    I_act_motor_side=0.0,
+)  # the value of each hardware field that gives the ideal plant
 DELAY_MAX = 8  # control periods; the length of the simulator's torque buffer
 VECTOR_FIELDS = {"payloads": 8, "viscous": 4, "coulomb": 4, "tau_dist": 4}  # field -> length of its last axis
-_NON_NEGATIVE = ("a_max", "payloads", "noise_std", "vel_tau", "viscous", "coulomb", "m_hat0", "joint_damping",
-                 "encoder_counts", "link_counts", "link_noise_std")
+_NON_NEGATIVE = (
+    "a_max",
+    "payloads",
+    "noise_std",
+    "vel_tau",
+    "viscous",
+    "coulomb",
+    "m_hat0",
+    "joint_damping",
+    "encoder_counts",
+    "link_counts",
+    "link_noise_std",
+)
 _COUNTS = ("encoder_counts", "link_counts")
 
 NOISE_STD = 1e-5  # rad; docs/MODEL.md
@@ -86,9 +105,20 @@ def _hw_leaf(name, v, dtype):
     return jnp.asarray(v, dtype)
 
 
-def make_scenario(a_max, payloads=PAYLOADS, I_arm_error=0.10, noise_std=NOISE_STD, vel_tau=0.0,
-                  viscous=0.0, coulomb=0.0, tau_dist=0.0, saturate=False, m_hat0=0.0, dtype=None,
-                  **hw) -> Scenario:
+def make_scenario(
+    a_max,
+    payloads=PAYLOADS,
+    I_arm_error=0.10,
+    noise_std=NOISE_STD,
+    vel_tau=0.0,
+    viscous=0.0,
+    coulomb=0.0,
+    tau_dist=0.0,
+    saturate=False,
+    m_hat0=0.0,
+    dtype=None,
+    **hw,
+) -> Scenario:
     """A Scenario from scalars or arrays (broadcast to the field shapes). Hardware and sensing
     fields (`HW_FIELDS`, `SENSING_FIELDS`) are keywords too; left out they are None (absent). `simulate` validates."""
     dtype = dtype or jnp.result_type(float)
@@ -96,9 +126,19 @@ def make_scenario(a_max, payloads=PAYLOADS, I_arm_error=0.10, noise_std=NOISE_ST
     if bad:
         raise TypeError(f"make_scenario got unexpected field(s) {', '.join(sorted(bad))}")
     f = lambda v, shape=(): jnp.broadcast_to(jnp.asarray(v, dtype), shape)
-    sc = Scenario(f(a_max), f(payloads, (8,)), f(I_arm_error), f(noise_std), f(vel_tau), f(viscous, (4,)),
-                  f(coulomb, (4,)), f(tau_dist, (4,)), f(float(saturate)), f(m_hat0),
-                  **{k: _hw_leaf(k, v, dtype) for k, v in hw.items()})
+    sc = Scenario(
+        f(a_max),
+        f(payloads, (8,)),
+        f(I_arm_error),
+        f(noise_std),
+        f(vel_tau),
+        f(viscous, (4,)),
+        f(coulomb, (4,)),
+        f(tau_dist, (4,)),
+        f(float(saturate)),
+        f(m_hat0),
+        **{k: _hw_leaf(k, v, dtype) for k, v in hw.items()},
+    )
     return sc
 
 
@@ -106,8 +146,14 @@ def hardware() -> dict:
     """The hardware fields of S1-hw / S2-hw (sources and computations: docs/MODEL.md):
     1-sample computation delay, 1 kHz current loop, 17-bit motor encoder, two-mass joints of
     5e4 N m/rad damped at about 3 % of critical, I_act read as the rotor inertia behind the reducer."""
-    return dict(delay_steps=1, torque_bw_hz=1000.0, encoder_counts=2.0**17, joint_stiffness=5.0e4,
-                joint_damping=6.0, I_act_motor_side=1.0)
+    return dict(
+        delay_steps=1,
+        torque_bw_hz=1000.0,
+        encoder_counts=2.0**17,
+        joint_stiffness=5.0e4,
+        joint_damping=6.0,
+        I_act_motor_side=1.0,
+    )
 
 
 _NAMED = {"S1": dict(a_max=4.2 * G0), "S2": dict(a_max=9.0 * G0)}
@@ -155,8 +201,9 @@ def validate(sc: Scenario) -> Scenario:
     encoder count, joint_damping without joint_stiffness (concrete values only)."""
     for name, v in zip(Scenario._fields, sc):
         if name in VECTOR_FIELDS and np.shape(v)[-1:] != (VECTOR_FIELDS[name],):
-            raise ValueError(f"scenario field {name} must have a last axis of {VECTOR_FIELDS[name]}, got shape "
-                             f"{np.shape(v)}")
+            raise ValueError(
+                f"scenario field {name} must have a last axis of {VECTOR_FIELDS[name]}, got shape {np.shape(v)}"
+            )
         if v is None or isinstance(v, jax.core.Tracer):
             continue
         a = np.asarray(v)
@@ -170,8 +217,9 @@ def validate(sc: Scenario) -> Scenario:
         if name == "I_arm_error" and np.any(a <= -1):
             raise ValueError(f"scenario I_arm_error must be > -1 (a positive inertia): {a}")
         if name == "delay_steps" and np.any((a < 0) | (a > DELAY_MAX) | (a != np.round(a))):
-            raise ValueError(f"scenario field delay_steps must be a whole number of control periods in "
-                             f"0..{DELAY_MAX}: {a}")
+            raise ValueError(
+                f"scenario field delay_steps must be a whole number of control periods in 0..{DELAY_MAX}: {a}"
+            )
         if name in ("torque_bw_hz", "joint_stiffness") and np.any(a <= 0):
             raise ValueError(f"scenario field {name} must be positive (inf: ideal): {a}")
         if name in _COUNTS and np.any(a != np.round(a)):

@@ -10,6 +10,7 @@ torque with its own model (I_arm off by the scenario's error, m_hat(0) = 0), sat
 control period of the plant, the Summary. Each absent hardware field leaves the rigid,
 ideal graph untouched.
 """
+
 from __future__ import annotations
 
 from functools import partial
@@ -24,8 +25,17 @@ from .dynamics import _M_ip
 from .kinematics import chain_angles, chain_constants, chain_state, inverse_kinematics
 from .metrics import DIVERGENCE_RAD, Summary, summary_init, summary_update  # noqa: F401
 from .precision import check_dtype
-from .plant import (OMEGA_H, OMEGA_H_MAX, PlantState, make_plant, measure, plant_init, plant_step, read,  # noqa: F401
-                    substeps_for)
+from .plant import (  # noqa: F401  (OMEGA_H, OMEGA_H_MAX, measure: re-exported, simulation's names before the split)
+    OMEGA_H,
+    OMEGA_H_MAX,
+    PlantState,
+    make_plant,
+    measure,
+    plant_init,
+    plant_step,
+    read,
+    substeps_for,
+)
 from .plant import hold_torque as _hold_torque, motor_link as _motor_link, rk4 as _rk4, rk4_t as _rk4_t  # noqa: F401
 from .reference import reference
 from .robot import T3KR
@@ -44,6 +54,7 @@ class Rollout(NamedTuple):
     without delay, current loop and elastic joints); q_m (N, 4) the joint positions the
     controller read (the encoder: rotor or link side, noise, counts; None with record=False).
     """
+
     t: jax.Array | None
     q: jax.Array | None
     q_d: jax.Array | None
@@ -99,13 +110,30 @@ def _chunked_scan(body, carry, xs, n, unroll=1, chunk=CHUNK, wrap=None):
 
 
 def _cast(tree, dtype):
-    return jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype) if jnp.issubdtype(jnp.asarray(v).dtype, jnp.floating)
-                                  or isinstance(v, float) else v, tree)
+    return jax.tree_util.tree_map(
+        lambda v: (
+            jnp.asarray(v, dtype) if jnp.issubdtype(jnp.asarray(v).dtype, jnp.floating) or isinstance(v, float) else v
+        ),
+        tree,
+    )
 
 
-def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key, task: Task | None = None, *,
-             exact_sign: bool = False, record: bool = True, dtype=None, checkpoint: bool = False,
-             unroll: int = 1, substeps: int | None = None, schedule: str | None = None) -> Rollout:
+def simulate(
+    robot: T3KR,
+    controller: str,
+    gains: dict,
+    scenario: Scenario,
+    key,
+    task: Task | None = None,
+    *,
+    exact_sign: bool = False,
+    record: bool = True,
+    dtype=None,
+    checkpoint: bool = False,
+    unroll: int = 1,
+    substeps: int | None = None,
+    schedule: str | None = None,
+) -> Rollout:
     """Closed-loop P&T run of law `controller` with `gains` under `scenario`.
 
     key: PRNG key of the sensor noise. task: the reference (default: the P&T task at
@@ -140,20 +168,25 @@ def simulate(robot: T3KR, controller: str, gains: dict, scenario: Scenario, key,
     elif isinstance(task, TaskPlan) and record:
         task = sample_plan(task)
     positive_int(unroll, "unroll")
-    if scenario.joint_stiffness is not None and not isinstance(robot.I_act, jax.core.Tracer) \
-            and not float(robot.I_act) > 0:
+    if (
+        scenario.joint_stiffness is not None
+        and not isinstance(robot.I_act, jax.core.Tracer)
+        and not float(robot.I_act) > 0
+    ):
         raise ValueError("two-mass joints (scenario joint_stiffness) need a rotor inertia: T3KR.I_act > 0")
     if substeps is None:
         substeps = substeps_for(robot, scenario, task.dt)
     positive_int(substeps, "substeps")
-    return _simulate(robot, controller, gains, scenario, key, task, exact_sign, record, checkpoint, unroll,
-                     int(substeps), schedule)
+    return _simulate(
+        robot, controller, gains, scenario, key, task, exact_sign, record, checkpoint, unroll, int(substeps), schedule
+    )
 
 
 class Carry(NamedTuple):
     """The time loop's carry: platform pose X and velocity Xd, the law's state, the last error
     e_prev = q_d - q_m, the filtered de/dt, the last commanded torque, the running Summary,
     the plant's state and the carry of a planned reference (() when streamed)."""
+
     X: jax.Array
     Xd: jax.Array
     law: object
@@ -166,8 +199,20 @@ class Carry(NamedTuple):
 
 
 @partial(jax.jit, static_argnums=(1, 6, 7, 8, 9, 10, 11))
-def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sign, record, checkpoint=False,
-              unroll=1, n_sub=1, schedule=None):
+def _simulate(
+    robot,
+    controller,
+    gains,
+    sc: Scenario,
+    key,
+    task: Task,
+    exact_sign,
+    record,
+    checkpoint=False,
+    unroll=1,
+    n_sub=1,
+    schedule=None,
+):
     law = ctl.get(controller, exact_sign)
     dtype, dt = task.dt.dtype, task.dt
     n = task.n_steps if isinstance(task, TaskPlan) else task.t.shape[0]
@@ -188,8 +233,17 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
     e0 = src.first.ref.q - read(P, inverse_kinematics(robot, X0), p0, src.first.noise)[1]
     # A gain schedule picks each step's gains by phase (static: absent, the graph is unchanged).
     phase_gains = lambda held: jax.tree_util.tree_map(lambda a: jnp.where(held, a[1], a[0]), gains)
-    carry0 = Carry(X0, src.Xd0, law.init(phase_gains(False) if schedule else gains, model, src.first.ref), e0,
-                   jnp.zeros(4, dtype), jnp.zeros(4, dtype), summary_init(dtype, div0), p0, src.cur0)
+    carry0 = Carry(
+        X0,
+        src.Xd0,
+        law.init(phase_gains(False) if schedule else gains, model, src.first.ref),
+        e0,
+        jnp.zeros(4, dtype),
+        jnp.zeros(4, dtype),
+        summary_init(dtype, div0),
+        p0,
+        src.cur0,
+    )
 
     def body(c: Carry, x):
         st, cur = src.at(c.ref, x)
@@ -205,8 +259,9 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
         tau_app = jnp.where(sc.saturate > 0, jnp.clip(tau, -lim, lim), tau)
         Xn, Xdn, p, tau_j = plant_step(P, c.X, c.Xd, cs, c.plant, tau_app, _M_ip(robot, st.m_tp, dtype))
         bad = ~jnp.all(jnp.isfinite(p.theta)) if P.flex else None
-        s = summary_update(c.summary, st.mask, c.X, c.Xd, st.X, q, st.ref.q, tau, c.tau_prev, lim, st.k,
-                           task.release_index, dt, bad)
+        s = summary_update(
+            c.summary, st.mask, c.X, c.Xd, st.X, q, st.ref.q, tau, c.tau_prev, lim, st.k, task.release_index, dt, bad
+        )
         out = (q, c.X, c.Xd, tau, log, tau_j if P.hw else None, qm) if record else None
         return Carry(Xn, Xdn, law_state, st.ref.q - qv, de, tau, s, p, cur), out
 
@@ -214,7 +269,28 @@ def _simulate(robot, controller, gains, sc: Scenario, key, task: Task, exact_sig
     summ, traj, tau_applied, q_m = end.summary, [None] * 12, None, None
     if record:
         q, X, Xd, tau, lg, tau_applied, q_m = ys
-        traj = [task.t, q, task.q, X, task.X, Xd, tau, lg["m_hat"], lg["Lambda_p"], lg["Lambda_v"], src.xs[3],
-                task.mask]
-    return Rollout(*traj, task.release_times, task.target, lim, jnp.asarray(robot.gear_ratio, dtype), summ,
-                   summ.diverged, tau_applied, q_m)
+        traj = [
+            task.t,
+            q,
+            task.q,
+            X,
+            task.X,
+            Xd,
+            tau,
+            lg["m_hat"],
+            lg["Lambda_p"],
+            lg["Lambda_v"],
+            src.xs[3],
+            task.mask,
+        ]
+    return Rollout(
+        *traj,
+        task.release_times,
+        task.target,
+        lim,
+        jnp.asarray(robot.gear_ratio, dtype),
+        summ,
+        summ.diverged,
+        tau_applied,
+        q_m,
+    )

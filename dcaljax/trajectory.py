@@ -9,6 +9,7 @@ phase, so a larger a_max keeps the same path and the same throws. The geometry (
 release points, stop points) is fixed by `TaskGeometry`; only the timing depends on a_max.
 The jerk limit is j_max = a_max / T_JERK (the acceleration ramps in T_JERK seconds).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -23,15 +24,16 @@ from .checks import positive_int
 from .kinematics import ik_derivatives, reachable
 from .robot import G0, T3KR
 
-T_JERK = 0.02          # s, acceleration ramp time: j_max = a_max / T_JERK
+T_JERK = 0.02  # s, acceleration ramp time: j_max = a_max / T_JERK
 A_MIN_DESIGN = 4.2 * G0  # m/s^2: the geometry makes this the smallest a_max that throws (paper S1)
-V_MOVE = 2.5           # m/s, speed limit of the moves between throws
-T_DWELL = 0.05         # s, rest at each pick (gripping) and at P0 before the task
-DT = 4e-4              # s, the paper's fixed step
+V_MOVE = 2.5  # m/s, speed limit of the moves between throws
+T_DWELL = 0.05  # s, rest at each pick (gripping) and at P0 before the task
+DT = 4e-4  # s, the paper's fixed step
 
 
 class SCurve(NamedTuple):
     """A rest-to-rest jerk-limited profile of length D: phase durations (7,) and jerks (7,)."""
+
     durations: jax.Array
     jerks: jax.Array
 
@@ -54,7 +56,7 @@ def scurve(D, v_max, a_max, j_max) -> SCurve:
     cruise = D >= v_max * Ta_v
     # No cruise: peak speed v solves D = v Ta(v).
     v_a = a_max * (-a_max / j_max + jnp.sqrt((a_max / j_max) ** 2 + 4 * D / a_max)) / 2  # a_max reached
-    v_na = (D**2 * j_max / 4) ** (1 / 3)                                                  # a_max not reached
+    v_na = (D**2 * j_max / 4) ** (1 / 3)  # a_max not reached
     v_nc = jnp.where(v_a >= a_max**2 / j_max, v_a, v_na)
     v = jnp.where(cruise, v_max, v_nc)
     a_p = jnp.minimum(a_max, jnp.sqrt(v * j_max))
@@ -89,8 +91,7 @@ def scurve_eval(c: SCurve, t):
     s0, v0, a0 = jnp.moveaxis(jnp.take_along_axis(_phase_starts(c), k[..., None, None], -2)[..., 0, :], -1, 0)
     jk = jnp.take_along_axis(c.jerks, k[..., None], -1)[..., 0]
     tau = t - start
-    return (s0 + v0 * tau + a0 * tau**2 / 2 + jk * tau**3 / 6, v0 + a0 * tau + jk * tau**2 / 2,
-            a0 + jk * tau, jk)
+    return (s0 + v0 * tau + a0 * tau**2 / 2 + jk * tau**3 / 6, v0 + a0 * tau + jk * tau**2 / 2, a0 + jk * tau, jk)
 
 
 def accel_distance(v, a_max, j_max):
@@ -106,6 +107,7 @@ def min_accel_for(v, s):
 
 
 # ------------------------------------------------------------------------------ ballistics
+
 
 def ballistic_speed(P_r, P_f, elevation, g=G0):
     """Launch speed from P_r at `elevation` (rad) towards P_f so a point mass lands on P_f."""
@@ -128,16 +130,18 @@ def ballistic_flight(P_r, V_r, z_land, n=60, g=G0):
 
 # ------------------------------------------------------------------------- task geometry
 
+
 class TaskGeometry(NamedTuple):
     """Waypoints of the P&T task (m, psi = 0 throughout), see docs/MODEL.md."""
-    P0: np.ndarray          # (3,) home
-    picks: np.ndarray       # (8, 3)
-    releases: np.ndarray    # (8, 3)
-    stops: np.ndarray       # (8, 3)
-    v_release: np.ndarray   # (8,) cruise speed of each throw (m/s)
-    target: np.ndarray      # (3,) P_f
-    elevation: float        # throw elevation (rad)
-    masses: np.ndarray      # (8,) object masses (kg)
+
+    P0: np.ndarray  # (3,) home
+    picks: np.ndarray  # (8, 3)
+    releases: np.ndarray  # (8, 3)
+    stops: np.ndarray  # (8, 3)
+    v_release: np.ndarray  # (8,) cruise speed of each throw (m/s)
+    target: np.ndarray  # (3,) P_f
+    elevation: float  # throw elevation (rad)
+    masses: np.ndarray  # (8,) object masses (kg)
 
 
 PAYLOADS = np.array([50, 100, 150, 200, 50, 100, 150, 200]) * 1e-3  # kg, objects 1..8 (paper S1/S2)
@@ -165,8 +169,12 @@ def _default_geometry(a_design, margin, cruise):
     P0 = np.array([0.0, 0.0, -0.75])
     target = np.array([1.6, 0.0, -1.0])
     ys = np.array([-0.24, -0.08, 0.08, 0.24])
-    picks = np.concatenate([np.stack([np.full(4, -0.25), ys, np.full(4, -0.95)], 1),
-                            np.stack([np.full(4, -0.10), ys[::-1], np.full(4, -0.95)], 1)])
+    picks = np.concatenate(
+        [
+            np.stack([np.full(4, -0.25), ys, np.full(4, -0.95)], 1),
+            np.stack([np.full(4, -0.10), ys[::-1], np.full(4, -0.95)], 1),
+        ]
+    )
     elev = np.deg2rad(35.0)
     a = a_design * (1 - margin)
     j = a / T_JERK
@@ -181,8 +189,7 @@ def _default_geometry(a_design, margin, cruise):
         rel.append(P + s * u)
         stops.append(P + (2 * s + cruise) * u)
         vr.append(ballistic_speed(P + s * u, target, elev))
-    return TaskGeometry(P0, picks, np.array(rel), np.array(stops), np.array(vr), target, float(elev),
-                        PAYLOADS.copy())
+    return TaskGeometry(P0, picks, np.array(rel), np.array(stops), np.array(vr), target, float(elev), PAYLOADS.copy())
 
 
 def check_geometry(robot: T3KR, geo: TaskGeometry, a_max=None):
@@ -194,8 +201,9 @@ def check_geometry(robot: T3KR, geo: TaskGeometry, a_max=None):
 
 
 def _check_geometry(robot, geo, a_max):
-    names = (["P0"] + [f"P{i + 1}" for i in range(8)] + [f"Pr{i + 1}" for i in range(8)]
-             + [f"stop{i + 1}" for i in range(8)])
+    names = (
+        ["P0"] + [f"P{i + 1}" for i in range(8)] + [f"Pr{i + 1}" for i in range(8)] + [f"stop{i + 1}" for i in range(8)]
+    )
     pts = np.concatenate([geo.P0[None], geo.picks, geo.releases, geo.stops])
     X = np.concatenate([pts, np.zeros((len(pts), 1))], 1)
     traced = any(isinstance(v, jax.core.Tracer) for v in jax.tree_util.tree_leaves(robot))
@@ -216,10 +224,12 @@ def _check_geometry(robot, geo, a_max):
             raise ValueError(
                 f"a_max = {a_max:.3f} m/s^2 ({a_max / G0:.3f} G) cannot reach throw {i + 1}'s release speed "
                 f"{geo.v_release[i]:.3f} m/s within {s_r[i]:.4f} m of its pick; the minimum a_max that works is "
-                f"{a_min.max():.3f} m/s^2 ({a_min.max() / G0:.3f} G)")
+                f"{a_min.max():.3f} m/s^2 ({a_min.max() / G0:.3f} G)"
+            )
 
 
 # ------------------------------------------------------------------------------- the task
+
 
 class Task(NamedTuple):
     """Sampled P&T reference on a static horizon N (pytree; batch it with vmap).
@@ -229,6 +239,7 @@ class Task(NamedTuple):
     release_times (8,) s; release_index (8,) first sample at or after each release;
     target (3,) P_f; duration () s.
     """
+
     dt: jax.Array
     t: jax.Array
     X: jax.Array
@@ -248,12 +259,12 @@ class Task(NamedTuple):
 
 def _segments(geo: TaskGeometry, a_max, v_move):
     """Line segments (start (S,3), end (S,3), v_limit (S,), dwell flag) of the whole task."""
-    starts, ends, vlim = [geo.P0], [geo.P0], [0.0]       # dwell at P0
+    starts, ends, vlim = [geo.P0], [geo.P0], [0.0]  # dwell at P0
     prev = geo.P0
     for i in range(8):
         starts += [prev, geo.picks[i], geo.picks[i]]
         ends += [geo.picks[i], geo.picks[i], geo.stops[i]]
-        vlim += [v_move, 0.0, geo.v_release[i]]           # move, dwell (pick), throw
+        vlim += [v_move, 0.0, geo.v_release[i]]  # move, dwell (pick), throw
         prev = geo.stops[i]
     starts.append(prev), ends.append(geo.P0), vlim.append(v_move)
     return np.array(starts), np.array(ends), np.array(vlim)
@@ -284,8 +295,14 @@ def _horizon_of(geo, dt, pad):
         return int(np.ceil((float(task_duration(A_MIN_DESIGN * (1 - 2e-3), geo)) + pad) / dt))
 
 
-def pick_and_throw(a_max=A_MIN_DESIGN, robot: T3KR | None = None, n_steps: int | None = None,
-                   dt: float = DT, geo: TaskGeometry | None = None, v_move: float = V_MOVE) -> Task:
+def pick_and_throw(
+    a_max=A_MIN_DESIGN,
+    robot: T3KR | None = None,
+    n_steps: int | None = None,
+    dt: float = DT,
+    geo: TaskGeometry | None = None,
+    v_move: float = V_MOVE,
+) -> Task:
     """The paper's P&T reference at maximum acceleration a_max (m/s^2).
 
     Same path for every a_max (S1 4.2 G, S2 9 G); only the timing changes. n_steps is the
@@ -298,8 +315,14 @@ def pick_and_throw(a_max=A_MIN_DESIGN, robot: T3KR | None = None, n_steps: int |
     return sample_plan(task_plan(a_max, robot, n_steps, dt, geo, v_move))
 
 
-def task_plan(a_max=A_MIN_DESIGN, robot: T3KR | None = None, n_steps: int | None = None, dt: float = DT,
-              geo: TaskGeometry | None = None, v_move: float = V_MOVE) -> TaskPlan:
+def task_plan(
+    a_max=A_MIN_DESIGN,
+    robot: T3KR | None = None,
+    n_steps: int | None = None,
+    dt: float = DT,
+    geo: TaskGeometry | None = None,
+    v_move: float = V_MOVE,
+) -> TaskPlan:
     """The P&T task at a_max as a `TaskPlan`: `pick_and_throw` without its samples (same
     arguments, same checks). `simulate` evaluates a plan inside its time loop, so a batch of
     tasks costs no per-run arrays; `sample_plan(plan)` is `pick_and_throw(...)` exactly."""
@@ -316,17 +339,44 @@ def task_plan(a_max=A_MIN_DESIGN, robot: T3KR | None = None, n_steps: int | None
 def _plan_of(robot, a_max, geo, n_steps, dt, v_move):
     S, E, vl = _segments(geo, a_max, v_move)
     D = np.linalg.norm(E - S, axis=1)
-    consts = dict(S=S, u=(E - S) / np.where(D > 0, D, 1.0)[:, None], D=D, vl=vl,
-                  s_r=np.linalg.norm(geo.releases - geo.picks, axis=1), vr=geo.v_release,
-                  masses=geo.masses, P0=geo.P0, target=geo.target)
+    consts = dict(
+        S=S,
+        u=(E - S) / np.where(D > 0, D, 1.0)[:, None],
+        D=D,
+        vl=vl,
+        s_r=np.linalg.norm(geo.releases - geo.picks, axis=1),
+        vr=geo.v_release,
+        masses=geo.masses,
+        P0=geo.P0,
+        target=geo.target,
+    )
     a_max = jnp.asarray(a_max, jnp.result_type(a_max, float))
     consts = {k: jnp.asarray(v, a_max.dtype) for k, v in consts.items()}
     return _plan(robot, a_max, consts, int(n_steps), dt)
 
 
-@partial(jax.tree_util.register_dataclass, meta_fields=["n_steps"],
-         data_fields=["robot", "dt", "durations", "jerks", "seg_start", "is_move", "S", "u", "P0", "duration",
-                      "carry_start", "release_times", "release_index", "masses", "target", "feasible"])
+@partial(
+    jax.tree_util.register_dataclass,
+    meta_fields=["n_steps"],
+    data_fields=[
+        "robot",
+        "dt",
+        "durations",
+        "jerks",
+        "seg_start",
+        "is_move",
+        "S",
+        "u",
+        "P0",
+        "duration",
+        "carry_start",
+        "release_times",
+        "release_index",
+        "masses",
+        "target",
+        "feasible",
+    ],
+)
 @dataclasses.dataclass(frozen=True)
 class TaskPlan:
     """The P&T task at one a_max, unsampled (a pytree; batch it with vmap; n_steps is static).
@@ -337,6 +387,7 @@ class TaskPlan:
     is carried from its pick's dwell to its release), release_index (8,); masses (8,) kg;
     target (3,) P_f; feasible () every release speed reachable (else the samples are NaN).
     """
+
     robot: T3KR
     dt: jax.Array
     durations: jax.Array
@@ -369,18 +420,34 @@ def _plan(robot, a_max, cs, n_steps, dt):
     Ta = jnp.sum(c.durations[throw, :3], 1)
     feasible = accel_distance(vr, a_max, a_max / T_JERK) <= s_r * (1 + 1e-9)
     release_times = jnp.where(feasible, seg_start[throw] + Ta + (s_r - vr * Ta / 2) / vr, jnp.nan)
-    return TaskPlan(robot, jnp.asarray(dt, dtype), c.durations, c.jerks, seg_start, is_move, cs["S"], cs["u"],
-                    cs["P0"], jnp.sum(seg_T), seg_start[throw - 1], release_times,
-                    jnp.ceil(release_times / dt - 1e-9).astype(jnp.int32), cs["masses"], cs["target"],
-                    jnp.all(feasible), n_steps)
+    return TaskPlan(
+        robot,
+        jnp.asarray(dt, dtype),
+        c.durations,
+        c.jerks,
+        seg_start,
+        is_move,
+        cs["S"],
+        cs["u"],
+        cs["P0"],
+        jnp.sum(seg_T),
+        seg_start[throw - 1],
+        release_times,
+        jnp.ceil(release_times / dt - 1e-9).astype(jnp.int32),
+        cs["masses"],
+        cs["target"],
+        jnp.all(feasible),
+        n_steps,
+    )
 
 
 def plan_at(plan: TaskPlan, t):
     """(X, Xd, Xdd (..., 4), carried (..., 8)) of the plan at times t (...): the Cartesian
     reference and which object is carried (NaN reference where the plan is infeasible)."""
     k = jnp.clip(jnp.sum(t[..., None] >= plan.seg_start[1:], -1), 0, plan.seg_start.shape[-1] - 1)
-    s, v, a, _ = scurve_eval(SCurve(plan.durations[k], plan.jerks[k]),
-                             jnp.where(plan.is_move[k], t - plan.seg_start[k], 0.0))
+    s, v, a, _ = scurve_eval(
+        SCurve(plan.durations[k], plan.jerks[k]), jnp.where(plan.is_move[k], t - plan.seg_start[k], 0.0)
+    )
     after = (t >= plan.duration)[..., None]  # rest at P0
     u = plan.u[k]
     P = jnp.where(after, plan.P0, plan.S[k] + s[..., None] * u)
@@ -404,11 +471,39 @@ def sample_plan(plan: TaskPlan) -> Task:
     X, Xd, Xdd, carried = plan_at(plan, t)
     payload = jnp.sum(jnp.where(carried, plan.masses, 0.0), -1)
     q, qd, qdd = jax.vmap(lambda x, xd, xdd: ik_derivatives(plan.robot, x, xd, xdd))(X, Xd, Xdd)
-    return Task(plan.dt, t, X, Xd, Xdd, q, qd, qdd, payload, carried_object(carried),
-                (t < plan.duration).astype(t.dtype), plan.release_times, plan.release_index, plan.target,
-                plan.duration)
+    return Task(
+        plan.dt,
+        t,
+        X,
+        Xd,
+        Xdd,
+        q,
+        qd,
+        qdd,
+        payload,
+        carried_object(carried),
+        (t < plan.duration).astype(t.dtype),
+        plan.release_times,
+        plan.release_index,
+        plan.target,
+        plan.duration,
+    )
 
 
-__all__ = ["SCurve", "scurve", "scurve_eval", "Task", "TaskGeometry", "pick_and_throw", "default_geometry",
-           "ballistic_flight", "ballistic_speed", "task_duration", "default_horizon", "TaskPlan", "task_plan",
-           "sample_plan", "plan_at"]
+__all__ = [
+    "SCurve",
+    "scurve",
+    "scurve_eval",
+    "Task",
+    "TaskGeometry",
+    "pick_and_throw",
+    "default_geometry",
+    "ballistic_flight",
+    "ballistic_speed",
+    "task_duration",
+    "default_horizon",
+    "TaskPlan",
+    "task_plan",
+    "sample_plan",
+    "plan_at",
+]

@@ -1,5 +1,6 @@
 """`version()`: the installed package's version, else the one in the checkout's pyproject.toml
 (`dcaljax.__version__`, computed on first use: reading package metadata takes a while)."""
+
 from __future__ import annotations
 
 import functools
@@ -21,6 +22,7 @@ def _from_pyproject() -> str:
 def version() -> str:
     from importlib.metadata import PackageNotFoundError
     from importlib.metadata import version as installed
+
     try:
         return installed("dcaljax")
     except PackageNotFoundError:

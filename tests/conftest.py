@@ -7,6 +7,7 @@ cached executables are the same programs, so every number is the same. A cache d
 caller set is kept; JAX_ENABLE_COMPILATION_CACHE=false turns it off. The tests run in float64
 (x64 on here, and through JAX_ENABLE_X64 in the programs they start).
 """
+
 import os
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -27,9 +28,12 @@ import dcaljax as dj  # noqa: E402
 # The same values in this process, should JAX have been imported before this file (a plugin).
 dj.use_x64()
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
-jax.config.update("jax_persistent_cache_min_compile_time_secs",
-                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]))
+jax.config.update(
+    "jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"])
+)
+jax.config.update(
+    "jax_persistent_cache_min_entry_size_bytes", int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"])
+)
 
 # Workspace of the default robot: (x, y) in a disk, z and psi in intervals (m, rad).
 WS_RADIUS, WS_Z, WS_PSI = 0.35, (-1.0, -0.65), 0.3
@@ -63,8 +67,12 @@ def short_task(n, a_max=4.2 * 9.81):
 def in_workspace(X, tol=1e-9):
     """Boolean per pose: inside the workspace (disk in x, y; intervals in z, psi)."""
     X = np.asarray(X)
-    return ((np.hypot(X[..., 0], X[..., 1]) <= WS_RADIUS + tol) & (X[..., 2] >= WS_Z[0] - tol)
-            & (X[..., 2] <= WS_Z[1] + tol) & (np.abs(X[..., 3]) <= WS_PSI + tol))
+    return (
+        (np.hypot(X[..., 0], X[..., 1]) <= WS_RADIUS + tol)
+        & (X[..., 2] >= WS_Z[0] - tol)
+        & (X[..., 2] <= WS_Z[1] + tol)
+        & (np.abs(X[..., 3]) <= WS_PSI + tol)
+    )
 
 
 @pytest.fixture(scope="session")

@@ -5,6 +5,7 @@ The joint-side torque limit is lowered (tau_max 28.9 -> 12 N m motor side, 240 N
 below the peaks of this window) so that the over-limit and saturation accumulators are non-zero,
 and the task's mask has holes, so that every accumulator must weigh its samples by it.
 """
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -46,10 +47,16 @@ def numpy_summary(robot, task, out):
     for j, i in enumerate(np.asarray(task.release_index)):
         if 0 <= i < N:
             rel[j] = np.concatenate([np.asarray(out.X)[i], np.asarray(out.Xdot)[i]])
-    return dict(n=m.sum(), se_cart=np.sum(m * np.sum(ex**2, 1)), se_joint=np.sum(m * np.sum(eq**2, 1)),
-                tau_peak=np.max(m[:, None] * np.abs(tau), 0), sat_steps=np.sum(m * np.any(np.abs(tau) >= lim, 1)),
-                over2=dt * np.sum(m * np.sum(over**2, 1)),
-                tv=np.sum(m[1:] * np.sum(np.abs(np.diff(tau, axis=0)), 1)), release_state=rel)
+    return dict(
+        n=m.sum(),
+        se_cart=np.sum(m * np.sum(ex**2, 1)),
+        se_joint=np.sum(m * np.sum(eq**2, 1)),
+        tau_peak=np.max(m[:, None] * np.abs(tau), 0),
+        sat_steps=np.sum(m * np.any(np.abs(tau) >= lim, 1)),
+        over2=dt * np.sum(m * np.sum(over**2, 1)),
+        tv=np.sum(m[1:] * np.sum(np.abs(np.diff(tau, axis=0)), 1)),
+        release_state=rel,
+    )
 
 
 def test_summary_equals_numpy_recomputation(recorded):

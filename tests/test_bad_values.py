@@ -1,6 +1,7 @@
 """Silent wrong numbers: a value `simulate` refuses outside jit flags the run under jit (diverged,
 NaN metrics) instead of giving a plausible RMSE; shapes are refused either way; sampling ranges
 must be finite and inside what the task can do."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,6 +26,7 @@ def jitted(task):
     def f(gains, sc):
         out = dj.simulate(robot, "dcal", gains, sc, jax.random.key(0), task, record=False)
         return dj.rmse_cartesian(out), out.diverged
+
     return f
 
 
@@ -32,9 +34,16 @@ def hw():
     return dj.scenario("S1", delay_steps=1, torque_bw_hz=1000.0, encoder_counts=2.0**17)
 
 
-@pytest.mark.parametrize("change", [
-    dict(payloads=jnp.full(8, -0.1)), dict(I_arm_error=jnp.asarray(-1.5)), dict(delay_steps=jnp.asarray(-1)),
-    dict(noise_std=jnp.asarray(-1e-5)), dict(a_max=jnp.asarray(jnp.nan))])
+@pytest.mark.parametrize(
+    "change",
+    [
+        dict(payloads=jnp.full(8, -0.1)),
+        dict(I_arm_error=jnp.asarray(-1.5)),
+        dict(delay_steps=jnp.asarray(-1)),
+        dict(noise_std=jnp.asarray(-1e-5)),
+        dict(a_max=jnp.asarray(jnp.nan)),
+    ],
+)
 def test_traced_bad_scenario_flags_the_run(jitted, change):
     g = dj.paper_gains("dcal")
     rc, div = jitted(g, hw())
@@ -59,8 +68,13 @@ def test_wrong_shapes_are_refused(task, field, shape):
     with pytest.raises(ValueError, match=field):
         dj.simulate(dj.T3KR(), "dcal", dj.paper_gains("dcal"), sc, jax.random.key(0), task)
     with pytest.raises(ValueError, match=field):  # under jit too: shapes are static
-        jax.jit(lambda s: dj.simulate(dj.T3KR(), "dcal", dj.paper_gains("dcal"), s, jax.random.key(0), task,
-                                      record=False).diverged)(sc)
+        jax.jit(
+            lambda s: (
+                dj.simulate(
+                    dj.T3KR(), "dcal", dj.paper_gains("dcal"), s, jax.random.key(0), task, record=False
+                ).diverged
+            )
+        )(sc)
 
 
 @pytest.mark.parametrize("r", [(4.2, 1e308), (4.2, A_MAX_G_MAX * 1.01), (4.2, np.inf)])

@@ -1,4 +1,5 @@
 """simulate_batch: per-run results independent of the batch and of the device count; bad input."""
+
 import json
 import os
 import subprocess
@@ -44,8 +45,9 @@ def test_batch_equals_single_runs():
     assert s.summary.se_cart.shape == (3,)
     for i in range(3):
         one = jax.tree_util.tree_map(lambda a: a[i], sc)
-        out = dj.simulate(r, "rdcal_ag", g, one, jax.random.fold_in(key, i), dj.pick_and_throw(one.a_max, r, n_steps=N),
-                          record=False)
+        out = dj.simulate(
+            r, "rdcal_ag", g, one, jax.random.fold_in(key, i), dj.pick_and_throw(one.a_max, r, n_steps=N), record=False
+        )
         np.testing.assert_allclose(dj.rmse_cartesian(s)[i], dj.rmse_cartesian(out), rtol=1e-9)
         np.testing.assert_allclose(dj.peak_torque(s)[i], dj.peak_torque(out), rtol=1e-9)
     # one shared scenario, B keys; legacy uint32 keys give the same runs
@@ -84,5 +86,6 @@ def test_bad_input():
     with pytest.raises(ValueError, match="unknown controller"):
         dj.simulate_batch(r, "pid", g, sc, jax.random.key(0), n_steps=N)
     with pytest.raises(ValueError, match="noise_std"):
-        dj.simulate_batch(r, "dcal", g, sc._replace(noise_std=sc.noise_std.at[1].set(np.nan)), jax.random.key(0),
-                          n_steps=N)
+        dj.simulate_batch(
+            r, "dcal", g, sc._replace(noise_std=sc.noise_std.at[1].set(np.nan)), jax.random.key(0), n_steps=N
+        )

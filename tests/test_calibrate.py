@@ -1,5 +1,6 @@
 """Adaptation-law options of adaptive RISE and the normalised reading (hand-computed steps),
 the default law unchanged, the calibration objective's gradient, paper_fit()."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -42,8 +43,9 @@ def _rise_feedback(refs, meas, g, k):
     """(Ks + 1)(e2_k - e2_0) + sum_{j<k} dt [(Ks + 1) alpha2 e2_j + beta tanh(e2_j / eps)]."""
     e2 = [_e2(r, m, g["alpha1"]) for r, m in zip(refs, meas)]
     ks1 = g["Ks"] + 1
-    integ = sum((DT * (ks1 * g["alpha2"] * e2[j] + g["beta"] * np.tanh(e2[j] / g["eps"])) for j in range(k)),
-                np.zeros(4))
+    integ = sum(
+        (DT * (ks1 * g["alpha2"] * e2[j] + g["beta"] * np.tanh(e2[j] / g["eps"])) for j in range(k)), np.zeros(4)
+    )
     return ks1 * (e2[k] - e2[0]) + integ
 
 
@@ -54,29 +56,35 @@ def test_default_arise_step_is_eq14_with_m_hat_dot_K_W_e2():
     for k in range(3):
         m.append(m[-1] + DT * G["K"] * refs[k].W @ e2[k])
     for k in range(3):
-        np.testing.assert_allclose(taus[k], refs[k].W * m[k] + refs[k].ff + _rise_feedback(refs, meas, G, k),
-                                   rtol=1e-12)
+        np.testing.assert_allclose(
+            taus[k], refs[k].W * m[k] + refs[k].ff + _rise_feedback(refs, meas, G, k), rtol=1e-12
+        )
     np.testing.assert_allclose(float(st["m_hat"]), m[3], rtol=1e-12)
 
 
-@pytest.mark.parametrize("name, derivative, norm", [("arise_r", False, False), ("arise_rd", True, False),
-                                                    ("arise_r_nrm", False, True), ("arise_rd_nrm", True, True)])
+@pytest.mark.parametrize(
+    "name, derivative, norm",
+    [("arise_r", False, False), ("arise_rd", True, False), ("arise_r_nrm", False, True), ("arise_rd_nrm", True, True)],
+)
 def test_r_driven_rise_equals_euler_of_K_V_r(name, derivative, norm):
     """By parts, m_hat_k = m_hat_k-1 + K V_k-1 . (e2_k - e2_k-1 + dt alpha2 e2_k-1): the Euler step
     of m_hat' = K V^T (e2' + alpha2 e2), with V = W (or its backward difference), / sqrt(1 + |W|^2)."""
     n = 5
     taus, st, refs, meas = _run(name, G, n)
     e2 = [_e2(r, m, G["alpha1"]) for r, m in zip(refs, meas)]
-    V = [np.zeros(4) if (derivative and k == 0) else
-         ((refs[k].W - refs[k - 1].W) / DT if derivative else refs[k].W) for k in range(n)]
+    V = [
+        np.zeros(4) if (derivative and k == 0) else ((refs[k].W - refs[k - 1].W) / DT if derivative else refs[k].W)
+        for k in range(n)
+    ]
     if norm:
         V = [v / np.sqrt(1 + refs[k].W @ refs[k].W) for k, v in enumerate(V)]
     m = [0.3]  # m_hat_0 = m_hat(t0): the proportional part K (V e2 - V0 e2_0) is zero at t0
     for k in range(1, n):
         m.append(m[-1] + G["K"] * V[k - 1] @ (e2[k] - e2[k - 1] + DT * G["alpha2"] * e2[k - 1]))
     for k in range(n):
-        np.testing.assert_allclose(taus[k], refs[k].W * m[k] + refs[k].ff + _rise_feedback(refs, meas, G, k),
-                                   rtol=1e-8, atol=1e-12)
+        np.testing.assert_allclose(
+            taus[k], refs[k].W * m[k] + refs[k].ff + _rise_feedback(refs, meas, G, k), rtol=1e-8, atol=1e-12
+        )
     np.testing.assert_allclose(float(st["m_hat"]), m[-1], rtol=1e-8)
 
 
@@ -103,9 +111,17 @@ def test_normalised_reading_divides_K_by_one_plus_W2():
     np.testing.assert_array_equal(taus[0], t0[0])
 
 
-@pytest.mark.parametrize("variant, base", [("arise_r", "arise"), ("arise_rd", "arise"), ("arise_r_nrm", "arise"),
-                                           ("dcal_nrm", "dcal"), ("rdcal_ag_nrm", "rdcal_ag"),
-                                           ("arise_nrm", "arise")])
+@pytest.mark.parametrize(
+    "variant, base",
+    [
+        ("arise_r", "arise"),
+        ("arise_rd", "arise"),
+        ("arise_r_nrm", "arise"),
+        ("dcal_nrm", "dcal"),
+        ("rdcal_ag_nrm", "rdcal_ag"),
+        ("arise_nrm", "arise"),
+    ],
+)
 def test_options_with_K_zero_are_the_law_itself(variant, base):
     """With K = 0 an adaptation option changes nothing: the closed loop is the base law's, bit for bit."""
     robot = dj.T3KR()
@@ -123,6 +139,7 @@ def test_objective_gradient_matches_finite_differences():
     forward-mode derivative of the calibration loss along a direction of the six parameters
     matches central differences."""
     from tune import calibration as cal
+
     rd = cal.Reading("joint", "+10 %", "unclipped", "kg")
     keys = jax.random.split(jax.random.key(0), 1)
     f = jax.jit(lambda u: cal.objective(u, rd, "e2", keys, 300, laws=("rdcal_ag",), scenarios=("S1",)))
@@ -139,6 +156,7 @@ def test_bounds_are_admissible_and_reach_the_task():
     """Every corner of the (R, r) bounds reaches every waypoint; the default lies inside the bounds."""
     from dcaljax.trajectory import check_geometry, default_geometry
     from tune import calibration as cal
+
     u = cal.unit(cal.DEFAULT)
     assert np.all((u >= 0) & (u <= 1))
     pr = {p.name: p for p in cal.PARAMS}
@@ -150,17 +168,24 @@ def test_bounds_are_admissible_and_reach_the_task():
 
 def test_paper_fit_is_the_calibrated_model_and_leaves_the_default_alone():
     from tune import calibration as cal
+
     fit = dj.paper_fit()
     assert set(fit.scenarios) == {"S1", "S2"} and set(fit.laws) == set(fit.gains) == {"dcal", "arise", "rdcal_ag"}
     for law, name in fit.laws.items():
         ctl.validate_gains(name, fit.gains[law])
         table2 = dj.paper_gains(name)
-        assert {k: v for k, v in fit.gains[law].items() if k != "eps"} == {k: v for k, v in table2.items() if k != "eps"}
+        assert {k: v for k, v in fit.gains[law].items() if k != "eps"} == {
+            k: v for k, v in table2.items() if k != "eps"
+        }
     # The same model as the calibration's at the fitted point.
     F = dj.fit.FIT
     units = "normalised" if F["units"] else "kg"
-    rd = cal.Reading("motor" if F["I_act_factor"] > 1 else "joint", "+10 %" if F["I_arm_error"] > 0 else "-10 %",
-                     "clipped" if F["saturate"] else "unclipped", units)
+    rd = cal.Reading(
+        "motor" if F["I_act_factor"] > 1 else "joint",
+        "+10 %" if F["I_arm_error"] > 0 else "-10 %",
+        "clipped" if F["saturate"] else "unclipped",
+        units,
+    )
     robot, scen, eps = cal.model({k: F[k] for k in cal.NAMES}, rd)
     la, lb = jax.tree_util.tree_leaves(robot), jax.tree_util.tree_leaves(fit.robot)
     assert len(la) == len(lb) and all(np.allclose(a, b) for a, b in zip(la, lb))
@@ -171,18 +196,33 @@ def test_paper_fit_is_the_calibrated_model_and_leaves_the_default_alone():
     assert fit.laws == {law: cal.controller(law, units, rise) for law in cal.LAWS}
     # Table 2 as printed (adaptive RISE) and the default robot are untouched.
     assert {k: v for k, v in dj.paper_gains("arise").items() if k != "eps"} == {
-        "alpha1": 150.0, "alpha2": 0.3, "Ks": 22.0, "beta": 2.5, "K": 180.0}
+        "alpha1": 150.0,
+        "alpha2": 0.3,
+        "Ks": 22.0,
+        "beta": 2.5,
+        "K": 180.0,
+    }
     assert dj.T3KR().R == 0.30 and dj.T3KR().I_act == 0.000969 and float(dj.scenario("S1").noise_std) == 1e-5
     task = dj.pick_and_throw(4.2 * 9.81, fit.robot, n_steps=200)
-    out = dj.simulate(fit.robot, fit.laws["rdcal_ag"], fit.gains["rdcal_ag"], fit.scenarios["S1"], jax.random.key(0), task)
+    out = dj.simulate(
+        fit.robot, fit.laws["rdcal_ag"], fit.gains["rdcal_ag"], fit.scenarios["S1"], jax.random.key(0), task
+    )
     assert not bool(out.diverged)
 
 
-@pytest.mark.parametrize("args, msg", [(["--popsize", "2"], "--popsize"), (["--generations", "0"], "--generations"),
-                                       (["--bogus"], "unrecognized"), (["--seeds", "x"], "--seeds"),
-                                       (["--n-steps", "99999999999999999999"], "--n-steps")])
+@pytest.mark.parametrize(
+    "args, msg",
+    [
+        (["--popsize", "2"], "--popsize"),
+        (["--generations", "0"], "--generations"),
+        (["--bogus"], "unrecognized"),
+        (["--seeds", "x"], "--seeds"),
+        (["--n-steps", "99999999999999999999"], "--n-steps"),
+    ],
+)
 def test_cli_bad_input_exits_2_with_one_line(capsys, tmp_path, args, msg):
     from tune import calibrate
+
     assert calibrate.main(args + ["--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and msg in err[0] and "Traceback" not in err[0], err
@@ -192,6 +232,7 @@ def test_cli_bad_input_exits_2_with_one_line(capsys, tmp_path, args, msg):
 def test_missing_cma_is_a_clear_error(monkeypatch):
     import sys
     from tune.methods.cmaes import require_cma
+
     monkeypatch.setitem(sys.modules, "cma", None)  # import cma raises ImportError
     with pytest.raises(ValueError, match=r"pip install -e \".\[bench\]\""):
         require_cma()
@@ -208,12 +249,35 @@ def test_ctrl_c_checkpoints_and_resume_finishes(tmp_path, monkeypatch):
     import subprocess
     import sys
     from tune import calibrate, calibration
+
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     out = tmp_path / "cal"
-    args = ["--out", str(out), "--n-steps", "100", "--popsize", "8", "--generations", "3", "--starts", "1",
-            "--grad-steps", "1", "--seeds", "1", "--top", "1"]
-    p = subprocess.Popen([sys.executable, "-m", "tune.calibrate", *args], cwd=root, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, start_new_session=True)
+    args = [
+        "--out",
+        str(out),
+        "--n-steps",
+        "100",
+        "--popsize",
+        "8",
+        "--generations",
+        "3",
+        "--starts",
+        "1",
+        "--grad-steps",
+        "1",
+        "--seeds",
+        "1",
+        "--top",
+        "1",
+    ]
+    p = subprocess.Popen(
+        [sys.executable, "-m", "tune.calibrate", *args],
+        cwd=root,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     try:
         for line in p.stdout:
             if line.strip().startswith("step 1/3"):
@@ -246,6 +310,7 @@ def _fake_partial(folder, files):
     import json
     from dcaljax import cli
     from tune import calibrate
+
     folder.mkdir()
     files = {"config.json": cli.config_to_json(calibrate.Config()), **files}
     for name, doc in files.items():
@@ -255,6 +320,7 @@ def _fake_partial(folder, files):
 
 def test_resume_refuses_a_nan_in_a_checkpoint_before_any_work(tmp_path, capsys):
     from tune import calibrate
+
     _fake_partial(tmp_path / "cal.partial", {"cma-0.checkpoint.json": {"loop": {"best_loss": float("nan")}}})
     assert calibrate.main(["--resume", str(tmp_path / "cal")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -267,6 +333,7 @@ def test_resume_next_to_a_folder_holding_a_user_file_changes_nothing(tmp_path, c
     import json
     from dcaljax import cli
     from tune import calibrate
+
     _fake_partial(tmp_path / "cal.partial", {})
     old = tmp_path / "cal"
     old.mkdir()
@@ -277,13 +344,17 @@ def test_resume_next_to_a_folder_holding_a_user_file_changes_nothing(tmp_path, c
     assert calibrate.main(["--resume", str(old)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "bounds_mine.json" in err[0] and "nothing was changed" in err[0], err
-    assert (sorted(p.name for p in old.iterdir()), sorted(p.name for p in (tmp_path / "cal.partial").iterdir())) == before
+    assert (
+        sorted(p.name for p in old.iterdir()),
+        sorted(p.name for p in (tmp_path / "cal.partial").iterdir()),
+    ) == before
 
 
 def test_resume_of_a_finished_run_says_so_and_changes_nothing(tmp_path, capsys):
     import json
     from dcaljax import cli
     from tune import calibrate
+
     done = tmp_path / "cal"
     done.mkdir()
     (done / "result.json").write_text("{}")

@@ -3,6 +3,7 @@ before any work, an output folder is never destroyed, Ctrl-C leaves a usable fol
 130, a resumed Monte Carlo study equals an uninterrupted one; the library refuses bad values
 with a ValueError naming the field.
 """
+
 import json
 import math
 import os
@@ -42,6 +43,7 @@ def _errors(prog, cases, capsys):
     """Each (argv, message) case: exit 2 with one line naming `message`; the first case through
     the program itself, the others through its main() in this process (a start pays JAX's import)."""
     import importlib
+
     main = importlib.import_module(f"dcaljax.cli.{prog[1].split('.')[-1]}").main
     for i, (args, msg) in enumerate(cases):
         if i == 0:
@@ -79,6 +81,7 @@ def _precious(tmp_path):
 
 
 # ------------------------------------------------------------------- the output folder
+
 
 def test_overwrite_refuses_a_folder_it_did_not_write(tmp_path):
     d = _precious(tmp_path)
@@ -152,8 +155,20 @@ def test_written_files_are_readable_by_others(tmp_path):
 
 def test_config_round_trip_and_damaged_files(tmp_path):
     from dcaljax.cli.montecarlo import Config
-    cfg = Config(n=3, controllers=("dcal",), gains={"dcal": dj.paper_gains("dcal")}, gains_files=(), seed=0, chunk=2,
-                 n_steps=None, saturate=False, ranges={k: tuple(v) for k, v in mc.RANGES.items()}, plots=True, devices=1)
+
+    cfg = Config(
+        n=3,
+        controllers=("dcal",),
+        gains={"dcal": dj.paper_gains("dcal")},
+        gains_files=(),
+        seed=0,
+        chunk=2,
+        n_steps=None,
+        saturate=False,
+        ranges={k: tuple(v) for k, v in mc.RANGES.items()},
+        plots=True,
+        devices=1,
+    )
     assert cli.config_from_json(Config, cli.config_to_json(cfg), "c") == cfg
     doc = cli.config_to_json(cfg)
     with pytest.raises(cli.UsageError, match="field n "):
@@ -195,9 +210,15 @@ def test_run_main_exit_codes(capsys):
     def fail(e):
         def fn(argv):
             raise e
+
         return fn
-    cases = [(cli.UsageError("bad\nvalue"), 2), (ValueError("x"), 2), (cli.Interrupted("go on"), 130),
-             (OSError(28, "No space left on device", "f.csv"), 1)]
+
+    cases = [
+        (cli.UsageError("bad\nvalue"), 2),
+        (ValueError("x"), 2),
+        (cli.Interrupted("go on"), 130),
+        (OSError(28, "No space left on device", "f.csv"), 1),
+    ]
     for e, code in cases:
         assert cli.run_main("p", fail(e)) == code
         err = capsys.readouterr().err
@@ -205,6 +226,7 @@ def test_run_main_exit_codes(capsys):
 
 
 # ------------------------------------------------------------------ gains, robot, task
+
 
 def test_load_gains_too_large_an_integer(tmp_path):
     f = tmp_path / "g.json"
@@ -216,18 +238,30 @@ def test_load_gains_too_large_an_integer(tmp_path):
 
 def test_gains_file_per_joint_round_trip(tmp_path):
     from dcaljax.gainsio import save_gains
+
     g = {**dj.paper_gains("dcal"), "K": np.array([100.0, 200.0, 300.0, 400.0])}
     save_gains(tmp_path / "g.json", "dcal", g)
     name, back = load_gains(tmp_path / "g.json")
     assert name == "dcal" and back["K"].tolist() == [100.0, 200.0, 300.0, 400.0] and back["lam"] == g["lam"]
-    (tmp_path / "h.json").write_text(json.dumps({"controller": "dcal", "gains": {**dj.paper_gains("dcal"), "K": [1, 2]}}))
+    (tmp_path / "h.json").write_text(
+        json.dumps({"controller": "dcal", "gains": {**dj.paper_gains("dcal"), "K": [1, 2]}})
+    )
     with pytest.raises(ValueError, match="list of 4"):
         load_gains(tmp_path / "h.json")
 
 
-@pytest.mark.parametrize("v, msg", [(True, "real number"), ("1", "real number"), (np.ones(3), r"shape \(4,\)"),
-                                    (np.ones((4, 4)), r"shape \(4,\)"), ([True] * 4, "real number"),
-                                    (np.nan, "not finite"), (-1.0, "non-negative")])
+@pytest.mark.parametrize(
+    "v, msg",
+    [
+        (True, "real number"),
+        ("1", "real number"),
+        (np.ones(3), r"shape \(4,\)"),
+        (np.ones((4, 4)), r"shape \(4,\)"),
+        ([True] * 4, "real number"),
+        (np.nan, "not finite"),
+        (-1.0, "non-negative"),
+    ],
+)
 def test_validate_gains_refuses(v, msg):
     with pytest.raises(ValueError, match="gain K of dcal.*" + msg):
         dj.validate_gains("dcal", {**dj.paper_gains("dcal"), "K": v})
@@ -239,8 +273,16 @@ def test_validate_gains_accepts_scalars_and_per_joint_arrays():
     jax.vmap(lambda k: dj.validate_gains("dcal", {**dj.paper_gains("dcal"), "K": k})["K"])(np.ones(3))
 
 
-@pytest.mark.parametrize("kw, field", [(dict(L="0.4"), "L"), (dict(alpha0=math.nan), "alpha0"), (dict(m_r=True), "m_r"),
-                                       (dict(alpha0=math.inf), "alpha0"), (dict(r=-0.1), "r")])
+@pytest.mark.parametrize(
+    "kw, field",
+    [
+        (dict(L="0.4"), "L"),
+        (dict(alpha0=math.nan), "alpha0"),
+        (dict(m_r=True), "m_r"),
+        (dict(alpha0=math.inf), "alpha0"),
+        (dict(r=-0.1), "r"),
+    ],
+)
 def test_robot_refuses(kw, field):
     with pytest.raises(ValueError, match=f"T3KR.{field} "):
         dj.T3KR(**kw)
@@ -254,9 +296,17 @@ def test_task_horizon_zero_is_an_error():
 
 # -------------------------------------------------------------- library validation
 
-@pytest.mark.parametrize("field, value, msg", [("payloads", -5.0, "payloads"), ("noise_std", -1e-5, "noise_std"),
-                                               ("m_hat0", -5.0, "m_hat0"), ("a_max", np.nan, "a_max"),
-                                               ("a_max", 3.0 * 9.81, "a_max")])
+
+@pytest.mark.parametrize(
+    "field, value, msg",
+    [
+        ("payloads", -5.0, "payloads"),
+        ("noise_std", -1e-5, "noise_std"),
+        ("m_hat0", -5.0, "m_hat0"),
+        ("a_max", np.nan, "a_max"),
+        ("a_max", 3.0 * 9.81, "a_max"),
+    ],
+)
 def test_monte_carlo_refuses_bad_scenarios(field, value, msg):
     sc = mc.sample_scenarios(jax.random.key(0), 4)
     bad = sc._replace(**{field: getattr(sc, field).at[2].set(value)})
@@ -272,19 +322,33 @@ def test_sample_scenarios_refuses_bad_fixed_values(kw):
 
 # ------------------------------------------------------------------- the programs
 
+
 def test_montecarlo_bad_input_before_any_work(tmp_path, capsys):
     big = tmp_path / "big.json"
     big.write_text(json.dumps({"controller": "dcal", "gains": {**dj.paper_gains("dcal"), "K": 10**400}}))
     taken = tmp_path / "taken"
     (taken / "samples.csv").mkdir(parents=True)  # samples.csv could not be written
     precious = _precious(tmp_path)
-    cases = [(["--controllers", "dcal,dcal"], "repeats"), (["--controllers", "dcal", "--gains", str(big)], "big.json"),
-             (["--out", str(taken)], "not empty"), (["--out", ""], "empty"),
-             (["--out", str(precious), "--overwrite"], "not written by"), (["--out", "."], "current folder"),
-             (["--resume", str(tmp_path / "none")], "no unfinished run"), (["--n", "0"], "positive"),
-             (["--resume", str(precious), "--n", "3"], "do not pass --n"), (["--devices", "0"], "--devices")]
-    _errors(MC, [(["--out", str(tmp_path / "o")] + args if "--out" not in args and "--resume" not in args else args, msg)
-                 for args, msg in cases], capsys)
+    cases = [
+        (["--controllers", "dcal,dcal"], "repeats"),
+        (["--controllers", "dcal", "--gains", str(big)], "big.json"),
+        (["--out", str(taken)], "not empty"),
+        (["--out", ""], "empty"),
+        (["--out", str(precious), "--overwrite"], "not written by"),
+        (["--out", "."], "current folder"),
+        (["--resume", str(tmp_path / "none")], "no unfinished run"),
+        (["--n", "0"], "positive"),
+        (["--resume", str(precious), "--n", "3"], "do not pass --n"),
+        (["--devices", "0"], "--devices"),
+    ]
+    _errors(
+        MC,
+        [
+            (["--out", str(tmp_path / "o")] + args if "--out" not in args and "--resume" not in args else args, msg)
+            for args, msg in cases
+        ],
+        capsys,
+    )
     assert not (tmp_path / "o").exists() and not (tmp_path / "o.partial").exists()
     assert (precious / "thesis.txt").read_text() == "x" and (precious / "sub").is_dir()
 
@@ -326,9 +390,20 @@ def test_montecarlo_resume_keeps_its_device_count(tmp_path):
     """A study's chunks are sized for its device count: --resume on another count is refused
     (one line, nothing run), and without --devices it asks for the study's own count."""
     from dcaljax.cli.montecarlo import PROG, STATE, Config
-    cfg = Config(n=6, controllers=("dcal",), gains={"dcal": dj.paper_gains("dcal")}, gains_files=(), seed=0, chunk=3,
-                 n_steps=300, saturate=False, ranges={k: tuple(v) for k, v in mc.RANGES.items()}, plots=False,
-                 devices=3)
+
+    cfg = Config(
+        n=6,
+        controllers=("dcal",),
+        gains={"dcal": dj.paper_gains("dcal")},
+        gains_files=(),
+        seed=0,
+        chunk=3,
+        n_steps=300,
+        saturate=False,
+        ranges={k: tuple(v) for k, v in mc.RANGES.items()},
+        plots=False,
+        devices=3,
+    )
     part = tmp_path / "mc.partial"
     (part / STATE).mkdir(parents=True)
     write_json(part / STATE / "config.json", cli.config_to_json(cfg))
@@ -343,20 +418,40 @@ def test_montecarlo_resume_keeps_its_device_count(tmp_path):
 def test_paper_bad_input_before_any_work(tmp_path, capsys):
     dcal = tmp_path / "dcal.json"
     dcal.write_text(json.dumps({"controller": "dcal", "gains": dj.paper_gains("dcal")}))
-    cases = [(["--json", str(tmp_path / "no" / "such" / "t3.json")], "does not exist"),
-             (["--json", str(tmp_path)], "is a folder"), (["--seed", "3"], "--seed"),
-             (["--controllers", "arise", "--gains", str(dcal)], "not in --controllers"),
-             (["--controllers", "dcal", "--gains", str(dcal), "--gains", str(dcal)], "two gains files"),
-             (["--out", ""], "empty"), (["--devices", "0"], "--devices")]
-    _errors(PAPER, [((["--out", str(tmp_path / "o")] if "--out" not in args else []) + args, msg) for args, msg in cases],
-            capsys)
+    cases = [
+        (["--json", str(tmp_path / "no" / "such" / "t3.json")], "does not exist"),
+        (["--json", str(tmp_path)], "is a folder"),
+        (["--seed", "3"], "--seed"),
+        (["--controllers", "arise", "--gains", str(dcal)], "not in --controllers"),
+        (["--controllers", "dcal", "--gains", str(dcal), "--gains", str(dcal)], "two gains files"),
+        (["--out", ""], "empty"),
+        (["--devices", "0"], "--devices"),
+    ]
+    _errors(
+        PAPER,
+        [((["--out", str(tmp_path / "o")] if "--out" not in args else []) + args, msg) for args, msg in cases],
+        capsys,
+    )
     assert not (tmp_path / "o").exists()
 
 
 def test_paper_interrupt_leaves_usable_partial(tmp_path):
     out = tmp_path / "paper"
-    code, err = _interrupt_after_progress(PAPER + ["--scenarios", "S1", "--controllers", "dcal,arise,rdcal_ag",
-                                                   "--seeds", "1", "--no-figures", "--out", str(out)], "[paper] 1/")
+    code, err = _interrupt_after_progress(
+        PAPER
+        + [
+            "--scenarios",
+            "S1",
+            "--controllers",
+            "dcal,arise,rdcal_ag",
+            "--seeds",
+            "1",
+            "--no-figures",
+            "--out",
+            str(out),
+        ],
+        "[paper] 1/",
+    )
     assert code == 130 and "Traceback" not in err, err
     assert "--overwrite" in err.strip().splitlines()[-1]
     doc = json.loads((tmp_path / "paper.partial" / "table3.json").read_text())
@@ -372,6 +467,7 @@ def test_compile_cache_folder_from_the_environment(monkeypatch, tmp_path):
     DCALJAX_CACHE_DIR picks the folder or turns it off, else XDG_CACHE_HOME/dcaljax/jax."""
     import jax
     from dcaljax import cli
+
     before = jax.config.jax_compilation_cache_dir
     try:
         monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "caller"))

@@ -5,6 +5,7 @@ checked against a direct `dj.simulate` of the same run.
 the full task. The tuner runs on its hidden short horizon (--n-steps, as tests/test_tune.py).
 The commands start together (one fixture) so that their imports and compilations overlap.
 """
+
 import csv
 import json
 import os
@@ -37,15 +38,64 @@ BOX = 1.5
 def _commands(tmp):
     common = ["--n-steps", str(N_TUNE), "--eval-seeds", "1", "--no-plots"]
     return {
-        "paper": ["-m", "dcaljax.paper", "--scenarios", "S1", "--controllers", "rdcal_ag", "--seeds", "1",
-                  "--no-figures", "--out", str(tmp / "paper")],
-        "mc": ["-m", "dcaljax.montecarlo", "--n", "2", "--controllers", "dcal_sliding", "--n-steps", str(N_MC),
-               "--seed", "3", "--no-plots", "--out", str(tmp / "mc")],
-        "tune": ["-m", "tune.optimize", "--plant", "rigid", "--init", str(tmp / "init.json"), "--tune", ",".join(TUNED),
-                 "--box", str(BOX),
-                 "--steps", "3", "--out", str(tmp / "tune"), *common],
-        "mc_tune": ["-m", "tune.optimize", "--controller", "dcal_sliding", "--monte-carlo", "2", "--steps", "1",
-                    "--out", str(tmp / "mc_tune"), *common],
+        "paper": [
+            "-m",
+            "dcaljax.paper",
+            "--scenarios",
+            "S1",
+            "--controllers",
+            "rdcal_ag",
+            "--seeds",
+            "1",
+            "--no-figures",
+            "--out",
+            str(tmp / "paper"),
+        ],
+        "mc": [
+            "-m",
+            "dcaljax.montecarlo",
+            "--n",
+            "2",
+            "--controllers",
+            "dcal_sliding",
+            "--n-steps",
+            str(N_MC),
+            "--seed",
+            "3",
+            "--no-plots",
+            "--out",
+            str(tmp / "mc"),
+        ],
+        "tune": [
+            "-m",
+            "tune.optimize",
+            "--plant",
+            "rigid",
+            "--init",
+            str(tmp / "init.json"),
+            "--tune",
+            ",".join(TUNED),
+            "--box",
+            str(BOX),
+            "--steps",
+            "3",
+            "--out",
+            str(tmp / "tune"),
+            *common,
+        ],
+        "mc_tune": [
+            "-m",
+            "tune.optimize",
+            "--controller",
+            "dcal_sliding",
+            "--monte-carlo",
+            "2",
+            "--steps",
+            "1",
+            "--out",
+            str(tmp / "mc_tune"),
+            *common,
+        ],
     }
 
 
@@ -53,8 +103,10 @@ def _commands(tmp):
 def runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("cli")
     save_gains(tmp / "init.json", "rdcal_ag", INIT)
-    procs = {k: subprocess.Popen([sys.executable, *c], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                 text=True) for k, c in _commands(tmp).items()}
+    procs = {
+        k: subprocess.Popen([sys.executable, *c], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for k, c in _commands(tmp).items()
+    }
     yield tmp, procs
     for p in procs.values():  # a test that failed early leaves no command running
         if p.poll() is None:
@@ -101,8 +153,15 @@ def test_montecarlo_reports_the_simulated_runs(runs, robot):
     for i, row in enumerate(rows):
         sc = jax.tree_util.tree_map(lambda a: a[i], scs)
         task = dj.pick_and_throw(sc.a_max, robot, n_steps=N_MC)
-        out = dj.simulate(robot, "dcal_sliding", dj.paper_gains("dcal_sliding"), sc,
-                          jax.random.fold_in(jax.random.fold_in(root, 1), i), task, record=False)
+        out = dj.simulate(
+            robot,
+            "dcal_sliding",
+            dj.paper_gains("dcal_sliding"),
+            sc,
+            jax.random.fold_in(jax.random.fold_in(root, 1), i),
+            task,
+            record=False,
+        )
         assert float(row["a_max_g"]) == pytest.approx(float(sc.a_max) / 9.81, rel=1e-9)
         assert float(row["dcal_sliding_rmse_cartesian_mm"]) == pytest.approx(float(dj.rmse_cartesian(out)), rel=RTOL)
 
@@ -135,11 +194,30 @@ def test_tuner_controller_all(tmp_path, monkeypatch):
     dcaljax.controllers.NAMES, 11 with the RISE variants, would take minutes): one folder per law
     with its gains, and the comparison."""
     from tune import optimize as opt
+
     laws = ("dcal", "dcal_sliding")
     monkeypatch.setattr(dj.controllers, "NAMES", laws)
     out = tmp_path / "all"
-    assert opt.main(["--controller", "all", "--steps", "1", "--scenarios", "S1", "--out", str(out),
-                     "--n-steps", str(N_TUNE), "--eval-seeds", "1", "--no-plots"]) == 0
+    assert (
+        opt.main(
+            [
+                "--controller",
+                "all",
+                "--steps",
+                "1",
+                "--scenarios",
+                "S1",
+                "--out",
+                str(out),
+                "--n-steps",
+                str(N_TUNE),
+                "--eval-seeds",
+                "1",
+                "--no-plots",
+            ]
+        )
+        == 0
+    )
     for law in laws:
         name, g = load_gains(out / law / "gains.json")
         assert name == law and set(g) == set(dj.controllers.gain_names(law))

@@ -1,5 +1,6 @@
 """What a new user breaks (issue 23), per class: data loss, invalid JSON, late refusals, a NaN
 chunk on resume, provenance, friction (signals, hangs and tracebacks: test_cli_signals.py)."""
+
 import json
 import os
 
@@ -15,8 +16,10 @@ MC, PAPER = "python -m dcaljax.montecarlo", "python -m dcaljax.paper"
 
 def _strict_load(path):
     """JSON that a strict reader accepts (no NaN / Infinity)."""
+
     def refuse(c):
         raise ValueError(f"non-standard JSON constant {c}")
+
     with open(path) as f:
         return json.load(f, parse_constant=refuse)
 
@@ -29,6 +32,7 @@ def _own_folder(d, prog, files=("r.json",)):
 
 
 # ------------------------------------------------------------------------- data loss
+
 
 def test_overwrite_refuses_the_users_empty_folder_in_its_own(tmp_path):
     d = tmp_path / "out"
@@ -86,8 +90,12 @@ def test_refusal_names_the_other_program(tmp_path):
 
 def test_output_file_overwrite_only_of_the_programs_own(tmp_path):
     f = tmp_path / "t.json"
-    for text, ok in (('{"a": 1}', False), ("not json", False), (json.dumps({"program": "other"}), False),
-                     (json.dumps({"program": PAPER}), True)):
+    for text, ok in (
+        ('{"a": 1}', False),
+        ("not json", False),
+        (json.dumps({"program": "other"}), False),
+        (json.dumps({"program": PAPER}), True),
+    ):
         f.write_text(text)
         if ok:
             assert cli.check_output_file(f, True, "--json", prog=PAPER) == str(f)
@@ -96,13 +104,18 @@ def test_output_file_overwrite_only_of_the_programs_own(tmp_path):
                 cli.check_output_file(f, True, "--json", prog=PAPER)
 
 
-@pytest.mark.parametrize("prog, args", [
-    ("montecarlo", ["--n", "2", "--out", "{d}", "--overwrite"]),
-    ("paper", ["--out", "{d}", "--overwrite"]),
-    ("paper", ["--out", "{o}", "--json", "{d}/thesis.txt", "--overwrite"]),
-    ("paper", ["--out", "{d}", "--json", "{d}/.dcaljax-output.json"])])
+@pytest.mark.parametrize(
+    "prog, args",
+    [
+        ("montecarlo", ["--n", "2", "--out", "{d}", "--overwrite"]),
+        ("paper", ["--out", "{d}", "--overwrite"]),
+        ("paper", ["--out", "{o}", "--json", "{d}/thesis.txt", "--overwrite"]),
+        ("paper", ["--out", "{d}", "--json", "{d}/.dcaljax-output.json"]),
+    ],
+)
 def test_a_foreign_file_under_every_write_path_is_kept(tmp_path, capsys, prog, args):
     import importlib
+
     d = tmp_path / "precious"
     d.mkdir()
     (d / "thesis.txt").write_text("x")
@@ -117,18 +130,32 @@ def test_a_foreign_file_under_every_write_path_is_kept(tmp_path, capsys, prog, a
 
 # ---------------------------------------------------------------------- strict JSON
 
+
 def test_strict_json_has_no_nan_or_infinity(tmp_path):
-    write_json(tmp_path / "r.json", {"a": float("nan"), "b": [float("inf"), -np.inf], "c": np.float32(1.5),
-                                     "d": np.arange(2)})
+    write_json(
+        tmp_path / "r.json", {"a": float("nan"), "b": [float("inf"), -np.inf], "c": np.float32(1.5), "d": np.arange(2)}
+    )
     assert _strict_load(tmp_path / "r.json") == {"a": None, "b": ["inf", "-inf"], "c": 1.5, "d": [0, 1]}
     assert strict((1.0, {"x": float("-inf")})) == [1.0, {"x": "-inf"}]
 
 
 def test_config_with_infinite_range_round_trips():
     from dcaljax.cli.montecarlo import Config
-    cfg = Config(n=2, controllers=("dcal",), gains={"dcal": dict(dj.paper_gains("dcal"))}, gains_files=(), seed=0,
-                 chunk=2, n_steps=None, saturate=False, ranges={"joint_stiffness": (float("inf"), float("inf"))},
-                 plots=False, devices=1, hw=True)
+
+    cfg = Config(
+        n=2,
+        controllers=("dcal",),
+        gains={"dcal": dict(dj.paper_gains("dcal"))},
+        gains_files=(),
+        seed=0,
+        chunk=2,
+        n_steps=None,
+        saturate=False,
+        ranges={"joint_stiffness": (float("inf"), float("inf"))},
+        plots=False,
+        devices=1,
+        hw=True,
+    )
     doc = json.loads(json.dumps(cli.config_to_json(cfg), allow_nan=False))
     assert doc["ranges"]["joint_stiffness"] == ["inf", "inf"]
     back = cli.config_from_json(Config, doc, "config.json")
@@ -137,15 +164,33 @@ def test_config_with_infinite_range_round_trips():
 
 # -------------------------------------------------------------------- a NaN on resume
 
+
 def test_chunk_with_a_nan_metric_counts_as_diverged(tmp_path):
     from dcaljax.cli import montecarlo_files as files
     from dcaljax.cli.montecarlo import Config
     from dcaljax.montecarlo import summarize
-    cfg = Config(n=3, controllers=("dcal",), gains={}, gains_files=(), seed=0, chunk=3, n_steps=None, saturate=False,
-                 ranges={}, plots=False, devices=1)
-    m = {"rmse_cartesian": np.array([1.0, np.nan, 3.0]), "rmse_joint": np.array([0.1, 0.2, 0.3]),
-         "peak_torque": np.ones((3, 4)), "saturation_fraction": np.zeros(3), "landing_error": np.ones((3, 8)),
-         "diverged": np.zeros(3, bool)}
+
+    cfg = Config(
+        n=3,
+        controllers=("dcal",),
+        gains={},
+        gains_files=(),
+        seed=0,
+        chunk=3,
+        n_steps=None,
+        saturate=False,
+        ranges={},
+        plots=False,
+        devices=1,
+    )
+    m = {
+        "rmse_cartesian": np.array([1.0, np.nan, 3.0]),
+        "rmse_joint": np.array([0.1, 0.2, 0.3]),
+        "peak_torque": np.ones((3, 4)),
+        "saturation_fraction": np.zeros(3),
+        "landing_error": np.ones((3, 8)),
+        "diverged": np.zeros(3, bool),
+    }
     (tmp_path / files.STATE).mkdir()
     np.savez(tmp_path / files.chunk_file("dcal", 0), **m)
     done = files.load_done(str(tmp_path), cfg)
@@ -156,9 +201,11 @@ def test_chunk_with_a_nan_metric_counts_as_diverged(tmp_path):
 
 # ------------------------------------------------------------------------ provenance
 
+
 def test_provenance_and_benchmark_results(tmp_path):
     from benchmarks import output
     from benchmarks._timing import machine
+
     p = cli.provenance({"x": 1})
     for k in ("dcaljax", "jax", "jaxlib", "numpy", "python", "commit", "devices", "platform", "config"):
         assert k in p
@@ -173,9 +220,11 @@ def test_provenance_and_benchmark_results(tmp_path):
 
 # -------------------------------------------------------------------------- friction
 
+
 def test_scheduled_gains_file(tmp_path, capsys):
     from dcaljax.cli import paper as cli_paper
     from dcaljax.cli.montecarlo import main
+
     g = {k: [v, v] for k, v in dj.paper_gains("dcal").items()}
     f = tmp_path / "g.json"
     dj.save_gains(f, "dcal", g, schedule="carry")

@@ -1,6 +1,7 @@
 """What a new user breaks (issue 23): signals at every moment, hangs at the coordinator and
 tracebacks for bad input. The subprocess tests are few and short (a signal or a refusal
 before any computation)."""
+
 import json
 import os
 import signal
@@ -21,13 +22,16 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def _strict_load(path):
     """JSON that a strict reader accepts (no NaN / Infinity)."""
+
     def refuse(c):
         raise ValueError(f"non-standard JSON constant {c}")
+
     with open(path) as f:
         return json.load(f, parse_constant=refuse)
 
 
 # --------------------------------------------------------------------------- signals
+
 
 def _started(pid) -> bool:
     """Whether process `pid` runs the program's own code: it has begun loading NumPy's C code
@@ -53,13 +57,19 @@ def _signal_at(args, sig, delay):
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc to see the program start")
-@pytest.mark.parametrize("module, sig, delay, code", [("dcaljax.montecarlo", signal.SIGINT, 0.3, 130),
-                                                      ("dcaljax.montecarlo", signal.SIGINT, 1.0, 130),
-                                                      ("dcaljax.montecarlo", signal.SIGTERM, 1.0, 143),
-                                                      ("benchmarks.ablations", signal.SIGINT, 0.3, 130)])
+@pytest.mark.parametrize(
+    "module, sig, delay, code",
+    [
+        ("dcaljax.montecarlo", signal.SIGINT, 0.3, 130),
+        ("dcaljax.montecarlo", signal.SIGINT, 1.0, 130),
+        ("dcaljax.montecarlo", signal.SIGTERM, 1.0, 143),
+        ("benchmarks.ablations", signal.SIGINT, 0.3, 130),
+    ],
+)
 def test_early_signal_exits_at_once_without_traceback(tmp_path, module, sig, delay, code):
-    rc, err = _signal_at(["-m", module, *(["--n", "4", "--out", str(tmp_path / "o")] if "montecarlo" in module else [])],
-                         sig, delay)
+    rc, err = _signal_at(
+        ["-m", module, *(["--n", "4", "--out", str(tmp_path / "o")] if "montecarlo" in module else [])], sig, delay
+    )
     assert rc == code, err
     assert "Traceback" not in err and "Exception ignored" not in err, err
     assert not (tmp_path / "o").exists()
@@ -70,6 +80,7 @@ def test_sigterm_at_a_safe_point_exits_143(capsys):
         with cli.Stop("p") as stop:
             os.kill(os.getpid(), signal.SIGTERM)
             stop.check("continue later")
+
     assert cli.run_main("p", fn) == 143
     assert "continue later" in capsys.readouterr().err
 
@@ -82,10 +93,31 @@ def test_montecarlo_signal_during_the_final_write(tmp_path, monkeypatch, capsys)
     def interrupted_commit(self):
         os.kill(os.getpid(), signal.SIGINT)
         return commit(self)
+
     monkeypatch.setattr(cli.OutputFolder, "commit", interrupted_commit)
     from dcaljax.cli.montecarlo import main
-    rc = main(["--n", "2", "--chunk", "2", "--n-steps", "30", "--controllers", "dcal", "--no-plots", "--devices",
-               "1", "--hw", "--joint-stiffness", "inf", "inf", "--out", str(tmp_path / "o")])
+
+    rc = main(
+        [
+            "--n",
+            "2",
+            "--chunk",
+            "2",
+            "--n-steps",
+            "30",
+            "--controllers",
+            "dcal",
+            "--no-plots",
+            "--devices",
+            "1",
+            "--hw",
+            "--joint-stiffness",
+            "inf",
+            "inf",
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 0 and "after the last safe point" in err, err
     r = _strict_load(tmp_path / "o" / "results.json")
@@ -98,6 +130,7 @@ def test_montecarlo_signal_during_the_final_write(tmp_path, monkeypatch, capsys)
 
 # ----------------------------------------------------------------------------- hangs
 
+
 def _free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -106,6 +139,7 @@ def _free_port():
 
 def test_closed_coordinator_port_and_missing_peer_are_refused():
     from dcaljax.cli.rendezvous import rendezvous
+
     addr = f"127.0.0.1:{_free_port()}"
     with pytest.raises(cli.UsageError, match="did not gather"):
         rendezvous(addr, 2, 1, timeout=1.0)  # nobody listens there
@@ -115,6 +149,7 @@ def test_closed_coordinator_port_and_missing_peer_are_refused():
 
 def test_rendezvous_gathers_every_process():
     from dcaljax.cli.rendezvous import rendezvous
+
     addr, errors = f"127.0.0.1:{_free_port()}", []
     peers = [threading.Thread(target=lambda i=i: errors.append(rendezvous(addr, 3, i, timeout=20))) for i in (1, 2)]
     for t in peers:
@@ -126,20 +161,45 @@ def test_rendezvous_gathers_every_process():
 
 
 def test_program_refuses_a_closed_coordinator_port(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "dcaljax.montecarlo", "--n", "4", "--out", str(tmp_path / "o"),
-                        "--coordinator", f"127.0.0.1:{_free_port()}", "--num-processes", "2", "--process-id", "1"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=240)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dcaljax.montecarlo",
+            "--n",
+            "4",
+            "--out",
+            str(tmp_path / "o"),
+            "--coordinator",
+            f"127.0.0.1:{_free_port()}",
+            "--num-processes",
+            "2",
+            "--process-id",
+            "1",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert r.returncode == 2 and "did not gather" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 # ------------------------------------------------------------------------ tracebacks
 
-@pytest.mark.parametrize("args, msg", [(["--n", "99999999999999999999"], "positive integer up to"),
-                                       (["--seed", "9" * 30], "non-negative integer up to"),
-                                       (["--tau-dist", "-1e-3", "1e-3", "--n", "0"], "--n"),
-                                       (["--hw", "--joint-stiffness", "nan", "1"], "must be a number")])
+
+@pytest.mark.parametrize(
+    "args, msg",
+    [
+        (["--n", "99999999999999999999"], "positive integer up to"),
+        (["--seed", "9" * 30], "non-negative integer up to"),
+        (["--tau-dist", "-1e-3", "1e-3", "--n", "0"], "--n"),
+        (["--hw", "--joint-stiffness", "nan", "1"], "must be a number"),
+    ],
+)
 def test_montecarlo_refuses_in_one_line(tmp_path, capsys, args, msg):
     from dcaljax.cli.montecarlo import main
+
     assert main([*args, "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert msg in err and len(err.strip().splitlines()) == 1, err
@@ -153,15 +213,20 @@ def test_negative_scientific_notation_is_a_value():
         p.parse_args(["--tau-dist", "-inf", "1"])
 
 
-@pytest.mark.parametrize("module, args, code, text", [
-    ("ablations", ["--help"], 0, "usage: python -m benchmarks.ablations"),
-    ("reference_numpy", ["--help"], 0, "usage: python -m benchmarks.reference_numpy"),
-    ("gradients", ["--controller", "foo"], 2, "invalid choice: 'foo'"),
-    ("throughput", ["--json", "missing/x.json"], 2, "does not exist"),
-    ("compute_limit", ["--batch", "0"], 2, "positive integer"),
-    ("roundoff", ["--json", "foreign.json", "--overwrite"], 2, "not written by")])
+@pytest.mark.parametrize(
+    "module, args, code, text",
+    [
+        ("ablations", ["--help"], 0, "usage: python -m benchmarks.ablations"),
+        ("reference_numpy", ["--help"], 0, "usage: python -m benchmarks.reference_numpy"),
+        ("gradients", ["--controller", "foo"], 2, "invalid choice: 'foo'"),
+        ("throughput", ["--json", "missing/x.json"], 2, "does not exist"),
+        ("compute_limit", ["--batch", "0"], 2, "positive integer"),
+        ("roundoff", ["--json", "foreign.json", "--overwrite"], 2, "not written by"),
+    ],
+)
 def test_benchmarks_command_lines(tmp_path, monkeypatch, capsys, module, args, code, text):
     import importlib
+
     monkeypatch.chdir(tmp_path)
     (tmp_path / "foreign.json").write_text('{"mine": true}')  # a results file of the user's: never replaced
     main = importlib.import_module(f"benchmarks.{module}").main

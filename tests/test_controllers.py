@@ -7,6 +7,7 @@ Table 2 scaled by random factors (so that a gain used in the wrong place changes
 Every comparison is at rtol 1e-12: the law is a few dozen float64 operations, so anything
 above round-off is a wrong formula.
 """
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -24,9 +25,9 @@ def inputs():
     so that sigma ||e||^2 e_v, tanh(e_v / eps) and the gains all matter) and the controller's model."""
     rng = np.random.default_rng(15)
     q_d, qd_d, qdd_d = rng.uniform(-0.5, 1.0, 4), rng.normal(0, 2, 4), rng.normal(0, 40, 4)
-    W = rng.normal(0, 10, 4)                                  # W_u(q_d, qd_d, qdd_d), eq. (11)
-    I_arm, m_req, g = 1.1 * 0.238692, 0.816, 9.81              # the controller's (10 % off) I_arm
-    ff = I_arm * qdd_d + g * m_req * np.cos(q_d)              # I_arm qdd_d + g M_r cos q_d
+    W = rng.normal(0, 10, 4)  # W_u(q_d, qd_d, qdd_d), eq. (11)
+    I_arm, m_req, g = 1.1 * 0.238692, 0.816, 9.81  # the controller's (10 % off) I_arm
+    ff = I_arm * qdd_d + g * m_req * np.cos(q_d)  # I_arm qdd_d + g M_r cos q_d
     e, de = rng.normal(0, 3e-4, 4), rng.normal(0, 2e-2, 4)
     meas = ctl.Meas(jnp.asarray(q_d - e), jnp.asarray(qd_d - de))
     ref = ctl.Ref(*(jnp.asarray(a) for a in (q_d, qd_d, qdd_d, W, ff)))
@@ -75,8 +76,9 @@ def test_dcal_family_step_by_hand(inputs, law, exact):
         Lv = g["Lambda_v_bar"] * np.abs(s["eta_v"]) + g["Lambda_vm"]
     else:
         Lp, Lv = np.full(4, g["Lambda_p"]), np.full(4, g["Lambda_v"])
-    tau = np.array([W[i] * s["m_hat"] + ff[i] + Lp[i] * e[i] + Lv[i] * e_v[i] + g["sigma"] * nrm2 * e_v[i]
-                    for i in range(4)])
+    tau = np.array(
+        [W[i] * s["m_hat"] + ff[i] + Lp[i] * e[i] + Lv[i] * e_v[i] + g["sigma"] * nrm2 * e_v[i] for i in range(4)]
+    )
     if law != "dcal":
         tau += g["beta"] * hand_sgn(e_v, g["eps"], exact)
     got, new = run_step(law, g, s, d, exact)
@@ -133,9 +135,11 @@ def test_arise_two_steps_by_hand(inputs, exact):
     tau1, st = step(g, st, meas1, d["ref"], d["model"], DT)
     np.testing.assert_allclose(np.asarray(tau1), W * m1 + ff + ks1 * (e2_1 - e2_0) + integral, rtol=RTOL)
     np.testing.assert_allclose(np.asarray(st["e2_0"]), e2_0, rtol=RTOL)  # e2(t0) is kept
-    np.testing.assert_allclose(np.asarray(st["integral"]),
-                               integral + DT * (ks1 * g["alpha2"] * e2_1 + g["beta"] * hand_sgn(e2_1, g["eps"], exact)),
-                               rtol=RTOL)
+    np.testing.assert_allclose(
+        np.asarray(st["integral"]),
+        integral + DT * (ks1 * g["alpha2"] * e2_1 + g["beta"] * hand_sgn(e2_1, g["eps"], exact)),
+        rtol=RTOL,
+    )
 
 
 def test_logged_gains(inputs):

@@ -6,6 +6,7 @@ servoes theta leaves the link off by the deflection; with k_hat = k the shifted 
 theta where the spring carries the holding torque and the link error vanishes; a link encoder
 sees q itself. k_hat = inf is the law; the gradient w.r.t. k_hat matches central differences.
 """
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -27,14 +28,23 @@ def hold_task():
     n = t.t.shape[0]
     rest = lambda a: jnp.broadcast_to(a[0], a.shape)
     z = lambda a: jnp.zeros_like(a)
-    return t._replace(X=rest(t.X), Xd=z(t.Xd), Xdd=z(t.Xdd), q=rest(t.q), qd=z(t.qd), qdd=z(t.qdd),
-                      payload=jnp.zeros(n), obj=jnp.full(n, -1, t.obj.dtype))
+    return t._replace(
+        X=rest(t.X),
+        Xd=z(t.Xd),
+        Xdd=z(t.Xdd),
+        q=rest(t.q),
+        qd=z(t.qd),
+        qdd=z(t.qdd),
+        payload=jnp.zeros(n),
+        obj=jnp.full(n, -1, t.obj.dtype),
+    )
 
 
 def elastic(robot, **kw):
     """S1 on two-mass joints of stiffness K, no noise, the true platform mass known (m_hat0)."""
-    return dj.scenario("S1", joint_stiffness=K, joint_damping=6.0, I_act_motor_side=1.0, noise_std=0.0,
-                       m_hat0=robot.m_ip0, **kw)
+    return dj.scenario(
+        "S1", joint_stiffness=K, joint_damping=6.0, I_act_motor_side=1.0, noise_std=0.0, m_hat0=robot.m_ip0, **kw
+    )
 
 
 def joint_error(out):
@@ -50,8 +60,9 @@ def test_feedforward_removes_the_static_deflection(robot, hold_task, law):
     off = dj.simulate(robot, law, g, sc, jax.random.key(0), hold_task)
     on = dj.simulate(robot, law + "_defl", {**g, "k_hat": K}, sc, jax.random.key(0), hold_task)
     link = dj.simulate(robot, law, g, elastic(robot, sensing=1), jax.random.key(0), hold_task)
-    hold = dj.cartesian_regressor(robot, hold_task.X[0], jnp.zeros(4)) * robot.m_ip0 \
-        + robot.g * robot.m_req * jnp.cos(hold_task.q[0])
+    hold = dj.cartesian_regressor(robot, hold_task.X[0], jnp.zeros(4)) * robot.m_ip0 + robot.g * robot.m_req * jnp.cos(
+        hold_task.q[0]
+    )
     assert joint_error(off) > 0.3 * float(jnp.max(jnp.abs(hold))) / K
     assert joint_error(on) < 1e-9
     assert joint_error(link) < 1e-9
@@ -64,8 +75,9 @@ def test_infinite_k_hat_is_the_law(robot):
     task = short_task(200)
     sc = dj.scenario("S1-hw")
     a = dj.simulate(robot, "rdcal_ag", dj.paper_gains("rdcal_ag"), sc, jax.random.key(0), task)
-    b = dj.simulate(robot, "rdcal_ag_defl", {**dj.paper_gains("rdcal_ag"), "k_hat": jnp.inf}, sc,
-                    jax.random.key(0), task)
+    b = dj.simulate(
+        robot, "rdcal_ag_defl", {**dj.paper_gains("rdcal_ag"), "k_hat": jnp.inf}, sc, jax.random.key(0), task
+    )
     np.testing.assert_allclose(np.asarray(b.tau), np.asarray(a.tau), rtol=1e-13, atol=1e-12)
     np.testing.assert_allclose(np.asarray(b.X), np.asarray(a.X), rtol=0, atol=1e-15)
 
@@ -78,6 +90,7 @@ def test_gradient_wrt_k_hat_matches_central_differences(robot):
         g = {**dj.paper_gains("dcal"), "k_hat": k_hat}
         out = dj.simulate(robot, "dcal_defl", g, sc, jax.random.key(0), task, record=False)
         return dj.metrics.summary_rmse(out.summary)[0]
+
     k0, h = 4e4, 40.0
     grad = float(jax.grad(loss)(k0))
     fd = (float(loss(k0 + h)) - float(loss(k0 - h))) / (2 * h)
@@ -109,5 +122,11 @@ def test_k_hat_domain():
         with pytest.raises(ValueError, match="k_hat"):
             validate_gains("dcal_defl", {**g, "k_hat": bad})
     with pytest.raises(ValueError, match="sensing"):
-        dj.simulate(dj.T3KR(), "dcal", dj.paper_gains("dcal"), dj.scenario("S1", link_counts=2.0**16),
-                    jax.random.key(0), short_task(10))
+        dj.simulate(
+            dj.T3KR(),
+            "dcal",
+            dj.paper_gains("dcal"),
+            dj.scenario("S1", link_counts=2.0**16),
+            jax.random.key(0),
+            short_task(10),
+        )

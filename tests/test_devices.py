@@ -1,4 +1,5 @@
 """Host devices: use_cpu_devices before JAX starts, and the tuner's loss sharded over 2 devices."""
+
 import json
 import os
 import subprocess
@@ -27,8 +28,12 @@ print(json.dumps(dict(n=n, devices=len(jax.devices()), shards=len(obj.data[1].a_
 
 def _probes(*ns):
     """PROBE for each device count in ns, each in its own process (all started at once)."""
-    procs = [subprocess.Popen([sys.executable, "-c", PROBE, str(n)], cwd=ROOT, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for n in ns]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", PROBE, str(n)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for n in ns
+    ]
     out = []
     try:
         for p in procs:
@@ -59,6 +64,7 @@ def test_use_cpu_devices_refuses_bad_counts_and_late_changes():
         with pytest.raises(ValueError):
             dj.use_cpu_devices(bad)
     import jax
+
     jax.numpy.zeros(1).block_until_ready()  # the backend has started in this process
     have = len(jax.devices("cpu"))
     assert dj.use_cpu_devices(have) == have

@@ -5,6 +5,7 @@ multi-process options are one line and exit 2, before any work.
 The processes run in separate folders (so that what each writes can be told apart, as on hosts
 without a shared disk) and import the package through PYTHONPATH.
 """
+
 import json
 import os
 import socket
@@ -15,8 +16,23 @@ import time
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-STUDY = ["-m", "dcaljax.montecarlo", "--n", "8", "--chunk", "4", "--n-steps", "300", "--seed", "2",
-         "--controllers", "dcal,rdcal_ag", "--no-plots", "--out", "mc"]
+STUDY = [
+    "-m",
+    "dcaljax.montecarlo",
+    "--n",
+    "8",
+    "--chunk",
+    "4",
+    "--n-steps",
+    "300",
+    "--seed",
+    "2",
+    "--controllers",
+    "dcal,rdcal_ag",
+    "--no-plots",
+    "--out",
+    "mc",
+]
 TIMEOUT = 900  # s for the whole group (compilation on a loaded 2-core machine)
 
 
@@ -41,8 +57,9 @@ def _group(commands, tmp_path):
         for name, (cwd, args) in commands.items():
             cwd.mkdir(parents=True, exist_ok=True)
             logs[name] = (open(tmp_path / f"{name}.out", "w+"), open(tmp_path / f"{name}.err", "w+"))
-            procs[name] = subprocess.Popen([sys.executable, *args], cwd=cwd, env=_env(), stdout=logs[name][0],
-                                           stderr=logs[name][1], text=True)
+            procs[name] = subprocess.Popen(
+                [sys.executable, *args], cwd=cwd, env=_env(), stdout=logs[name][0], stderr=logs[name][1], text=True
+            )
         end = time.monotonic() + TIMEOUT
         while any(p.poll() is None for p in procs.values()):
             if time.monotonic() > end or any(p.returncode not in (None, 0) for p in procs.values()):
@@ -72,9 +89,14 @@ def _results(folder):
 def test_two_processes_equal_one(tmp_path):
     addr = f"127.0.0.1:{_free_port()}"
     dist = ["--devices", "1", "--coordinator", addr, "--num-processes", "2"]
-    out = _group({"p0": (tmp_path / "p0", STUDY + dist + ["--process-id", "0"]),
-                  "p1": (tmp_path / "p1", STUDY + dist + ["--process-id", "1"]),
-                  "one": (tmp_path / "one", STUDY + ["--devices", "2"])}, tmp_path)
+    out = _group(
+        {
+            "p0": (tmp_path / "p0", STUDY + dist + ["--process-id", "0"]),
+            "p1": (tmp_path / "p1", STUDY + dist + ["--process-id", "1"]),
+            "one": (tmp_path / "one", STUDY + ["--devices", "2"]),
+        },
+        tmp_path,
+    )
     two, one = _results(tmp_path / "p0" / "mc"), _results(tmp_path / "one" / "mc")
     assert (two["config"]["devices"], two["config"]["processes"]) == (2, 2)
     assert (one["config"]["devices"], one["config"]["processes"]) == (2, 1)
@@ -83,7 +105,9 @@ def test_two_processes_equal_one(tmp_path):
         del r["config"]["processes"], r["provenance"]["processes"]
     # the same per-device programs on the same runs: equal to the last bit, every statistic
     assert two == one
-    assert (tmp_path / "p0" / "mc" / "samples.csv").read_bytes() == (tmp_path / "one" / "mc" / "samples.csv").read_bytes()
+    assert (tmp_path / "p0" / "mc" / "samples.csv").read_bytes() == (
+        tmp_path / "one" / "mc" / "samples.csv"
+    ).read_bytes()
     assert two["summary"]["rdcal_ag"]["n_runs"] == 8 and two["summary"]["rdcal_ag"]["rmse_cartesian_mm"]["mean"] > 0
     # only process 0 wrote anything; process 1 says so
     assert os.listdir(tmp_path / "p1") == [], os.listdir(tmp_path / "p1")
@@ -91,26 +115,35 @@ def test_two_processes_equal_one(tmp_path):
     assert "[rdcal_ag] 8/8 runs" in out["p0"][2] and "runs/s" not in out["p1"][2]
 
 
-@pytest.mark.parametrize("args, msg", [
-    (["--num-processes", "2"], "needs --coordinator and --process-id"),
-    (["--coordinator", "127.0.0.1:1234", "--process-id", "0"], "needs --num-processes"),
-    (["--coordinator", "127.0.0.1:1234", "--num-processes", "2", "--process-id", "2"], "out of range"),
-    (["--coordinator", "127.0.0.1", "--num-processes", "2", "--process-id", "0"], "HOST:PORT"),
-    (["--coordinator", "127.0.0.1:99999", "--num-processes", "2", "--process-id", "0"], "HOST:PORT"),
-    (["--num-processes", "0"], "positive"),
-    (["--distributed", "--coordinator", "127.0.0.1:1234"], "detects the cluster itself"),
-    (["--distributed"], "did not start"),  # no cluster here to detect
-    (["--coordinator", "no.such.host.invalid:1234", "--num-processes", "2", "--process-id", "1"], "unknown host"),
-    (["--coordinator", "127.0.0.1:{taken}", "--num-processes", "2", "--process-id", "0"], "cannot be opened"),
-])
+@pytest.mark.parametrize(
+    "args, msg",
+    [
+        (["--num-processes", "2"], "needs --coordinator and --process-id"),
+        (["--coordinator", "127.0.0.1:1234", "--process-id", "0"], "needs --num-processes"),
+        (["--coordinator", "127.0.0.1:1234", "--num-processes", "2", "--process-id", "2"], "out of range"),
+        (["--coordinator", "127.0.0.1", "--num-processes", "2", "--process-id", "0"], "HOST:PORT"),
+        (["--coordinator", "127.0.0.1:99999", "--num-processes", "2", "--process-id", "0"], "HOST:PORT"),
+        (["--num-processes", "0"], "positive"),
+        (["--distributed", "--coordinator", "127.0.0.1:1234"], "detects the cluster itself"),
+        (["--distributed"], "did not start"),  # no cluster here to detect
+        (["--coordinator", "no.such.host.invalid:1234", "--num-processes", "2", "--process-id", "1"], "unknown host"),
+        (["--coordinator", "127.0.0.1:{taken}", "--num-processes", "2", "--process-id", "0"], "cannot be opened"),
+    ],
+)
 def test_bad_multiprocess_options(tmp_path, args, msg):
     taken = socket.socket()  # a port in use: process 0 could not start the coordinator there
     taken.bind(("", 0))
     taken.listen()
     args = [a.format(taken=taken.getsockname()[1]) for a in args]
     with taken:
-        p = subprocess.run([sys.executable, "-m", "dcaljax.montecarlo", "--n", "2", "--out", str(tmp_path / "o"), *args],
-                           cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+        p = subprocess.run(
+            [sys.executable, "-m", "dcaljax.montecarlo", "--n", "2", "--out", str(tmp_path / "o"), *args],
+            cwd=ROOT,
+            env=_env(),
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
     assert p.returncode == 2, (p.returncode, p.stderr[-2000:])
     assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, p.stderr
     assert msg in p.stderr, p.stderr

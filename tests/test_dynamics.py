@@ -1,6 +1,7 @@
 """Dynamics, eq. (7)-(11): energy conservation and power balance under RK4, an independent
 Euler-Lagrange derivation from total_energy, forward/inverse and joint/Cartesian consistency,
 and the payload regressor W_u."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -46,8 +47,9 @@ def simulate(robot, m_tp):
         step = lambda y, k: (y := rk4_step(rhs, k * DT, y, DT), y)
         y0 = jnp.concatenate([q0, qd0, jnp.zeros(2)])
         ys = jnp.concatenate([y0[None], jax.lax.scan(step, y0, jnp.arange(STEPS))[1]])
-        E, V = jax.vmap(lambda y: (dj.total_energy(robot, y[:4], y[4:8], m_tp),
-                                   dj.total_energy(robot, y[:4], z4, m_tp)))(ys)
+        E, V = jax.vmap(
+            lambda y: (dj.total_energy(robot, y[:4], y[4:8], m_tp), dj.total_energy(robot, y[:4], z4, m_tp))
+        )(ys)
         return ys, E, V, jax.vmap(lambda y: dj.forward_kinematics(robot, y[:4]))(ys)
 
     return run
@@ -70,8 +72,14 @@ def test_energy_conserved_without_torque(simulate, workspace):
 def test_power_balance_under_torque(simulate, workspace):
     """E(T) - E(0) = int_0^T tau.qd dt (to 1e-6 of int |tau.qd| dt), starting from rest under
     gravity compensation at the start pose plus sinusoids of 8 N m."""
-    ys, E, V, X = simulate(jnp.array([0.05, -0.04, -0.80, 0.0]), jnp.zeros(4), 1.0, jnp.array([8.0, -8.0, 8.0, -8.0]),
-                           2 * jnp.pi * jnp.array([4.0, 5.0, 6.0, 4.5]), jnp.array([0.0, 1.0, 2.0, 3.0]))
+    ys, E, V, X = simulate(
+        jnp.array([0.05, -0.04, -0.80, 0.0]),
+        jnp.zeros(4),
+        1.0,
+        jnp.array([8.0, -8.0, 8.0, -8.0]),
+        2 * jnp.pi * jnp.array([4.0, 5.0, 6.0, 4.5]),
+        jnp.array([0.0, 1.0, 2.0, 3.0]),
+    )
     assert np.all(workspace(X))
     W, W_abs = ys[-1, 8], ys[-1, 9]
     assert W_abs > 1.0 and abs(W) < 0.9 * W_abs  # the power changes sign: a non-trivial balance
@@ -100,8 +108,16 @@ def test_forward_dynamics_matches_euler_lagrange(robot, m_tp, random_states):
     def both(q, qd, tau):
         qdd_el, M_el = _euler_lagrange_qdd(robot, q, qd, tau, m_tp)
         T = lambda s: dj.total_energy(robot, q, s * qd, m_tp) - dj.total_energy(robot, q, 0 * qd, m_tp)
-        return (dj.forward_dynamics(robot, q, qd, tau, m_tp), qdd_el, dj.mass_matrix(robot, q, m_tp), M_el,
-                T(2.0), 4 * T(1.0), 0.5 * qd @ M_el @ qd, T(1.0))
+        return (
+            dj.forward_dynamics(robot, q, qd, tau, m_tp),
+            qdd_el,
+            dj.mass_matrix(robot, q, m_tp),
+            M_el,
+            T(2.0),
+            4 * T(1.0),
+            0.5 * qd @ M_el @ qd,
+            T(1.0),
+        )
 
     qdd, qdd_el, M, M_el, T2, T4, T_m, T1 = both(q, qd, tau)
     np.testing.assert_allclose(qdd, qdd_el, rtol=1e-8, atol=1e-8 * np.max(np.abs(qdd)))
@@ -128,15 +144,23 @@ def identities(robot, m_tp, random_states):
         Xdd_any = jax.jvp(lambda t: jax.jvp(fk_t, (t,), (1.0,))[1], (0.0,), (1.0,))[1]
         W = dj.regressor(robot, q, qd, qdd_any)
         return dict(
-            tau=tau, tau_back=dj.inverse_dynamics(robot, q, qd, qdd, m_tp),
-            Xdd=Xdd, Xdd_cart=dj.cartesian_forward_dynamics(robot, X, Xd, tau, m_tp),
-            E=dj.total_energy(robot, q, qd, m_tp), E_cart=dj.cartesian_energy(robot, X, Xd, m_tp),
-            qdd_any=qdd_any, J=J, Xdd_any=Xdd_any, W=W, W0=dj.regressor(rb0, q, qd, qdd_any),
+            tau=tau,
+            tau_back=dj.inverse_dynamics(robot, q, qd, qdd, m_tp),
+            Xdd=Xdd,
+            Xdd_cart=dj.cartesian_forward_dynamics(robot, X, Xd, tau, m_tp),
+            E=dj.total_energy(robot, q, qd, m_tp),
+            E_cart=dj.cartesian_energy(robot, X, Xd, m_tp),
+            qdd_any=qdd_any,
+            J=J,
+            Xdd_any=Xdd_any,
+            W=W,
+            W0=dj.regressor(rb0, q, qd, qdd_any),
             W_cart=dj.cartesian_regressor(robot, X, Xdd_any),
             tau_id=dj.inverse_dynamics(robot, q, qd, qdd_any, m_tp),
             tau_id0=dj.inverse_dynamics(rb0, q, qd, qdd_any, m_tp),
             dtau_dm=jax.jacfwd(lambda m: dj.inverse_dynamics(robot, q, qd, qdd_any, m))(m_tp),
-            q=q)
+            q=q,
+        )
 
     return f(q, qd, tau, qdd_any)
 

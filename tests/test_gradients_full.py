@@ -5,6 +5,7 @@ At Table 2's gains the S1 loss ripples at small scales (docs/RESULTS.md: the exa
 is reached by differences only at h <= 1e-6); with the adaptation gain K x 0.1 the loss is
 smooth, so differences at h = 1e-3 are accurate and the comparison is tight.
 """
+
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -6,6 +6,7 @@ gear ratio, 2 pi / (counts N). Joint damping: over one step the energy of the fr
 plant falls by the power c |thetad - qd|^2 the damper dissipates. Current loop: a step of the
 command reaches 1 - exp(-2 pi f t). Delay: a command reaches the joints exactly d periods later.
 """
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -95,8 +96,9 @@ def test_torque_buffer_delays_exactly_d_samples(robot, d):
     pulse = jnp.array([1.0, 2.0, 3.0, 4.0])
     seen = []
     for k in range(DELAY_MAX + 2):
-        _, _, s, tau_j = plant_step(P, X, Xd, chain_state(P.ch, X), s, pulse if k == 0 else jnp.zeros(4),
-                                    _M_ip(robot, M_TP, jnp.float64))
+        _, _, s, tau_j = plant_step(
+            P, X, Xd, chain_state(P.ch, X), s, pulse if k == 0 else jnp.zeros(4), _M_ip(robot, M_TP, jnp.float64)
+        )
         seen.append(np.asarray(tau_j))
     want = np.zeros((DELAY_MAX + 2, 4))
     want[d] = np.asarray(pulse)
@@ -110,8 +112,10 @@ def test_plant_starts_holding_the_platform(robot):
     P = plant(robot, delay_steps=2, torque_bw_hz=1000.0, joint_stiffness=k, I_act_motor_side=1.0)
     X0 = jnp.array([0.0, 0.0, -0.8, 0.0])
     s, div = plant_init(P, X0, jnp.zeros(4), M_TP)
-    hold = np.asarray(M_TP * dj.cartesian_regressor(robot, X0, jnp.zeros(4))
-                      + robot.g * robot.m_req * jnp.cos(dj.inverse_kinematics(robot, X0)))
+    hold = np.asarray(
+        M_TP * dj.cartesian_regressor(robot, X0, jnp.zeros(4))
+        + robot.g * robot.m_req * jnp.cos(dj.inverse_kinematics(robot, X0))
+    )
     np.testing.assert_allclose(np.asarray(s.tau_a), hold, rtol=1e-12)
     np.testing.assert_allclose(np.asarray(s.buf), np.broadcast_to(hold, (DELAY_MAX, 4)), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(s.theta - dj.inverse_kinematics(robot, X0)), hold / k, rtol=1e-9)

@@ -4,6 +4,7 @@ Physics by physics: energy of the free two-mass plant, its power balance, the st
 the exact shift of a pure delay, the exact lag response; absent fields vs off values; vmap
 over mixed values; gradients; bad input.
 """
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -42,6 +43,7 @@ def hw_sc(name="S1", **on):
 
 # ------------------------------------------------------------------ the free two-mass plant
 
+
 def _free_plant(robot, k, c, viscous=0.0, u=None, m_tp=7.28):
     """Xddot = f(t, P, V) of the open-loop two-mass plant, P = [X, theta], drive torque u(t)."""
     ch = chain_constants(robot)
@@ -53,10 +55,25 @@ def _free_plant(robot, k, c, viscous=0.0, u=None, m_tp=7.28):
     u = (lambda t: jnp.zeros(4)) if u is None else u
 
     def f(t, P, V):
-        Xdd, thdd = two_mass_acceleration(ch, chain_state(ch, P[:4]), V[:4], P[4:], V[4:], u(t), I_l, J_m,
-                                          jnp.asarray(k), jnp.asarray(c), robot.g * robot.m_req * one, M_ip, grav,
-                                          viscous * one, 0.0 * one)
+        Xdd, thdd = two_mass_acceleration(
+            ch,
+            chain_state(ch, P[:4]),
+            V[:4],
+            P[4:],
+            V[4:],
+            u(t),
+            I_l,
+            J_m,
+            jnp.asarray(k),
+            jnp.asarray(c),
+            robot.g * robot.m_req * one,
+            M_ip,
+            grav,
+            viscous * one,
+            0.0 * one,
+        )
         return jnp.concatenate([Xdd, thdd])
+
     return f, J_m, I_l, ch
 
 
@@ -64,6 +81,7 @@ def _integrate(f, P0, V0, h, n):
     def step(pv, j):
         P, V = _rk4_t(f, j * h, h, *pv)
         return (P, V), (P, V)
+
     _, (P, V) = jax.lax.scan(step, (P0, V0), jnp.arange(n))
     return jnp.concatenate([P0[None], P]), jnp.concatenate([V0[None], V])
 
@@ -89,8 +107,14 @@ def test_free_two_mass_plant_conserves_energy(robot):
         e = np.asarray(E(P, V))
         drift.append(np.max(np.abs(e - e[0])))
         # the springs really work: their energy swings by a third of a joule
-        spring = 0.5 * k * np.sum((np.asarray(P[:, 4:]) - np.asarray(jax.vmap(
-            lambda X: dj.inverse_kinematics(robot, X))(P[:, :4]))) ** 2, 1)
+        spring = (
+            0.5
+            * k
+            * np.sum(
+                (np.asarray(P[:, 4:]) - np.asarray(jax.vmap(lambda X: dj.inverse_kinematics(robot, X))(P[:, :4]))) ** 2,
+                1,
+            )
+        )
         assert np.ptp(spring) > 0.1
     assert drift[0] < 1e-4  # J (measured 2.8e-5), against 58 J in all and 0.35 J through the springs
     assert drift[1] < drift[0] / 16
@@ -111,6 +135,7 @@ def test_power_balance_with_damping_friction_and_torque(robot):
         qd, _ = chain_rates(ch, chain_state(ch, P[:4]), V[:4])
         thd = V[4:]
         return thd @ u(t) - thd @ friction(thd, fv, 0.0) - c * jnp.sum((thd - qd) ** 2)
+
     pw = np.asarray(jax.vmap(power)(jnp.asarray(t), P, V))
     work = h / 3 * (pw[0] + pw[-1] + 4 * pw[1:-1:2].sum() + 2 * pw[2:-1:2].sum())  # Simpson
     dissipated = h * np.sum(np.abs(pw))
@@ -120,6 +145,7 @@ def test_power_balance_with_damping_friction_and_torque(robot):
 
 # ------------------------------------------------------------------ closed loop
 
+
 def test_stiff_limit_approaches_the_rigid_plant(robot, task):
     """At a fixed damping ratio, the gap to the rigid plant (same rotor reading) falls about
     tenfold per decade of stiffness (the deflection tau/k); inf is the rigid plant."""
@@ -127,8 +153,9 @@ def test_stiff_limit_approaches_the_rigid_plant(robot, task):
     n_sub = substeps_for(robot, hw_sc(joint_stiffness=1e7, I_act_motor_side=1.0))
     gaps = []
     for k in (1e5, 1e6, 1e7, np.inf):
-        sc = hw_sc(I_act_motor_side=1.0, noise_std=0.0, joint_stiffness=k,
-                   joint_damping=2 * 0.05 * np.sqrt(min(k, 1e30) * 0.2))  # 5 % of critical at J_eq = 0.2 kg m^2
+        sc = hw_sc(
+            I_act_motor_side=1.0, noise_std=0.0, joint_stiffness=k, joint_damping=2 * 0.05 * np.sqrt(min(k, 1e30) * 0.2)
+        )  # 5 % of critical at J_eq = 0.2 kg m^2
         out = run(robot, sc, task, substeps=n_sub)
         assert not bool(out.diverged)
         gaps.append(float(jnp.max(jnp.abs(out.X - rigid.X)[:, :3])))
@@ -154,8 +181,9 @@ def test_pure_delay_shifts_the_applied_torque(robot, task, d):
     out = run(robot, hw_sc(delay_steps=d), task)
     tau, app = np.asarray(out.tau), np.asarray(out.tau_applied)
     np.testing.assert_array_equal(app[d:], tau[:-d])
-    hold = np.asarray(dj.cartesian_regressor(robot, task.X[0], jnp.zeros(4))) * robot.m_ip0 \
-        + robot.g * robot.m_req * np.cos(np.asarray(task.q[0]))
+    hold = np.asarray(
+        dj.cartesian_regressor(robot, task.X[0], jnp.zeros(4))
+    ) * robot.m_ip0 + robot.g * robot.m_req * np.cos(np.asarray(task.q[0]))
     np.testing.assert_allclose(app[:d], np.broadcast_to(hold, (d, 4)), rtol=1e-12)
     assert not bool(out.diverged)
 
@@ -169,8 +197,7 @@ def test_current_loop_is_an_exact_first_order_lag(robot, task):
     a = np.exp(-2 * np.pi * f * float(task.dt))
     np.testing.assert_allclose(app[1:], tau[:-1] + (app[:-1] - tau[:-1]) * a, rtol=1e-12, atol=1e-10)
     ideal = run(robot, hw_sc(), task)
-    gap = [float(jnp.max(jnp.abs(run(robot, hw_sc(torque_bw_hz=bw), task).X - ideal.X)))
-           for bw in (300.0, 3000.0)]
+    gap = [float(jnp.max(jnp.abs(run(robot, hw_sc(torque_bw_hz=bw), task).X - ideal.X))) for bw in (300.0, 3000.0)]
     assert gap[1] < gap[0] / 5
 
 
@@ -187,8 +214,11 @@ def test_coarse_encoder_costs_accuracy(robot, task):
 def test_vmap_over_mixed_hardware_values(robot, task):
     """One batch mixing rigid/elastic joints and delays 0-2 = the separate runs."""
     hw = hardware()
-    scs = [dj.scenario("S1-hw"), dj.scenario("S1-hw", joint_stiffness=np.inf, delay_steps=0),
-           dj.scenario("S1-hw", joint_stiffness=3.5e4, delay_steps=2)]
+    scs = [
+        dj.scenario("S1-hw"),
+        dj.scenario("S1-hw", joint_stiffness=np.inf, delay_steps=0),
+        dj.scenario("S1-hw", joint_stiffness=3.5e4, delay_steps=2),
+    ]
     f = lambda sc: run(robot, sc, task, record=False, substeps=1).summary.se_cart  # S1-hw: 1 substep
     batched = jax.vmap(f)(stack(scs))
     for i, sc in enumerate(scs):
@@ -208,6 +238,7 @@ def test_gradients_through_the_hw_plant(robot, task):
         g = {n: K01[n] * jnp.exp(u[i]) for i, n in enumerate(names)}
         out = dj.simulate(robot, "dcal", g, sc, jax.random.key(3), task, record=False)
         return out.summary.se_cart / out.summary.n * 1e6
+
     u0 = jnp.zeros(len(names))
     J = jax.jacfwd(loss)(u0, dj.scenario("S1-hw"))
     assert np.all(np.isfinite(np.asarray(J))) and np.any(np.asarray(J) != 0)
@@ -241,9 +272,23 @@ def test_substeps_follow_the_mode(robot, task):
     ch = chain_constants(robot)
     one, grav = jnp.ones(4), jnp.zeros(4).at[2].set(robot.g)
     M_ip = _M_ip(robot, 7.28, jnp.float64)
-    g = lambda t, P, V: jnp.concatenate(two_mass_acceleration(
-        ch, chain_state(ch, P[:4]), V[:4], P[4:], V[4:], jnp.zeros(4), I_l, J_m, jnp.asarray(k), jnp.asarray(0.0),
-        robot.g * robot.m_req * one, M_ip, grav))
+    g = lambda t, P, V: jnp.concatenate(
+        two_mass_acceleration(
+            ch,
+            chain_state(ch, P[:4]),
+            V[:4],
+            P[4:],
+            V[4:],
+            jnp.zeros(4),
+            I_l,
+            J_m,
+            jnp.asarray(k),
+            jnp.asarray(0.0),
+            robot.g * robot.m_req * one,
+            M_ip,
+            grav,
+        )
+    )
     P0, V0 = _start(robot)
     P0 = P0.at[4:].set(dj.inverse_kinematics(robot, P0[:4]) + 1e-4)
     E = jax.vmap(lambda P, V: two_mass_energy(robot, P[:4], V[:4], P[4:], V[4:], 7.28, k, J_m, I_l))
@@ -256,14 +301,28 @@ def test_substeps_follow_the_mode(robot, task):
     assert bool(run(robot, sc, task, record=False, substeps=1).diverged)
 
 
-@pytest.mark.parametrize("field, value", [
-    ("delay_steps", -1), ("delay_steps", 1.5), ("delay_steps", DELAY_MAX + 1), ("delay_steps", np.nan),
-    ("torque_bw_hz", -100.0), ("torque_bw_hz", 0.0), ("torque_bw_hz", np.nan),
-    ("encoder_counts", -1.0), ("encoder_counts", np.nan), ("encoder_counts", 100.5),
-    ("joint_stiffness", -1.0), ("joint_stiffness", 0.0), ("joint_stiffness", np.nan),
-    ("joint_damping", -1.0), ("joint_damping", np.nan), ("joint_damping", np.inf),
-    ("I_act_motor_side", 0.5),
-])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("delay_steps", -1),
+        ("delay_steps", 1.5),
+        ("delay_steps", DELAY_MAX + 1),
+        ("delay_steps", np.nan),
+        ("torque_bw_hz", -100.0),
+        ("torque_bw_hz", 0.0),
+        ("torque_bw_hz", np.nan),
+        ("encoder_counts", -1.0),
+        ("encoder_counts", np.nan),
+        ("encoder_counts", 100.5),
+        ("joint_stiffness", -1.0),
+        ("joint_stiffness", 0.0),
+        ("joint_stiffness", np.nan),
+        ("joint_damping", -1.0),
+        ("joint_damping", np.nan),
+        ("joint_damping", np.inf),
+        ("I_act_motor_side", 0.5),
+    ],
+)
 def test_bad_hardware_input_names_the_field(robot, task, field, value):
     sc = dj.scenario("S1-hw")._replace(**{field: value})
     with pytest.raises(ValueError, match=field):

@@ -1,6 +1,7 @@
 """Identification: the fit's model is simulate's closed loop; planted parameters come back within
 their intervals, the delay exactly; the covariance is the spread over noise seeds; what a short
 log cannot see is reported as not identified."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,8 +15,12 @@ from dcaljax.trajectory import pick_and_throw
 
 N = 900  # the first object is carried from sample 727: payloads[1:] never are
 NAMES = ["payloads", "I_arm", "tau_dist", "joint_stiffness"]
-TRUTH = dict(payloads=np.array([0.07, 0.12, 0.13, 0.22, 0.06, 0.09, 0.16, 0.18]), I_arm=0.2387 * 1.04,
-             tau_dist=np.array([0.6, -0.4, 0.2, -0.7]), joint_stiffness=4.4e4)
+TRUTH = dict(
+    payloads=np.array([0.07, 0.12, 0.13, 0.22, 0.06, 0.09, 0.16, 0.18]),
+    I_arm=0.2387 * 1.04,
+    tau_dist=np.array([0.6, -0.4, 0.2, -0.7]),
+    joint_stiffness=4.4e4,
+)
 DELAY = 0  # S1-hw has 1: the fit must find the other
 
 
@@ -28,8 +33,16 @@ def setup():
     log = lambda seed: closed_loop(rbt, "dcal", g, sct, jax.random.key(seed), task, I_hat).q_m
     pr = idf.problem(rb, "dcal", g, sc, log(0))
     f, jac, _ = idf.compiled([pr], NAMES, idf.to_x(idf.initial(NAMES), NAMES), True)
-    return dict(rb=rb, sc=sc, g=g, log=log, pr=pr, f=f, jac=jac, xt=idf.to_x(
-        {k: np.broadcast_to(np.asarray(v, float), idf.PARAMS[k][0]) for k, v in TRUTH.items()}, NAMES))
+    return dict(
+        rb=rb,
+        sc=sc,
+        g=g,
+        log=log,
+        pr=pr,
+        f=f,
+        jac=jac,
+        xt=idf.to_x({k: np.broadcast_to(np.asarray(v, float), idf.PARAMS[k][0]) for k, v in TRUTH.items()}, NAMES),
+    )
 
 
 @pytest.mark.parametrize("name", ["S1", "S1-hw"])
@@ -55,8 +68,9 @@ def test_the_fit_reads_the_encoder_of_simulate(name):
 
 def test_fit_recovers_planted_parameters_and_delay(setup):
     s = setup
-    fit, names, profile, _ = idf.identify([s["pr"]], delays=[0, 1, 2], starts=1, iters=8, prefix=N,
-                                          prefix_iters=8, names=NAMES)
+    fit, names, profile, _ = idf.identify(
+        [s["pr"]], delays=[0, 1, 2], starts=1, iters=8, prefix=N, prefix_iters=8, names=NAMES
+    )
     assert fit.delay == DELAY and min(profile, key=profile.get) == DELAY
     S = st.summary(fit, names, [N])
     assert 0.9 < S["residual_over_noise"] < 1.2  # the fit reaches the noise floor
@@ -66,25 +80,35 @@ def test_fit_recovers_planted_parameters_and_delay(setup):
             assert not p["identified"] and p["ci95"] is None, lab  # never carried in this log
             continue
         assert p["identified"], lab
-        assert p["ci95"][0] - 0.5 * abs(p["ci95"][1] - p["ci95"][0]) <= t <= p["ci95"][1] + \
-            0.5 * abs(p["ci95"][1] - p["ci95"][0]), (lab, t, p)  # within 1.5 x the 95 % interval
+        assert (
+            p["ci95"][0] - 0.5 * abs(p["ci95"][1] - p["ci95"][0])
+            <= t
+            <= p["ci95"][1] + 0.5 * abs(p["ci95"][1] - p["ci95"][0])
+        ), (lab, t, p)  # within 1.5 x the 95 % interval
         assert abs(p["value"] - t) <= 0.02 * abs(t) or lab.startswith(("tau_dist", "payloads")), (lab, t, p)
 
 
-@pytest.mark.xfail(reason="measured: the spread of I_arm, tau_dist[3] and the stiffness is 1.7-2.7x the Newey-West "
-                          "sigma on 900-sample logs (docs/RESULTS.md section 9); the target is not met", strict=False)
+@pytest.mark.xfail(
+    reason="measured: the spread of I_arm, tau_dist[3] and the stiffness is 1.7-2.7x the Newey-West "
+    "sigma on 900-sample logs (docs/RESULTS.md section 9); the target is not met",
+    strict=False,
+)
 def test_covariance_is_the_spread_over_noise_seeds(setup):
     """Fits of logs that differ only in the noise seed scatter as the covariance says (Gauss-Newton
     with the Newey-West term of the residual's correlation in time)."""
     s = setup
     lo, hi = idf.bounds(NAMES)
-    keep = [i for i, lab in enumerate(idf.labels(NAMES)) if lab in ("I_arm", "joint_stiffness", "tau_dist[0]",
-                                                                     "tau_dist[3]", "payloads[0]")]
+    keep = [
+        i
+        for i, lab in enumerate(idf.labels(NAMES))
+        if lab in ("I_arm", "joint_stiffness", "tau_dist[0]", "tau_dist[3]", "payloads[0]")
+    ]
     xs, sig = [], []
     for seed in range(1, 7):
         q = s["log"](seed)
-        fit = idf.levenberg_marquardt(lambda x, q=q: s["f"](x, DELAY, [q]), lambda x, q=q: s["jac"](x, DELAY, [q]),
-                                      s["xt"], lo, hi, iters=4)
+        fit = idf.levenberg_marquardt(
+            lambda x, q=q: s["f"](x, DELAY, [q]), lambda x, q=q: s["jac"](x, DELAY, [q]), s["xt"], lo, hi, iters=4
+        )
         cov, _ = st.covariance(fit.J, fit.r, [N])
         xs.append(fit.x[keep])
         sig.append(np.sqrt(np.diag(cov))[keep])

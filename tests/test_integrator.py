@@ -1,6 +1,7 @@
 """The simulator's own integrator, `simulation._rk4` on the Cartesian plant of `simulate`
 (platform state (X, Xdot), eq. (1)/(9) multiplied by K^T): energy conservation with zero
 torque and fourth-order convergence shown by halving the step."""
+
 from functools import partial
 
 import jax
@@ -11,8 +12,8 @@ import pytest
 import dcaljax as dj
 from dcaljax.simulation import _rk4
 
-X0 = jnp.array([0.05, -0.04, -0.80, 0.0])     # inside the workspace
-XD0 = jnp.array([0.1, 0.05, 1.8, -0.2])       # tossed upward: stays inside for 0.3 s (test_dynamics.py)
+X0 = jnp.array([0.05, -0.04, -0.80, 0.0])  # inside the workspace
+XD0 = jnp.array([0.1, 0.05, 1.8, -0.2])  # tossed upward: stays inside for 0.3 s (test_dynamics.py)
 
 
 @pytest.fixture(scope="module")
@@ -20,6 +21,7 @@ def flight(robot, m_tp):
     """jit: n RK4 steps of size dt of the zero-torque (or constant-torque) Cartesian plant, as
     `simulate` steps it: `_rk4(f, X, Xd, dt)` with f = cartesian_forward_dynamics. Returns the
     states (n + 1, 8) and the Cartesian energy along them."""
+
     @partial(jax.jit, static_argnums=0)
     def run(n, dt, tau):
         f = lambda X, Xd: dj.cartesian_forward_dynamics(robot, X, Xd, tau, m_tp)

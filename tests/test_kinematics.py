@@ -1,5 +1,6 @@
 """Kinematics: IK/FK round trips, loop closure from an independent (numpy) geometry,
 J and Jdot qd against finite differences, and derivatives of the Newton FK."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -40,8 +41,10 @@ def test_ik_closes_every_chain_elbow_out(robot, random_poses):
     s, half_m = np.array([1.0, -1.0, -1.0, 1.0])[:, None], np.sqrt(2) * robot.r / 2
     bar = np.stack([np.cos(X[:, 3]), np.sin(X[:, 3]), 0 * X[:, 3]], -1)[:, None]  # central link direction
     C = X[:, None, :3] + s * half_m * (bar - ex) + robot.r * rho  # C_i = p + r rho_i at psi = 0
+
     def elbow(q):
         return robot.R * rho + robot.L * (np.cos(q)[..., None] * rho + np.sin(q)[..., None] * ez)
+
     np.testing.assert_allclose(np.linalg.norm(C - elbow(q), axis=-1), robot.l, rtol=0, atol=1e-12)
     # The other root of a cos q + b sin q = c is q' = 2 atan2(b, a) - q.
     d = C - robot.R * rho
@@ -90,8 +93,13 @@ def test_fk_gradient_wrt_q_and_robot_matches_finite_differences(robot, random_st
     w = jnp.array([0.3, -1.1, 2.0, 0.7])
     f = jax.jit(lambda rb, q: w @ dj.forward_kinematics(rb, q))
     g_rb, g_q = jax.jit(jax.grad(f, argnums=(0, 1)))(robot, q)
-    fd = lambda dq=0.0, **d: (f(robot.replace(**{k: getattr(robot, k) + v for k, v in d.items()}), q + dq)
-                              - f(robot.replace(**{k: getattr(robot, k) - v for k, v in d.items()}), q - dq)) / (2 * H)
+    fd = lambda dq=0.0, **d: (
+        (
+            f(robot.replace(**{k: getattr(robot, k) + v for k, v in d.items()}), q + dq)
+            - f(robot.replace(**{k: getattr(robot, k) - v for k, v in d.items()}), q - dq)
+        )
+        / (2 * H)
+    )
     np.testing.assert_allclose(g_q, [float(fd(dq=e)) for e in H * np.eye(4)], rtol=1e-6, atol=1e-8)
     assert float(g_rb.L) == pytest.approx(float(fd(L=H)), rel=1e-6)
     assert float(g_rb.r) == pytest.approx(float(fd(r=H)), rel=1e-6)

@@ -1,4 +1,5 @@
 """Run logs and scenario files: round trips bit for bit, damaged logs refused in one line."""
+
 import csv
 import json
 import os
@@ -57,12 +58,14 @@ def test_the_log_holds_what_the_encoder_read():
     key = jax.random.key(5)
     roll = dj.simulate(rb, "dcal", g, sc, key, task)
     import tempfile
+
     with tempfile.TemporaryDirectory() as d:
         p = os.path.join(d, "r.csv")
         dj.save_log(roll, p, controller="dcal", gains=g, scenario=sc)
         q_m = dj.load_log(p).q_m
-    np.testing.assert_allclose(q_m, np.asarray(roll.q) + sc.noise_std * np.asarray(jax.random.normal(key, (40, 4))),
-                               rtol=0, atol=1e-15)
+    np.testing.assert_allclose(
+        q_m, np.asarray(roll.q) + sc.noise_std * np.asarray(jax.random.normal(key, (40, 4))), rtol=0, atol=1e-15
+    )
 
 
 def _damaged(src, tmp_path, name, edit_rows=None, edit_header=None):
@@ -89,8 +92,11 @@ BAD = {
     "nan": (lambda r: _set(r, 5, "q_m2", "nan"), None, "NaN or infinite"),
     "units": (None, lambda h: {**h, "units": {**h["units"], "q_m": "deg"}}, "q_m is in 'deg'"),
     "time": (lambda r: _set(_set(r, 4, "t", r[6][0]), 6, "t", r[4][0]), None, "not strictly increasing"),
-    "joints": (lambda r: [row + [row[r[0].index("q_m4")]] if i else row + ["q_m5"] for i, row in enumerate(r)],
-               lambda h: {**h, "columns": h["columns"] + ["q_m5"]}, "more than 4 joints"),
+    "joints": (
+        lambda r: [row + [row[r[0].index("q_m4")]] if i else row + ["q_m5"] for i, row in enumerate(r)],
+        lambda h: {**h, "columns": h["columns"] + ["q_m5"]},
+        "more than 4 joints",
+    ),
     "joints_header": (None, lambda h: {**h, "joints": 5}, "5 joints"),
     "dt": (None, lambda h: {**h, "dt": h["dt"] * 1.5}, "do not match dt"),
     "length": (lambda r: r[:-3], None, "n_samples"),
@@ -104,6 +110,7 @@ def test_bad_logs_refused_in_one_line(log_file, tmp_path, case, capsys):
     with pytest.raises(ValueError, match=msg):
         dj.load_log(p)
     from tune.identify import main
+
     assert main(["--log", p, "--out", str(tmp_path / f"out_{case}")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and msg.split()[0] in err[0] and not os.path.exists(tmp_path / f"out_{case}.partial")
@@ -127,6 +134,7 @@ def test_scenario_file_round_trip(tmp_path):
 
 def test_record_cli(tmp_path, capsys):
     from dcaljax.cli.record import main
+
     out = tmp_path / "rec"
     assert main(["--controller", "dcal", "--scenario", "S1-hw", "--n-steps", "60", "--out", str(out)]) == 0
     log = dj.load_log(str(out / "log.csv"))
@@ -139,6 +147,7 @@ def test_loaded_scenario_runs_in_simulate_and_monte_carlo(tmp_path):
     """A scenario file's Scenario is an ordinary one: simulate and monte_carlo (stacked) take it."""
     from dcaljax.montecarlo import monte_carlo
     from dcaljax.scenarios import stack
+
     sc, rb = dj.scenario("S1-hw", payloads=0.12, tau_dist=0.3), dj.T3KR(I_r=0.18)
     p = str(tmp_path / "sc.json")
     dj.save_scenario(p, sc, rb)
@@ -147,6 +156,7 @@ def test_loaded_scenario_runs_in_simulate_and_monte_carlo(tmp_path):
     a = dj.simulate(rb, "dcal", dj.paper_gains("dcal"), sc, jax.random.key(0), task)
     b = dj.simulate(rb2, "dcal", dj.paper_gains("dcal"), back, jax.random.key(0), task)
     assert np.array_equal(np.asarray(a.q), np.asarray(b.q))
-    mc = monte_carlo(("dcal",), {"dcal": dj.paper_gains("dcal")}, stack([back, back]), jax.random.key(0), n_steps=50,
-                     robot=rb2)
+    mc = monte_carlo(
+        ("dcal",), {"dcal": dj.paper_gains("dcal")}, stack([back, back]), jax.random.key(0), n_steps=50, robot=rb2
+    )
     assert mc.runs["dcal"]["rmse_cartesian"].shape == (2,)

@@ -2,6 +2,7 @@
 
 Runs use a truncated task (N_STEPS samples) and few scenarios to stay short.
 """
+
 import json
 import os
 import subprocess
@@ -20,14 +21,21 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _run(args, env=None, timeout=900):
-    return subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=ROOT, timeout=timeout,
-                          env={**os.environ, **(env or {})})
+    return subprocess.run(
+        [sys.executable, *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
+    )
 
 
 def test_sample_scenarios_ranges_and_prefix():
     key = jax.random.key(3)
-    sc = mc.sample_scenarios(key, 16, payload=(0.1, 0.3), a_max_g=(5.0, 6.0), I_arm_error=(-0.2, -0.1),
-                             tau_dist=2.0, saturate=True)
+    sc = mc.sample_scenarios(
+        key, 16, payload=(0.1, 0.3), a_max_g=(5.0, 6.0), I_arm_error=(-0.2, -0.1), tau_dist=2.0, saturate=True
+    )
     assert sc.payloads.shape == (16, 8) and sc.viscous.shape == (16, 4) and sc.a_max.shape == (16,)
     a = np.asarray(sc.a_max) / 9.81
     assert a.min() >= 5.0 and a.max() <= 6.0 and np.ptp(a) > 0.3
@@ -40,17 +48,26 @@ def test_sample_scenarios_ranges_and_prefix():
     assert np.asarray(d.I_arm_error).min() < 0 < np.asarray(d.I_arm_error).max()
     assert np.asarray(d.tau_dist).min() < 0 < np.asarray(d.tau_dist).max()
     # scenario i depends on fold_in(key, i) only: the first 8 of 16 are the 8 of n = 8
-    sc8 = mc.sample_scenarios(key, 8, payload=(0.1, 0.3), a_max_g=(5.0, 6.0), I_arm_error=(-0.2, -0.1),
-                              tau_dist=2.0, saturate=True)
+    sc8 = mc.sample_scenarios(
+        key, 8, payload=(0.1, 0.3), a_max_g=(5.0, 6.0), I_arm_error=(-0.2, -0.1), tau_dist=2.0, saturate=True
+    )
     for x, y in zip(sc8, sc):
         if y is not None:  # the hardware fields are absent (None) from sampled scenarios
             np.testing.assert_array_equal(x, np.asarray(y)[:8])
     assert mc.min_a_max_g() == pytest.approx(4.2 * 0.999)
 
 
-@pytest.mark.parametrize("kw, msg", [(dict(payload=(0.3, 0.1)), "inverted"), (dict(a_max_g=(4.0, 9.0)), "minimum"),
-                                     (dict(noise_std=(-1e-5, 1e-5)), "non-negative"), (dict(mass=(0, 1)), "unknown"),
-                                     (dict(I_arm_error=(-1.0, 0.0)), "> -1"), (dict(viscous=(0, np.inf)), "finite")])
+@pytest.mark.parametrize(
+    "kw, msg",
+    [
+        (dict(payload=(0.3, 0.1)), "inverted"),
+        (dict(a_max_g=(4.0, 9.0)), "minimum"),
+        (dict(noise_std=(-1e-5, 1e-5)), "non-negative"),
+        (dict(mass=(0, 1)), "unknown"),
+        (dict(I_arm_error=(-1.0, 0.0)), "> -1"),
+        (dict(viscous=(0, np.inf)), "finite"),
+    ],
+)
 def test_sample_scenarios_bad_ranges(kw, msg):
     with pytest.raises(ValueError, match=msg):
         mc.sample_scenarios(jax.random.key(0), 4, **kw)
@@ -66,11 +83,14 @@ def test_below_min_a_max_is_infeasible():
 
 def test_summarize_excludes_diverged():
     nan = np.nan
-    runs = dict(rmse_cartesian=np.array([1.0, 2.0, nan, 4.0]), rmse_joint=np.array([0.1, 0.2, nan, 0.4]),
-                peak_torque=np.array([[1.0, 2, 3, 4], [5, 1, 1, 1], [nan] * 4, [1, 1, 9, 1]]),
-                saturation_fraction=np.array([0.0, 0.5, nan, 1.0]),
-                landing_error=np.array([[1.0] * 8, [2.0] * 7 + [nan], [nan] * 8, [3.0] * 8]),
-                diverged=np.array([False, False, True, False]))
+    runs = dict(
+        rmse_cartesian=np.array([1.0, 2.0, nan, 4.0]),
+        rmse_joint=np.array([0.1, 0.2, nan, 0.4]),
+        peak_torque=np.array([[1.0, 2, 3, 4], [5, 1, 1, 1], [nan] * 4, [1, 1, 9, 1]]),
+        saturation_fraction=np.array([0.0, 0.5, nan, 1.0]),
+        landing_error=np.array([[1.0] * 8, [2.0] * 7 + [nan], [nan] * 8, [3.0] * 8]),
+        diverged=np.array([False, False, True, False]),
+    )
     s = mc.summarize(runs)
     assert s["n_diverged"] == 1 and s["diverged_runs"] == [2] and s["n_runs"] == 4
     assert s["rmse_cartesian_mm"] == dict(mean=7 / 3, median=2.0, p95=pytest.approx(3.8), max=4.0)
@@ -98,8 +118,9 @@ def test_diverged_run_is_flagged_and_left_out():
     # run 3 against a direct simulate on its own task and key (independent of the batching)
     one = jax.tree_util.tree_map(lambda a: a[3], sc)
     task = dj.pick_and_throw(one.a_max, n_steps=N_STEPS)
-    out = dj.simulate(dj.T3KR(), "rdcal_ag", dj.paper_gains("rdcal_ag"), one, jax.random.fold_in(key, 3), task,
-                      record=False)
+    out = dj.simulate(
+        dj.T3KR(), "rdcal_ag", dj.paper_gains("rdcal_ag"), one, jax.random.fold_in(key, 3), task, record=False
+    )
     np.testing.assert_allclose(runs["rmse_cartesian"][3], dj.rmse_cartesian(out), rtol=1e-9)
     np.testing.assert_allclose(runs["rmse_joint"][3], dj.rmse_joint(out), rtol=1e-9)
     np.testing.assert_allclose(runs["peak_torque"][3], dj.peak_torque(out), rtol=1e-9)
@@ -133,8 +154,25 @@ def test_same_numbers_on_4_devices_and_any_chunk(tmp_path):
 
 
 def test_cli_writes_outputs(tmp_path):
-    p = _run(["-m", "dcaljax.montecarlo", "--n", "3", "--controllers", "rdcal_ag", "--chunk", "2",
-              "--n-steps", "600", "--out", str(tmp_path), "--a-max-g", "5", "6"])
+    p = _run(
+        [
+            "-m",
+            "dcaljax.montecarlo",
+            "--n",
+            "3",
+            "--controllers",
+            "rdcal_ag",
+            "--chunk",
+            "2",
+            "--n-steps",
+            "600",
+            "--out",
+            str(tmp_path),
+            "--a-max-g",
+            "5",
+            "6",
+        ]
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     assert "3/3 runs" in p.stderr and "runs/s" in p.stderr
     res = json.load(open(tmp_path / "results.json"))
@@ -151,14 +189,22 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
     """Each bad input: exit 2, one line, nothing written. The program itself for the first case
     and the last, its main() in this process for the others (each start pays JAX's import)."""
     from dcaljax.cli.montecarlo import main
+
     other = tmp_path / "dcal.json"
     other.write_text(json.dumps({"controller": "dcal", "gains": dj.paper_gains("dcal")}))
     broken = tmp_path / "broken.json"
     broken.write_text(json.dumps({"controller": "rdcal_ag", "gains": {"K": -1.0}}))
-    cases = [["--n", "0"], ["--controllers", ""], ["--controllers", "dcal,pid"], ["--payload", "0.3", "0.1"],
-             ["--a-max-g", "3", "9"], ["--controllers", "rdcal_ag", "--gains", str(other)],
-             ["--controllers", "rdcal_ag", "--gains", str(broken)], ["--gains", str(tmp_path / "none.json")],
-             ["--n", "ten"]]
+    cases = [
+        ["--n", "0"],
+        ["--controllers", ""],
+        ["--controllers", "dcal,pid"],
+        ["--payload", "0.3", "0.1"],
+        ["--a-max-g", "3", "9"],
+        ["--controllers", "rdcal_ag", "--gains", str(other)],
+        ["--controllers", "rdcal_ag", "--gains", str(broken)],
+        ["--gains", str(tmp_path / "none.json")],
+        ["--n", "ten"],
+    ]
     p = _run(["-m", "dcaljax.montecarlo", *cases[0], "--out", str(tmp_path / "o")])
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, p.stderr
     for args in cases[1:]:
@@ -175,14 +221,17 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
 def test_rank_correlations_find_the_driving_factor():
     sc = mc.sample_scenarios(jax.random.key(3), 40)
     a = np.asarray(sc.a_max)
-    runs = {"x": {"rmse_cartesian": a**2, "diverged": np.zeros(40, bool)},
-            "y": {"rmse_cartesian": -np.asarray(sc.I_arm_error), "diverged": np.arange(40) == 0}}
+    runs = {
+        "x": {"rmse_cartesian": a**2, "diverged": np.zeros(40, bool)},
+        "y": {"rmse_cartesian": -np.asarray(sc.I_arm_error), "diverged": np.arange(40) == 0},
+    }
     rho = mc.rank_correlations(sc, runs)
     assert rho["x"]["a_max"] == pytest.approx(1.0) and abs(rho["x"]["payload"]) < 0.5
     assert rho["y"]["I_arm_error"] == pytest.approx(-1.0)
 
 
 # ----------------------------------------------------------------------- the hardware plant
+
 
 def _k01(law="rdcal_ag"):
     g = dict(dj.paper_gains(law))
@@ -214,17 +263,21 @@ def test_hw_sampling_is_opt_in_and_pairs_the_rigid_draws():
     mc.check_scenarios(hw)
 
 
-@pytest.mark.parametrize("kw, msg", [
-    (dict(joint_stiffness=(4e4, 5e4)), "joint_stiffness belongs to the hardware plant"),
-    (dict(hw=True, joint_stiffness=(0.0, 5e4)), "joint_stiffness must be positive"),
-    (dict(hw=True, joint_stiffness=(4e4, np.nan)), "joint_stiffness must be finite"),
-    (dict(hw=True, joint_stiffness=(4e4, np.inf)), "joint_stiffness must be finite"),
-    (dict(hw=True, joint_stiffness=(6e4, 4e4)), "joint_stiffness is inverted"),
-    (dict(hw=True, delay_steps=(0, 9)), "delay_steps must be whole numbers of control periods in 0..8"),
-    (dict(hw=True, delay_steps=(-1, 1)), "delay_steps must be whole"),
-    (dict(hw=True, delay_steps=(0.5, 1)), "delay_steps must be whole"),
-    (dict(hw=True, delay_steps=(2, 1)), "delay_steps is inverted"),
-    (dict(hw=True, delay_steps=(0, np.nan)), "delay_steps must be finite")])
+@pytest.mark.parametrize(
+    "kw, msg",
+    [
+        (dict(joint_stiffness=(4e4, 5e4)), "joint_stiffness belongs to the hardware plant"),
+        (dict(hw=True, joint_stiffness=(0.0, 5e4)), "joint_stiffness must be positive"),
+        (dict(hw=True, joint_stiffness=(4e4, np.nan)), "joint_stiffness must be finite"),
+        (dict(hw=True, joint_stiffness=(4e4, np.inf)), "joint_stiffness must be finite"),
+        (dict(hw=True, joint_stiffness=(6e4, 4e4)), "joint_stiffness is inverted"),
+        (dict(hw=True, delay_steps=(0, 9)), "delay_steps must be whole numbers of control periods in 0..8"),
+        (dict(hw=True, delay_steps=(-1, 1)), "delay_steps must be whole"),
+        (dict(hw=True, delay_steps=(0.5, 1)), "delay_steps must be whole"),
+        (dict(hw=True, delay_steps=(2, 1)), "delay_steps is inverted"),
+        (dict(hw=True, delay_steps=(0, np.nan)), "delay_steps must be finite"),
+    ],
+)
 def test_bad_hw_ranges_name_the_field(kw, msg):
     with pytest.raises(ValueError, match=msg):
         mc.sample_scenarios(jax.random.key(0), 4, **kw)
@@ -233,8 +286,16 @@ def test_bad_hw_ranges_name_the_field(kw, msg):
 def _per_run(sc, i, key, n_steps, substeps=None):
     """Run i of the batch sc alone (substeps: None, from its own stiffness)."""
     one = jax.tree_util.tree_map(lambda a: a[i], sc)
-    return dj.simulate(dj.T3KR(), "rdcal_ag", _k01(), one, jax.random.fold_in(key, i),
-                       dj.pick_and_throw(one.a_max, n_steps=n_steps), record=False, substeps=substeps)
+    return dj.simulate(
+        dj.T3KR(),
+        "rdcal_ag",
+        _k01(),
+        one,
+        jax.random.fold_in(key, i),
+        dj.pick_and_throw(one.a_max, n_steps=n_steps),
+        record=False,
+        substeps=substeps,
+    )
 
 
 def test_hw_monte_carlo_vmapped_over_delay_and_stiffness_equals_per_run_simulate():
@@ -249,8 +310,9 @@ def test_hw_monte_carlo_vmapped_over_delay_and_stiffness_equals_per_run_simulate
         np.testing.assert_allclose(r["rmse_cartesian"][i], dj.rmse_cartesian(out), rtol=1e-9)
         np.testing.assert_allclose(r["peak_torque"][i], dj.peak_torque(out), rtol=1e-9)
     # the delay matters: the same runs without it differ (the batch does not ignore the field)
-    res0 = mc.monte_carlo("rdcal_ag", _k01(), sc._replace(delay_steps=0 * sc.delay_steps), key, chunk=4,
-                          n_steps=N_STEPS)
+    res0 = mc.monte_carlo(
+        "rdcal_ag", _k01(), sc._replace(delay_steps=0 * sc.delay_steps), key, chunk=4, n_steps=N_STEPS
+    )
     d = np.asarray(sc.delay_steps) > 0
     assert np.all(res0.runs["rdcal_ag"]["rmse_cartesian"][d] != r["rmse_cartesian"][d])
     rho = mc.rank_correlations(sc, res.runs)["rdcal_ag"]
@@ -268,13 +330,15 @@ def test_hw_monte_carlo_resolves_a_stiffness_one_rk4_step_cannot():
     r = mc.monte_carlo("rdcal_ag", _k01(), sc, key, n_steps=300).runs["rdcal_ag"]
     assert not r["diverged"].any()
     for i in range(2):
-        np.testing.assert_allclose(r["rmse_cartesian"][i], dj.rmse_cartesian(_per_run(sc, i, key, 300, n_sub)),
-                                   rtol=1e-9)
+        np.testing.assert_allclose(
+            r["rmse_cartesian"][i], dj.rmse_cartesian(_per_run(sc, i, key, 300, n_sub)), rtol=1e-9
+        )
         # and as accurate as the run's own substep count (the softer run needs fewer)
         np.testing.assert_allclose(r["rmse_cartesian"][i], dj.rmse_cartesian(_per_run(sc, i, key, 300)), rtol=1e-3)
     one = jax.tree_util.tree_map(lambda a: a[1], sc)  # the stiffer run with a single step: flagged
-    flagged = dj.simulate(dj.T3KR(), "rdcal_ag", _k01(), one, key, dj.pick_and_throw(one.a_max, n_steps=300),
-                          record=False, substeps=1)
+    flagged = dj.simulate(
+        dj.T3KR(), "rdcal_ag", _k01(), one, key, dj.pick_and_throw(one.a_max, n_steps=300), record=False, substeps=1
+    )
     assert bool(flagged.diverged)
 
 
@@ -290,12 +354,34 @@ def test_rank_correlations_of_the_hw_factors():
 def test_cli_hw_flag_and_bad_hw_ranges(tmp_path):
     from dcaljax import cli
     from dcaljax.cli.montecarlo import Config
+
     gains = tmp_path / "k01.json"
     dj.save_gains(gains, "rdcal_ag", _k01())
     out = tmp_path / "hw"
-    p = _run(["-m", "dcaljax.montecarlo", "--n", "3", "--controllers", "rdcal_ag", "--gains", str(gains),
-              "--n-steps", "400", "--no-plots", "--hw", "--joint-stiffness", "4e4", "6e4", "--delay-steps", "1", "2",
-              "--out", str(out)])
+    p = _run(
+        [
+            "-m",
+            "dcaljax.montecarlo",
+            "--n",
+            "3",
+            "--controllers",
+            "rdcal_ag",
+            "--gains",
+            str(gains),
+            "--n-steps",
+            "400",
+            "--no-plots",
+            "--hw",
+            "--joint-stiffness",
+            "4e4",
+            "6e4",
+            "--delay-steps",
+            "1",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     res = json.load(open(out / "results.json"))
     c = res["config"]
@@ -308,12 +394,27 @@ def test_cli_hw_flag_and_bad_hw_ranges(tmp_path):
     assert set(res["rank_correlation_rmse_tc"]["rdcal_ag"]) >= {"joint_stiffness", "delay_steps"}
     # the study's configuration reads back as written (what --resume relies on)
     doc = json.load(open(out / "results.json"))["config"]
-    cfg = Config(n=3, controllers=("rdcal_ag",), gains=doc["gains"], gains_files=(str(gains),), seed=0, chunk=128,
-                 n_steps=400, saturate=False, ranges={k: tuple(v) for k, v in doc["ranges"].items()}, plots=False,
-                 devices=1, hw=True)
+    cfg = Config(
+        n=3,
+        controllers=("rdcal_ag",),
+        gains=doc["gains"],
+        gains_files=(str(gains),),
+        seed=0,
+        chunk=128,
+        n_steps=400,
+        saturate=False,
+        ranges={k: tuple(v) for k, v in doc["ranges"].items()},
+        plots=False,
+        devices=1,
+        hw=True,
+    )
     assert cli.config_from_json(Config, cli.config_to_json(cfg), "c") == cfg
-    for args in (["--joint-stiffness", "4e4", "6e4"], ["--hw", "--delay-steps", "0", "1.5"],
-                 ["--hw", "--joint-stiffness", "-1", "6e4"], ["--hw", "--joint-stiffness", "nan", "6e4"]):
+    for args in (
+        ["--joint-stiffness", "4e4", "6e4"],
+        ["--hw", "--delay-steps", "0", "1.5"],
+        ["--hw", "--joint-stiffness", "-1", "6e4"],
+        ["--hw", "--joint-stiffness", "nan", "6e4"],
+    ):
         p = _run(["-m", "dcaljax.montecarlo", "--n", "2", *args, "--out", str(tmp_path / "o")])
         assert p.returncode == 2, (args, p.stderr)
         err = p.stderr.strip().splitlines()

@@ -1,6 +1,7 @@
 """dj.simulate against the NumPy closed loop of benchmarks/reference_numpy.py (independent
 kinematics, np.linalg.solve, a Python loop over time): same noise samples, same RMSE, for the
 four laws, with friction, a disturbance torque, saturation and a velocity filter."""
+
 import jax
 import numpy as np
 import pytest
@@ -54,12 +55,18 @@ def test_bad_controller(setup):
 # friction, a constant disturbance torque, torques clipped at a limit lowered to 8 N m motor side
 # (160 N m joint side, just below this window's peaks: 13-18 clipped samples for the DCAL family)
 # and a first-order filter on the velocity.
-HARD = dict(viscous=[0.8, 1.2, 0.5, 1.0], coulomb=[2.0, 1.0, 3.0, 1.5], tau_dist=[4.0, -3.0, 2.0, -5.0],
-            saturate=True, vel_tau=2e-3)
+HARD = dict(
+    viscous=[0.8, 1.2, 0.5, 1.0],
+    coulomb=[2.0, 1.0, 3.0, 1.5],
+    tau_dist=[4.0, -3.0, 2.0, -5.0],
+    saturate=True,
+    vel_tau=2e-3,
+)
 
 
-@pytest.mark.parametrize("law, exact", [("dcal", False), ("rdcal_ag", False), ("arise", False),
-                                        ("dcal_sliding", False), ("rdcal_ag", True)])
+@pytest.mark.parametrize(
+    "law, exact", [("dcal", False), ("rdcal_ag", False), ("arise", False), ("dcal_sliding", False), ("rdcal_ag", True)]
+)
 def test_same_run_as_numpy_reference_with_friction_disturbance_saturation(setup, law, exact):
     """Every law (and the exact sign) against the NumPy loop on HARD: same RMSE_Tc, RMSE_J, peak
     commanded torque and saturated samples, adaptation gains K x 0.1 (with Table 2's, adaptive

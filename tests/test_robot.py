@@ -1,5 +1,6 @@
 """API contract: every public function under jit, vmap and grad in float64 and float32,
 gradients against finite differences, bad input, and the robot as a pytree."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -24,8 +25,14 @@ def inputs(robot, random_poses):
     """Base inputs (f64) and a random direction v for the directional finite difference."""
     X = random_poses(1, seed=20)[0]
     k = jax.random.split(jax.random.key(21), 8)
-    base = dict(X=X, q=dj.inverse_kinematics(robot, X), qd=jax.random.normal(k[0], (4,)),
-                qdd=5 * jax.random.normal(k[1], (4,)), tau=20 * jax.random.normal(k[2], (4,)), m=jnp.float64(7.28))
+    base = dict(
+        X=X,
+        q=dj.inverse_kinematics(robot, X),
+        qd=jax.random.normal(k[0], (4,)),
+        qdd=5 * jax.random.normal(k[1], (4,)),
+        tau=20 * jax.random.normal(k[2], (4,)),
+        m=jnp.float64(7.28),
+    )
     v = {n: jax.random.normal(k[3 + i], jnp.shape(a)) for i, (n, a) in enumerate(base.items())}
     v["X"] = v["X"] * 0.1  # stay well inside the workspace
     return base, v
@@ -33,12 +40,15 @@ def inputs(robot, random_poses):
 
 def _transformed(fn, robot, nargs, w):
     """jit(vmap(x -> (f(x), grad_x sum(w * f(x))))) over all array arguments."""
+
     def one(*args):
         def f(*a):
             y = fn(robot, *a)
             return jnp.sum(w * y), y
+
         (_, val), g = jax.value_and_grad(f, argnums=tuple(range(nargs)), has_aux=True)(*args)
         return val, g
+
     return jax.jit(jax.vmap(one))
 
 

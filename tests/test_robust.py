@@ -1,5 +1,6 @@
 """Robust tuning: risk measures by hand, divergence and the torque constraint in the loss, the
 margin bisection, the held-out summary, and the hardware sampler's opt-in draws."""
+
 import jax
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ N_SHORT = 400  # task samples: short rollouts, as tests/test_tune.py
 
 # ------------------------------------------------------------------------------ risk
 
+
 def test_risk_specs():
     assert risk.parse("mean") == 1.0 and risk.parse("max") == 0.0 and risk.parse("cvar:0.25") == 0.25
     for bad in ("cvar:0", "cvar:1.5", "cvar:x", "median", "cvar"):
@@ -26,12 +28,12 @@ def test_risk_specs():
 
 def test_cvar_of_a_known_vector_by_hand():
     v = np.array([1.0, 5.0, 3.0, 2.0])
-    assert float(risk.aggregate(v, 1.0)) == pytest.approx(11 / 4)             # mean
-    assert float(risk.aggregate(v, 0.0)) == pytest.approx(5.0)                # max
-    assert float(risk.aggregate(v, 0.5)) == pytest.approx((5 + 3) / 2)        # the worst 2 of 4
+    assert float(risk.aggregate(v, 1.0)) == pytest.approx(11 / 4)  # mean
+    assert float(risk.aggregate(v, 0.0)) == pytest.approx(5.0)  # max
+    assert float(risk.aggregate(v, 0.5)) == pytest.approx((5 + 3) / 2)  # the worst 2 of 4
     # alpha S = 1.2: the worst with weight 1/1.2, the next with 0.2/1.2
     assert float(risk.aggregate(v, 0.3)) == pytest.approx((5 + 0.2 * 3) / 1.2)
-    assert float(risk.aggregate(v, 0.25)) == pytest.approx(5.0)               # alpha S = 1: the worst alone
+    assert float(risk.aggregate(v, 0.25)) == pytest.approx(5.0)  # alpha S = 1: the worst alone
     w = np.asarray(risk.weights(v, 0.3))
     assert w.sum() == pytest.approx(1.0) and w[0] == 0 and w[3] == 0
 
@@ -49,6 +51,7 @@ def test_risk_gradient_is_the_weighted_scenario_gradient():
 
 
 # ------------------------------------------------------------------ the robust objective
+
 
 @pytest.fixture(scope="module")
 def rigid_pair():
@@ -70,8 +73,16 @@ def test_a_diverged_training_scenario_rejects_the_step(rigid_pair):
         assert np.isnan(np.asarray(obj.batch_loss(u[None]))).all()
     m = get("lm")
     opts = dict(m.defaults, warmup=0, popsize=4, max_step=1e-3)
-    st = dict(u=u.tolist(), loss=1e9, g=np.full(u.size, 1e-3).tolist(), H=np.eye(u.size).tolist(), mu=1.0,
-              sigma=1.0, warmup_left=0, terms={})
+    st = dict(
+        u=u.tolist(),
+        loss=1e9,
+        g=np.full(u.size, 1e-3).tolist(),
+        H=np.eye(u.size).tolist(),
+        mu=1.0,
+        sigma=1.0,
+        warmup_left=0,
+        terms={},
+    )
     st2, ev = m.step(obj, st, opts)
     assert ev.rejected and not ev.accepted and st2["u"] == st["u"]
 
@@ -93,11 +104,13 @@ def test_torque_constraint_holds_on_every_training_scenario(rigid_pair):
         st = loop.run(m, obj, st, 5, opts=opts, log=lambda s: None)
         acc = [r["step"] for r in st["history"] if r["accepted"]]
         return obj, st, acc
+
     obj, free, _ = run(dj.T3KR(), False)
     peak0 = float(np.max(np.asarray(obj.loss(u)[1]["peak_motor"])))
     cap = 1.02 * peak0
-    assert np.max(np.asarray(obj.loss(np.asarray(free["best_u"]))[1]["peak_motor"])) > cap, \
+    assert np.max(np.asarray(obj.loss(np.asarray(free["best_u"]))[1]["peak_motor"])) > cap, (
         "without the constraint the peak stayed below the cap: the test is vacuous"
+    )
     obj, st, acc = run(dj.T3KR().replace(tau_max=cap), True)
     assert st["best_step"] > 0 and st["best_loss"] < st["history"][0]["loss"], "the constrained run made no progress"
     for p in (np.asarray(st["best_u"]), np.asarray(st["m"]["u"])):
@@ -108,6 +121,7 @@ def test_torque_constraint_holds_on_every_training_scenario(rigid_pair):
 
 
 # ------------------------------------------------------------------------ the margins
+
 
 def test_bisection_finds_a_planted_threshold():
     x = mg.bisect(lambda v: v > 0.37, 1.0, 0.0, 1e-4)
@@ -127,9 +141,13 @@ def test_feedback_gains_leave_out_the_adaptation_and_the_filter():
 
 # ------------------------------------------------------------------------ validation
 
+
 def test_held_out_summary_by_hand():
-    runs = {"rmse_tc": np.array([1.0, 2.0, np.nan, 4.0]), "peak_motor": np.array([10.0, 30.0, np.nan, 20.0]),
-            "diverged": np.array([False, False, True, False])}
+    runs = {
+        "rmse_tc": np.array([1.0, 2.0, np.nan, 4.0]),
+        "peak_motor": np.array([10.0, 30.0, np.nan, 20.0]),
+        "diverged": np.array([False, False, True, False]),
+    }
     s = validate.summarize(runs, 28.9)
     assert s["n_diverged"] == 1 and s["rmse_tc_mean"] == pytest.approx(7 / 3)
     assert s["rmse_tc_max"] == 4.0 and s["rmse_tc_p95"] == pytest.approx(np.percentile([1, 2, 4], 95))

@@ -1,5 +1,6 @@
 """The tuner's robust default on its command line: the hardware family by default, `--plant rigid`
 as today's ideal-plant study, and the held-out validation in the run's own report."""
+
 import json
 
 import numpy as np
@@ -33,14 +34,25 @@ def test_the_default_is_the_hardware_family_with_its_risk_constraint_and_validat
     assert r.scenarios == ("S1", "S2") and r.draws == 0 and r.risk == "mean" and not r.constrain_torque
     assert r.validate == 0
     e = _config("--scenarios", "S1,S2")
-    assert (e.scenarios, e.draws, e.risk, e.constrain_torque, e.validate) == \
-        (r.scenarios, r.draws, r.risk, r.constrain_torque, r.validate)
+    assert (e.scenarios, e.draws, e.risk, e.constrain_torque, e.validate) == (
+        r.scenarios,
+        r.draws,
+        r.risk,
+        r.constrain_torque,
+        r.validate,
+    )
     assert _config("--risk", "max").risk == "max"
 
 
-@pytest.mark.parametrize("args, words", [(("--risk", "cvar:2"), "risk"), (("--validate", "-1"), "validate"),
-                                         (("--plant", "soft"), "plant"),
-                                         (("--draws", "2", "--monte-carlo", "4"), "monte-carlo")])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (("--risk", "cvar:2"), "risk"),
+        (("--validate", "-1"), "validate"),
+        (("--plant", "soft"), "plant"),
+        (("--draws", "2", "--monte-carlo", "4"), "monte-carlo"),
+    ],
+)
 def test_bad_robust_options_exit_2_in_one_line(tmp_path, capsys, args, words):
     assert opt.main([*args, "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
@@ -56,8 +68,9 @@ def test_plant_rigid_reproduces_the_rigid_study(tmp_path):
     assert (a / "gains.json").read_bytes() == (b / "gains.json").read_bytes()
     space = make_space("rdcal_ag", tune=default_tuned("rdcal_ag"))
     D = DEFAULTS
-    obj = Objective(space, ("S1", "S2"), n_steps=N_SHORT, seed=0, w_tau=D["w_tau"], w_tv=D["w_tv"],
-                    tau_margin=D["tau_margin"])
+    obj = Objective(
+        space, ("S1", "S2"), n_steps=N_SHORT, seed=0, w_tau=D["w_tau"], w_tv=D["w_tv"], tau_margin=D["tau_margin"]
+    )
     m = get("lm")
     opts = dict(m.defaults)
     st = loop.start("lm", m, obj, to_params(space, space.base_gains()), opts, log=lambda s: None)

@@ -2,6 +2,7 @@
 
 Phase 0 holds while no object is carried, phase 1 from an object's grip to its release.
 """
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -32,7 +33,7 @@ def test_equal_phases_are_the_constant_gains_and_phase_1_acts_only_while_carryin
     stiff = dict(both, Lambda_pm=jnp.array([g["Lambda_pm"], 3 * g["Lambda_pm"]]))
     c = dj.simulate(r, "rdcal_ag", stiff, sc, key, task, schedule="carry")
     np.testing.assert_allclose(c.tau[:first], a.tau[:first], rtol=0, atol=1e-9)
-    assert np.max(np.abs(c.tau[first:first + 20] - a.tau[first:first + 20])) > 1e-2
+    assert np.max(np.abs(c.tau[first : first + 20] - a.tau[first : first + 20])) > 1e-2
     # the same in the in-loop plan, and per-joint values per phase (2, 4)
     pj = dict(stiff, lam=jnp.array([[g["lam"]] * 4, [g["lam"], 2 * g["lam"], g["lam"], g["lam"]]]))
     s = dj.simulate(r, "rdcal_ag", pj, sc, key, task, schedule="carry", record=False)

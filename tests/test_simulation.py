@@ -1,4 +1,5 @@
 """Closed loop: tracking with a perfect model, adaptation, gain bounds, metrics, batching, noise."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -103,8 +104,11 @@ def _steady_error(g, rhs, beta=0.0, eps=1.0):
     e = rhs / A
     for _ in range(50):
         F = (A + sl * e @ e) * e + beta * np.tanh(g["lam"] * e / eps) - rhs
-        Jac = (A + sl * e @ e) * np.eye(4) + 2 * sl * np.outer(e, e) + np.diag(
-            beta * g["lam"] / eps / np.cosh(g["lam"] * e / eps) ** 2)
+        Jac = (
+            (A + sl * e @ e) * np.eye(4)
+            + 2 * sl * np.outer(e, e)
+            + np.diag(beta * g["lam"] / eps / np.cosh(g["lam"] * e / eps) ** 2)
+        )
         e = e - np.linalg.solve(Jac, F)
     return e
 
@@ -117,8 +121,11 @@ def hold_under_disturbance():
     frozen = ("X", "Xd", "Xdd", "q", "qd", "qdd", "payload", "obj")
     task = task._replace(**{f: jnp.broadcast_to(getattr(task, f)[:1], getattr(task, f).shape) for f in frozen})
     d = np.array([6.0, -4.0, 3.0, -5.0])
-    return task, d, dj.scenario("S1", noise_std=0.0, I_arm_error=0.0, m_hat0=dj.T3KR().m_ip0, payloads=np.zeros(8),
-                                tau_dist=d)
+    return (
+        task,
+        d,
+        dj.scenario("S1", noise_std=0.0, I_arm_error=0.0, m_hat0=dj.T3KR().m_ip0, payloads=np.zeros(8), tau_dist=d),
+    )
 
 
 @pytest.mark.parametrize("law", LAWS)
@@ -138,8 +145,11 @@ def test_feedback_rejects_a_constant_disturbance(robot, hold_under_disturbance, 
     out = dj.simulate(robot, law, g, sc, jax.random.key(0), task)
     assert not bool(out.diverged)
     z4 = jnp.zeros(4)
-    G_q, G_qd = np.asarray(jax.jit(jax.vmap(lambda q: dj.inverse_dynamics(robot, q, z4, z4, robot.m_ip0)))(
-        jnp.stack([out.q[-1], out.q_d[-1]])))  # G(q) = gravity torque at rest
+    G_q, G_qd = np.asarray(
+        jax.jit(jax.vmap(lambda q: dj.inverse_dynamics(robot, q, z4, z4, robot.m_ip0)))(
+            jnp.stack([out.q[-1], out.q_d[-1]])
+        )
+    )  # G(q) = gravity torque at rest
     e = np.asarray(out.q_d) - np.asarray(out.q)
     rhs = d + G_q - G_qd
     fb = np.asarray(out.tau[-1]) - G_qd
@@ -160,9 +170,26 @@ def _synthetic_rollout(rng, n=50):
     mask = (np.arange(n) < 40).astype(float)
     z = jnp.zeros(())
     summ = dj.Summary(z, z, z, jnp.zeros(4), z, z, z, jnp.zeros((8, 8)), jnp.zeros((), bool))
-    return dj.Rollout(jnp.arange(n) * 4e-4, q, q_d, X, X_d, None, None, None, None, None, None, mask,
-                      jnp.zeros(8), jnp.zeros(3), jnp.asarray(100.0), jnp.asarray(20.0), summ,
-                      jnp.zeros((), bool))
+    return dj.Rollout(
+        jnp.arange(n) * 4e-4,
+        q,
+        q_d,
+        X,
+        X_d,
+        None,
+        None,
+        None,
+        None,
+        None,
+        None,
+        mask,
+        jnp.zeros(8),
+        jnp.zeros(3),
+        jnp.asarray(100.0),
+        jnp.asarray(20.0),
+        summ,
+        jnp.zeros((), bool),
+    )
 
 
 def test_rmse_matches_hand_computation():
@@ -237,13 +264,16 @@ def test_landing_error_small_with_good_tracking(robot):
     assert np.all(np.asarray(dj.landing_error(out._replace(summary=out.summary._replace(release_state=st)))) > 2.0)
 
 
-@pytest.mark.parametrize("bad, match", [
-    (dict(controller="pid"), "unknown controller"),
-    (dict(gains={"Lambda_p": 1.0}), "miss"),
-    (dict(gains={**dj.paper_gains("dcal"), "K": -1.0}), "K"),
-    (dict(gains={**dj.paper_gains("dcal"), "sigma": float("nan")}), "sigma"),
-    (dict(gains={**dj.paper_gains("dcal"), "beta": 1.0}), "beta"),
-])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (dict(controller="pid"), "unknown controller"),
+        (dict(gains={"Lambda_p": 1.0}), "miss"),
+        (dict(gains={**dj.paper_gains("dcal"), "K": -1.0}), "K"),
+        (dict(gains={**dj.paper_gains("dcal"), "sigma": float("nan")}), "sigma"),
+        (dict(gains={**dj.paper_gains("dcal"), "beta": 1.0}), "beta"),
+    ],
+)
 def test_bad_input(robot, task1k, bad, match):
     kw = dict(controller="dcal", gains=dj.paper_gains("dcal"))
     kw.update(bad)
@@ -260,6 +290,7 @@ def test_chunked_scan_equals_scan():
     """The simulator's two-level time loop gives lax.scan's carry and outputs, for n below,
     at and off a multiple of the chunk."""
     from dcaljax.simulation import CHUNK, _chunked_scan
+
     body = lambda c, x: (0.9 * c + jnp.sin(x[0]) * x[1], c * x[1])
     for n in (CHUNK - 3, 2 * CHUNK, 5 * CHUNK + 7):
         xs = (jnp.linspace(0.0, 3.0, n), jnp.cos(jnp.arange(n) * 0.1))

@@ -3,6 +3,7 @@
 The streamed rollout (a sampled `Task`) is the reference: a plan must give the same closed loop
 to round-off, for the rigid and the hardware plant, under vmap over a_max, and its derivatives.
 """
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -85,9 +86,18 @@ def test_plan_derivative_equals_streamed_derivative():
     g0["K"] = g0["K"] * 0.1
 
     def loss(task):
-        return lambda u: dj.rmse_cartesian(dj.simulate(
-            r, "rdcal_ag", {k: v * jnp.exp(u[i]) for i, (k, v) in enumerate(g0.items())}, sc, key, task,
-            record=False))
+        return lambda u: dj.rmse_cartesian(
+            dj.simulate(
+                r,
+                "rdcal_ag",
+                {k: v * jnp.exp(u[i]) for i, (k, v) in enumerate(g0.items())},
+                sc,
+                key,
+                task,
+                record=False,
+            )
+        )
+
     u0, du = jnp.zeros(len(g0)), jnp.linspace(-1.0, 1.0, len(g0))
     _, d_stream = jax.jvp(loss(dj.pick_and_throw(sc.a_max, r, n_steps=N)), (u0,), (du,))
     _, d_plan = jax.jvp(loss(task_plan(sc.a_max, r, n_steps=N)), (u0,), (du,))
@@ -99,6 +109,17 @@ def test_infeasible_plan_is_flagged_under_jit():
     r, g = dj.T3KR(), dj.paper_gains("dcal")
     with pytest.raises(ValueError, match="cannot reach"):
         task_plan(3.0 * G)
-    run = jax.jit(lambda a: dj.simulate(r, "dcal", g, dj.scenario("S1")._replace(a_max=a), jax.random.key(0),
-                                        task_plan(a, r, n_steps=200), record=False).diverged)
+    run = jax.jit(
+        lambda a: (
+            dj.simulate(
+                r,
+                "dcal",
+                g,
+                dj.scenario("S1")._replace(a_max=a),
+                jax.random.key(0),
+                task_plan(a, r, n_steps=200),
+                record=False,
+            ).diverged
+        )
+    )
     assert bool(run(3.0 * G)) and not bool(run(4.3 * G))

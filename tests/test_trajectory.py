@@ -1,6 +1,7 @@
 """Pick-and-throw reference (paper Section 4.1, Fig. 2; DESIGN §5): jerk-limited S-curves against
 closed forms, the sampled task against an independent numpy rebuild, its derivatives, the throws'
 ballistics, the payload schedule, vmap over a_max, bad input and the Fig. 2 plot."""
+
 import re
 
 import jax
@@ -19,6 +20,7 @@ S_R = np.linalg.norm(GEO.releases - GEO.picks, axis=1)  # pick -> release distan
 
 
 # ------------------------------------------------------------- independent numpy S-curve
+
 
 def _accel(vp, a, j):
     """Rest -> vp under |acc| <= a, |jerk| <= j: (jerk time Tj, constant-acc time Tc, distance)."""
@@ -49,8 +51,11 @@ def _eval(dur, jerk, tau):
     for T, jk in zip(dur, jerk):
         x = tau - t0
         m = x >= 0  # later phases overwrite
-        out[:, m] = [s + v * x[m] + acc * x[m] ** 2 / 2 + jk * x[m] ** 3 / 6,
-                     v + acc * x[m] + jk * x[m] ** 2 / 2, acc + jk * x[m]]
+        out[:, m] = [
+            s + v * x[m] + acc * x[m] ** 2 / 2 + jk * x[m] ** 3 / 6,
+            v + acc * x[m] + jk * x[m] ** 2 / 2,
+            acc + jk * x[m],
+        ]
         s, v, acc, t0 = s + v * T + acc * T**2 / 2 + jk * T**3 / 6, v + acc * T + jk * T**2 / 2, acc + jk * T, t0 + T
     out[:, tau > t0] = np.array([s, v, acc])[:, None]
     return out
@@ -61,8 +66,11 @@ def _segments(geo=GEO):
     Each entry: (start (3,), end (3,), speed limit, or None for a rest of T_DWELL)."""
     segs, prev = [(geo.P0, geo.P0, None)], geo.P0
     for i in range(8):
-        segs += [(prev, geo.picks[i], tr.V_MOVE), (geo.picks[i], geo.picks[i], None),
-                 (geo.picks[i], geo.stops[i], geo.v_release[i])]
+        segs += [
+            (prev, geo.picks[i], tr.V_MOVE),
+            (geo.picks[i], geo.picks[i], None),
+            (geo.picks[i], geo.stops[i], geo.v_release[i]),
+        ]
         prev = geo.stops[i]
     return segs + [(prev, geo.P0, tr.V_MOVE)]
 
@@ -118,7 +126,7 @@ def _closed_form_cases():
     cases.append((D_, v, v, J_ * Tj, [Tj, 0, Tj, (D_ - 2 * v * Tj) / v, Tj, 0, Tj]))
     # no cruise, a_max reached: D = v (v/a + a/j) -> v^2 + (a^2/j) v - a D = 0.
     D = 0.2
-    v = (-A_**2 / J_ + np.sqrt((A_**2 / J_) ** 2 + 4 * A_ * D)) / 2
+    v = (-(A_**2) / J_ + np.sqrt((A_**2 / J_) ** 2 + 4 * A_ * D)) / 2
     cases.append((D, V_, v, A_, [A_ / J_, v / A_ - A_ / J_, A_ / J_, 0, A_ / J_, v / A_ - A_ / J_, A_ / J_]))
     # no cruise, a_max not reached: D = 2 v Tj = 2 j Tj^3.
     D = 0.01
@@ -138,7 +146,7 @@ def _scurve_eval_jit(dur, jerk, t):
 def _eval_lib(c, t):
     """dj.scurve_eval of profile c at times t (n <= N_EVAL,): array (4, n) of s, v, a, jerk."""
     t = np.asarray(t, float)
-    return np.asarray(_scurve_eval_jit(c.durations, c.jerks, np.pad(t, (0, N_EVAL - len(t)))))[:, :len(t)]
+    return np.asarray(_scurve_eval_jit(c.durations, c.jerks, np.pad(t, (0, N_EVAL - len(t)))))[:, : len(t)]
 
 
 @pytest.mark.parametrize("case", range(4), ids=["cruise_amax", "cruise_no_amax", "nocruise_amax", "nocruise_no_amax"])
@@ -148,16 +156,17 @@ def test_scurve_cases_match_closed_forms(case):
     D, v_max, v_peak, a_peak, dur = _closed_form_cases()[case]
     c = scurve(D, v_max, A_, J_)
     np.testing.assert_allclose(c.durations, dur, rtol=1e-12, atol=1e-14)
-    assert (np.asarray(c.durations)[[1, 5]] > 1e-3).tolist() == [case in (0, 2)] * 2   # a_max reached
-    assert (float(c.durations[3]) > 1e-3) == (case < 2)                                  # cruise
+    assert (np.asarray(c.durations)[[1, 5]] > 1e-3).tolist() == [case in (0, 2)] * 2  # a_max reached
+    assert (float(c.durations[3]) > 1e-3) == (case < 2)  # cruise
     T = float(c.T)
     s, v, a, jk = _eval_lib(c, np.linspace(0, T, N_EVAL))
     np.testing.assert_allclose([s[-1], v[-1], a[-1]], [D, 0, 0], atol=1e-12)
     np.testing.assert_allclose([s[0], v[0], a[0]], [0, 0, 0], atol=0)
     assert np.all(np.diff(s) >= -1e-15) and v.max() <= v_max * (1 + 1e-12) and np.abs(a).max() <= A_ * (1 + 1e-12)
     _, v_ends, a_ends, _ = _eval_lib(c, np.cumsum(np.asarray(c.durations)))
-    np.testing.assert_allclose([a_ends[0], a_ends[1], v_ends[2], v_ends[3]], [a_peak, a_peak, v_peak, v_peak],
-                               rtol=1e-12)  # peak acc over phases 1-2, peak speed over phase 4
+    np.testing.assert_allclose(
+        [a_ends[0], a_ends[1], v_ends[2], v_ends[3]], [a_peak, a_peak, v_peak, v_peak], rtol=1e-12
+    )  # peak acc over phases 1-2, peak speed over phase 4
     assert set(np.round(np.unique(jk) / J_, 12)) <= {-1.0, 0.0, 1.0}
     # Independent bisection rebuild gives the same profile.
     ref = _eval(*_profile(D, v_max, A_, J_), np.linspace(0, T, N_EVAL))
@@ -172,9 +181,11 @@ def test_scurve_batched_degenerate_and_continuous_in_its_inputs():
     np.testing.assert_allclose(c.durations, [x[4] for x in cases], rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(scurve(0.0, V_, A_, J_).durations, np.zeros(7))
     vb = A_**2 / J_
-    for D, v in [(V_ * (V_ / A_ + A_ / J_), V_),          # cruise just starts, a_max reached
-                 (2 * vb * np.sqrt(vb / J_), vb),         # cruise just starts at v = a^2 / j
-                 (D_, vb)]:                               # a_max just reached, cruise
+    for D, v in [
+        (V_ * (V_ / A_ + A_ / J_), V_),  # cruise just starts, a_max reached
+        (2 * vb * np.sqrt(vb / J_), vb),  # cruise just starts at v = a^2 / j
+        (D_, vb),
+    ]:  # a_max just reached, cruise
         lo, hi = (scurve(D * (1 + e), v * (1 + f), A_, J_).durations for e, f in [(-1e-10, 0), (1e-10, 0)])
         np.testing.assert_allclose(lo, hi, atol=1e-8)
         lo, hi = (scurve(D, v * (1 + f), A_, J_).durations for f in (-1e-10, 1e-10))
@@ -207,12 +218,13 @@ def test_continuity_at_every_phase_and_segment_boundary(a_max):
         np.testing.assert_allclose(at[:, 1], [E, np.zeros(3), np.zeros(3)], atol=1e-12)  # ends at rest at E
         np.testing.assert_allclose(at[:, 0], [S, np.zeros(3), np.zeros(3)], atol=1e-15)
         if prev_end is not None:
-            np.testing.assert_allclose(at[:, 0], prev_end, atol=1e-12)                   # segments chain
+            np.testing.assert_allclose(at[:, 0], prev_end, atol=1e-12)  # segments chain
         prev_end = at[:, 1]
     np.testing.assert_allclose(prev_end[0], GEO.P0, atol=1e-12)
 
 
 # ------------------------------------------------------------------------- sampled task
+
 
 @pytest.mark.parametrize("name", ["S1", "S2"])
 def test_task_equals_independent_rebuild_and_respects_limits(tasks, name):
@@ -328,13 +340,13 @@ def test_payload_schedule(tasks, name):
     masses = np.array([50, 100, 150, 200, 50, 100, 150, 200]) * 1e-3
     obj, pay, X, t = np.asarray(task.obj), np.asarray(task.payload), np.asarray(task.X[:, :3]), np.asarray(task.t)
     np.testing.assert_allclose(pay, np.where(obj >= 0, masses[obj], 0.0), rtol=1e-15)
-    arrive = _reference(a_max, t[:1])[4][2::3][:8]           # start of the rest at each pick
+    arrive = _reference(a_max, t[:1])[4][2::3][:8]  # start of the rest at each pick
     for i in range(8):
         k = np.flatnonzero(obj == i)
-        assert len(k) and np.all(np.diff(k) == 1)           # one contiguous block
-        assert k[0] == np.searchsorted(t, arrive[i])         # picked on arrival at P_i ...
+        assert len(k) and np.all(np.diff(k) == 1)  # one contiguous block
+        assert k[0] == np.searchsorted(t, arrive[i])  # picked on arrival at P_i ...
         np.testing.assert_allclose(X[k[0]], GEO.picks[i], atol=1e-15)
-        assert k[-1] + 1 == int(task.release_index[i])       # ... carried until released
+        assert k[-1] + 1 == int(task.release_index[i])  # ... carried until released
         assert np.linalg.norm(X[k[-1]] - GEO.picks[i]) < S_R[i] <= np.linalg.norm(X[k[-1] + 1] - GEO.picks[i])
     assert np.all(np.diff(obj[obj >= 0]) >= 0) and set(np.unique(obj)) == set(range(-1, 8))
     assert np.all(pay[np.asarray(task.mask) == 0] == 0)
@@ -351,8 +363,9 @@ def test_vmap_over_a_max_equals_separate_calls(robot, tasks):
         m = np.asarray(single.mask) > 0
         np.testing.assert_array_equal(batch.mask[b], single.mask)
         for f in ("X", "Xd", "Xdd", "q", "qd", "qdd", "payload", "obj"):
-            np.testing.assert_allclose(getattr(batch, f)[b][m], getattr(single, f)[m], rtol=1e-12, atol=1e-12,
-                                       err_msg=f)
+            np.testing.assert_allclose(
+                getattr(batch, f)[b][m], getattr(single, f)[m], rtol=1e-12, atol=1e-12, err_msg=f
+            )
         for f in ("release_times", "release_index", "duration"):
             np.testing.assert_allclose(getattr(batch, f)[b], getattr(single, f), rtol=1e-13, err_msg=f)
         np.testing.assert_allclose(batch.X[b][~m, :3], np.broadcast_to(GEO.P0, (int((~m).sum()), 3)), atol=1e-15)
@@ -363,6 +376,7 @@ def test_vmap_over_a_max_equals_separate_calls(robot, tasks):
 
 
 # ----------------------------------------------------------------------------- bad input
+
 
 def _min_a_max():
     """Smallest a_max (j = a / T_JERK) whose ramp to each throw's v_r fits before P_ri (bisection)."""
@@ -384,7 +398,7 @@ def test_a_max_too_low_names_the_throw_and_the_minimum(robot):
             dj.pick_and_throw(a, robot)
         msg = str(e.value)
         i = int(re.search(r"throw (\d)", msg).group(1)) - 1
-        assert _accel(GEO.v_release[i], a, a / tr.T_JERK)[2] > S_R[i]      # that throw really fails
+        assert _accel(GEO.v_release[i], a, a / tr.T_JERK)[2] > S_R[i]  # that throw really fails
         nums = [float(x) for x in re.findall(r"\d+\.\d+", msg)]
         assert any(abs(x - a_min) < 2e-3 for x in nums) or any(abs(x - a_min / G) < 2e-3 for x in nums), msg
     assert np.all(np.isfinite(dj.pick_and_throw(a_min * (1 + 1e-6), robot).X))  # just above: it works
@@ -405,8 +419,10 @@ def test_waypoint_outside_workspace_raises(robot):
 
 # ---------------------------------------------------------------------------------- Fig. 2
 
+
 def test_plot_task_writes_png(tasks, tmp_path):
     from dcaljax.plots import plot_task
+
     path = tmp_path / "fig2.png"
     plot_task(tasks["S1"], path)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 20_000

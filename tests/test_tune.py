@@ -1,4 +1,5 @@
 """The gain tuner: gradients against finite differences, step rejection, resume, CLI input checks."""
+
 import csv
 import json
 import os
@@ -26,8 +27,9 @@ def short_objective():
     (RMSE_Tc + torque and chattering penalties); the torque limit of the penalty lowered
     (margin 0.7) so that the torque penalty is active in S2 and every term matters."""
     space = make_space("rdcal_ag", tune=opt.default_tuned("rdcal_ag"))
-    obj = Objective(space, ("S1", "S2"), n_steps=N_SHORT, tau_margin=0.7, w_tau=opt.DEFAULTS["w_tau"],
-                    w_tv=opt.DEFAULTS["w_tv"])
+    obj = Objective(
+        space, ("S1", "S2"), n_steps=N_SHORT, tau_margin=0.7, w_tau=opt.DEFAULTS["w_tau"], w_tv=opt.DEFAULTS["w_tv"]
+    )
     return obj, jnp.asarray(to_params(space, space.base_gains()))
 
 
@@ -56,6 +58,7 @@ def test_gradient_matches_finite_differences(short_objective, finite_differences
 
 class _Quadratic:
     """A stand-in Objective: loss |u - target|^2, NaN (or x 1000) where u_0 > 1."""
+
     names = ("toy",)
 
     def __init__(self, cliff):
@@ -78,6 +81,7 @@ class _Quadratic:
 def _adam_run(obj, steps, save=None, log=None):
     from tune import loop
     from tune.methods import get
+
     m = get("adam")
     opts = {**m.defaults, "lr": 0.4, "clip": 10.0}
     st = loop.start("adam", m, obj, np.zeros(2), opts, log=lambda s: None)
@@ -113,8 +117,9 @@ def test_loss_blowup_step_is_rejected():
 def smooth_objective():
     """The short task at K x 0.1, where the loss is smooth (no ringing adaptation mode)."""
     space = make_space("rdcal_ag", tune=opt.default_tuned("rdcal_ag"))
-    obj = Objective(space, ("S1", "S2"), n_steps=N_SHORT, tau_margin=0.7, w_tau=opt.DEFAULTS["w_tau"],
-                    w_tv=opt.DEFAULTS["w_tv"])
+    obj = Objective(
+        space, ("S1", "S2"), n_steps=N_SHORT, tau_margin=0.7, w_tau=opt.DEFAULTS["w_tau"], w_tv=opt.DEFAULTS["w_tv"]
+    )
     u = to_params(space, space.base_gains())
     u[space.names.index("K")] -= np.log(10.0)
     return obj, jnp.asarray(u)
@@ -136,6 +141,7 @@ def test_gauss_newton_gradient_equals_loss_gradient(smooth_objective):
 
 def test_least_squares_step_decreases_the_loss(smooth_objective):
     from tune.methods import get
+
     obj, u = smooth_objective
     m = get("lm")
     opts = {**m.defaults, "warmup": 0}
@@ -156,6 +162,7 @@ def test_per_joint_equal_gains_give_the_shared_rollout():
     amplifies to ~1e-9; a wrong joint index would change the RMSE at the 1e-2 level)."""
     from tune import from_params
     from tune.objective import build_tasks
+
     sc, key = dj.scenario("S2"), jax.random.key(3)
     task = jax.tree_util.tree_map(lambda a: a[0], build_tasks(dj.T3KR(), stack([sc]), 1500))
     for law in ("dcal", "rdcal_ag", "dcal_sliding", "arise"):
@@ -179,8 +186,12 @@ def _history(path):
         return [{k: v for k, v in r.items() if k != "elapsed_s"} for r in csv.DictReader(f)]
 
 
-METHOD_ARGS = {"lm": ("--warmup", "2", "--popsize", "6"), "adam": ("--lr", "0.2"), "cmaes": ("--popsize", "6"),
-               "random": ("--popsize", "6")}
+METHOD_ARGS = {
+    "lm": ("--warmup", "2", "--popsize", "6"),
+    "adam": ("--lr", "0.2"),
+    "cmaes": ("--popsize", "6"),
+    "random": ("--popsize", "6"),
+}
 
 
 @pytest.mark.parametrize("method", list(METHOD_ARGS))
@@ -229,13 +240,27 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
     a_file.write_text("x")
     out = tmp_path / "o"
     o = ["--out", str(out)]
-    cases = [["--controller", "nope", *o], ["--scenarios", "S1,S9", *o], ["--steps", "0", *o], ["--steps", "-3", *o],
-             ["--lr", "nan", *o], ["--lr", "-0.1", *o], ["--lr", "inf", *o], ["--lr", "0", *o],
-             ["--init", str(bad_json), *o], ["--init", str(neg), *o], ["--init", str(tmp_path / "missing.json"), *o],
-             ["--grad", "sideways", *o], ["--steps", "ten", *o], ["--resume", str(tmp_path / "nothing")],
-             ["--out", str(a_file / "sub")], ["--monte-carlo", "0", *o]]
-    p = subprocess.run([sys.executable, "-m", "tune.optimize", *cases[0]], cwd=ROOT, capture_output=True, text=True,
-                       timeout=300)
+    cases = [
+        ["--controller", "nope", *o],
+        ["--scenarios", "S1,S9", *o],
+        ["--steps", "0", *o],
+        ["--steps", "-3", *o],
+        ["--lr", "nan", *o],
+        ["--lr", "-0.1", *o],
+        ["--lr", "inf", *o],
+        ["--lr", "0", *o],
+        ["--init", str(bad_json), *o],
+        ["--init", str(neg), *o],
+        ["--init", str(tmp_path / "missing.json"), *o],
+        ["--grad", "sideways", *o],
+        ["--steps", "ten", *o],
+        ["--resume", str(tmp_path / "nothing")],
+        ["--out", str(a_file / "sub")],
+        ["--monte-carlo", "0", *o],
+    ]
+    p = subprocess.run(
+        [sys.executable, "-m", "tune.optimize", *cases[0]], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
     results = [(cases[0], p.returncode, p.stderr)]
     capsys.readouterr()
     for c in cases[1:]:
@@ -253,6 +278,24 @@ def test_plots_with_steps_that_score_no_terms(tmp_path, method):
     """The default run draws its plots: LM's warm-up and CMA-ES's generations record a loss but no
     per-scenario RMSE, and the RMSE panel must skip those rows (a KeyError crashed the default run)."""
     out = tmp_path / "o"
-    assert opt.main(["--plant", "rigid", "--method", method, "--steps", "3", *METHOD_ARGS[method], "--n-steps", str(N_SHORT),
-                     "--eval-seeds", "1", "--out", str(out)]) == 0
+    assert (
+        opt.main(
+            [
+                "--plant",
+                "rigid",
+                "--method",
+                method,
+                "--steps",
+                "3",
+                *METHOD_ARGS[method],
+                "--n-steps",
+                str(N_SHORT),
+                "--eval-seeds",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert (out / "loss.png").stat().st_size > 0 and (out / "errors.png").stat().st_size > 0

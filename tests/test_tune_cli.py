@@ -2,6 +2,7 @@
 what it did not write), interruptions (Ctrl-C / SIGTERM checkpoint and exit 130, `--resume`
 finishes), `--resume` checks of checkpoint.json and config.json before any step, file
 permissions, the typed configuration. Runs on the short task of tests/test_tune.py."""
+
 import ast
 import json
 import os
@@ -36,6 +37,7 @@ def _cmd(*args):
 
 # ----------------------------------------------------------------------- output folder
 
+
 def test_overwrite_never_deletes_a_foreign_folder(tmp_path, capsys):
     """`--overwrite` of a folder the tuner did not write is refused and nothing is deleted."""
     precious = tmp_path / "precious"
@@ -57,9 +59,20 @@ def test_overwrite_refuses_the_current_folder(tmp_path, monkeypatch, capsys):
     assert "current folder" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("args", [("--out", ""), ("--out", " "), ("--tune", ","), ("--tune", "K,,Lambda_pm"),
-                                  ("--tune", "K,K"), ("--eval", "1"), ("--ste", "1"), ("--scenarios", "S1,"),
-                                  ("--devices", "0")])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("--out", ""),
+        ("--out", " "),
+        ("--tune", ","),
+        ("--tune", "K,,Lambda_pm"),
+        ("--tune", "K,K"),
+        ("--eval", "1"),
+        ("--ste", "1"),
+        ("--scenarios", "S1,"),
+        ("--devices", "0"),
+    ],
+)
 def test_silently_reinterpreted_input_is_refused(tmp_path, capsys, args):
     """`--out ""` (was: out/tuned), `--tune ,` (was: every gain), prefix abbreviations (were
     the long option), an empty scenario, zero devices: one line, exit 2, nothing written."""
@@ -84,8 +97,15 @@ def test_empty_out_accepted_files_readable_and_own_folder_replaced(tmp_path):
     finally:
         os.umask(old)
     files = _files(out)
-    assert {"gains.json", "history.csv", "report.md", "results.json", "config.json", opt.CHECKPOINT,
-            cli.MANIFEST} <= set(files)
+    assert {
+        "gains.json",
+        "history.csv",
+        "report.md",
+        "results.json",
+        "config.json",
+        opt.CHECKPOINT,
+        cli.MANIFEST,
+    } <= set(files)
     for f in files:
         assert stat.S_IMODE(os.stat(out / f).st_mode) == 0o644, f
     with open(out / cli.MANIFEST) as f:
@@ -110,6 +130,7 @@ def test_report_does_not_import_optimize():
 
 
 # ------------------------------------------------------------------------- --resume checks
+
 
 @pytest.fixture(scope="module")
 def halted(tmp_path_factory):
@@ -173,8 +194,18 @@ def test_resume_names_a_truncated_config(halted, tmp_path, capsys):
     _refused(out, partial, capsys, str(partial / "config.json"), "damaged")
 
 
-@pytest.mark.parametrize("field,value", [("tau_margin", 5.0), ("lr", -1.0), ("steps", 0), ("scenarios", ["S7"]),
-                                         ("eval_seeds", "two"), ("box", 0.5), ("tune", ["nope"])])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("tau_margin", 5.0),
+        ("lr", -1.0),
+        ("steps", 0),
+        ("scenarios", ["S7"]),
+        ("eval_seeds", "two"),
+        ("box", 0.5),
+        ("tune", ["nope"]),
+    ],
+)
 def test_resume_refuses_a_bad_value_in_config_before_any_step(halted, tmp_path, capsys, field, value):
     """Was: found only after every step had run."""
     out, partial = _copy(halted, tmp_path)
@@ -191,11 +222,13 @@ def test_resume_refuses_another_device_count(halted, tmp_path, capsys):
 
 # ------------------------------------------------------------------------- interruptions
 
+
 def _interrupt_at(args, marker, sig, timeout=900):
     """Run the tuner in a subprocess, send `sig` once a stdout line starts with `marker`;
     (return code, stdout, stderr)."""
-    p = subprocess.Popen(_cmd(*args, *SHORT), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)
+    p = subprocess.Popen(
+        _cmd(*args, *SHORT), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
     lines = []
     try:
         for line in p.stdout:
@@ -249,9 +282,11 @@ def test_sigterm_during_the_held_out_evaluation_exits_130_and_resumes(tmp_path):
 
 # ------------------------------------------------------------------------- held-out scenarios
 
+
 def test_held_out_scenarios_are_the_training_family():
     from types import SimpleNamespace as NS
     from tune.evaluate import eval_names
+
     assert eval_names(NS(monte_carlo=None, scenarios=("S1", "S2"))) == ("S1", "S2")  # today's default
     assert eval_names(NS(monte_carlo=None, scenarios=("S2",))) == ("S1", "S2")
     assert eval_names(NS(monte_carlo=None, scenarios=("S1-hw", "S2-hw"))) == ("S1-hw", "S2-hw")
@@ -265,11 +300,25 @@ def test_tuned_on_the_hw_plant_is_evaluated_on_it(tmp_path):
     import numpy as np
     import dcaljax as dj
     from tune.objective import eval_keys, truncate_task
+
     g = dict(dj.paper_gains("rdcal_ag"))
     dj.save_gains(tmp_path / "k01.json", "rdcal_ag", {**g, "K": 0.1 * g["K"]})  # stable on S1-hw, S2-hw
     out = tmp_path / "hw"
-    assert _main("--scenarios", "S1-hw,S2-hw", "--method", "adam", "--steps", "1", "--init",
-                 str(tmp_path / "k01.json"), "--out", str(out)) == 0
+    assert (
+        _main(
+            "--scenarios",
+            "S1-hw,S2-hw",
+            "--method",
+            "adam",
+            "--steps",
+            "1",
+            "--init",
+            str(tmp_path / "k01.json"),
+            "--out",
+            str(out),
+        )
+        == 0
+    )
     with open(out / "results.json") as f:
         res = json.load(f)
     assert list(res["before"]) == list(res["after"]) == ["S1-hw", "S2-hw"]
@@ -280,8 +329,9 @@ def test_tuned_on_the_hw_plant_is_evaluated_on_it(tmp_path):
         for i, s in enumerate(("S1-hw", "S2-hw")):
             sc = dj.scenario(s)
             task = truncate_task(dj.pick_and_throw(sc.a_max, n_steps=dj.trajectory.default_horizon()), N_SHORT)
-            run = lambda sc: float(dj.rmse_cartesian(dj.simulate(dj.T3KR(), "rdcal_ag", gains, sc, keys[0, i], task,
-                                                                 record=False)))
+            run = lambda sc: float(
+                dj.rmse_cartesian(dj.simulate(dj.T3KR(), "rdcal_ag", gains, sc, keys[0, i], task, record=False))
+            )
             hw = run(sc)
             np.testing.assert_allclose(res[lab][s]["rmse_tc"], hw, rtol=1e-9)
             assert abs(run(dj.scenario(s[:2])) - hw) > 1e-3 * hw  # and not the rigid plant's number
@@ -292,9 +342,29 @@ def test_schedule_run_writes_a_schedule_file_and_refuses_monte_carlo(tmp_path, c
     and load_schedule reads, the report's figures drawn with the schedule; --monte-carlo refused."""
     import numpy as np
     import dcaljax as dj
+
     out = tmp_path / "sched"
-    assert opt.main(["--plant", "rigid", "--schedule", "carry", "--method", "adam", "--steps", "1", "--n-steps", str(N_SHORT),
-                     "--eval-seeds", "1", "--out", str(out)]) == 0
+    assert (
+        opt.main(
+            [
+                "--plant",
+                "rigid",
+                "--schedule",
+                "carry",
+                "--method",
+                "adam",
+                "--steps",
+                "1",
+                "--n-steps",
+                str(N_SHORT),
+                "--eval-seeds",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     name, g, schedule = dj.load_schedule(out / "gains.json")
     assert name == "rdcal_ag" and schedule == "carry" and np.shape(g["Lambda_pm"]) == (2,)
     assert not np.allclose(g["Lambda_pm"][0], g["Lambda_pm"][1])  # the two phases were tuned apart

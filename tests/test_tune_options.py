@@ -1,6 +1,7 @@
 """Two options of `python -m tune.optimize`: `--scenario-file` (tune around the plant of a
 scenario file, e.g. an identified one) and `--deflection` (the deflection-compensated law,
 k_hat tuned with the gains). Short in-process runs on the first samples of the task."""
+
 import json
 
 import numpy as np
@@ -11,8 +12,21 @@ from tune import optimize as opt
 from tune import plant
 
 N_SHORT = 200
-SHORT = ("--n-steps", str(N_SHORT), "--eval-seeds", "1", "--no-plots", "--steps", "1", "--validate", "0",
-         "--popsize", "2", "--warmup", "0")
+SHORT = (
+    "--n-steps",
+    str(N_SHORT),
+    "--eval-seeds",
+    "1",
+    "--no-plots",
+    "--steps",
+    "1",
+    "--validate",
+    "0",
+    "--popsize",
+    "2",
+    "--warmup",
+    "0",
+)
 
 
 def _main(*args):
@@ -53,11 +67,14 @@ def test_bad_scenario_file_and_conflicts_are_refused_in_one_line(tmp_path, capsy
     path, _ = _identified(tmp_path)
     bad = tmp_path / "bad.json"
     bad.write_text('{"format": "something else"}')
-    for args in (("--scenario-file", str(tmp_path / "missing.json")), ("--scenario-file", str(bad)),
-                 ("--scenario-file", str(path), "--scenarios", "S1"),
-                 ("--scenario-file", str(path), "--monte-carlo", "4"),
-                 ("--scenario-file", str(path), "--plant", "rigid"),
-                 ("--deflection", "--controller", "rdcal_ag_defl")):
+    for args in (
+        ("--scenario-file", str(tmp_path / "missing.json")),
+        ("--scenario-file", str(bad)),
+        ("--scenario-file", str(path), "--scenarios", "S1"),
+        ("--scenario-file", str(path), "--monte-carlo", "4"),
+        ("--scenario-file", str(path), "--plant", "rigid"),
+        ("--deflection", "--controller", "rdcal_ag_defl"),
+    ):
         assert _main(*args, "--out", str(tmp_path / "o")) == 2, args
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "error" in err[0], (args, err)
@@ -73,12 +90,14 @@ def test_deflection_tunes_the_compensated_law_with_k_hat(tmp_path):
     assert res["controller"] == "rdcal_ag_defl" and "k_hat" in res["tuned"]
     assert res["start_gains"]["k_hat"] == K_HAT0
     from dcaljax.cli import montecarlo as mc  # the Monte Carlo study takes the file for the compensated law
+
     a = mc._parser().parse_args(["--controllers", "rdcal_ag_defl", "--gains", str(out / "gains.json")])
     assert mc.config_from_args(a).gains["rdcal_ag_defl"]["k_hat"] == float(np.asarray(g["k_hat"]))
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["deflection"] is True and cfg["controller"] == "rdcal_ag_defl"
-    assert opt.config_from_args(opt._parser().parse_args(["--deflection", "--controller", "all"]), 1).controllers \
-        == tuple(f"{n}_defl" for n in opt.ALL_LAWS)
+    assert opt.config_from_args(
+        opt._parser().parse_args(["--deflection", "--controller", "all"]), 1
+    ).controllers == tuple(f"{n}_defl" for n in opt.ALL_LAWS)
 
 
 def test_deflection_from_init_gains_adds_k_hat(tmp_path):

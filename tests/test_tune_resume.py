@@ -5,6 +5,7 @@ as the hint says finishes; the steps reported are the steps run; --time-limit ch
 step; --n-steps is in --help; a phase-scheduled gains.json runs under --init with its schedule;
 every results file records its provenance. And each method's own rules on problems with known
 answers: Levenberg-Marquardt's damping, CMA-ES's state across a checkpoint."""
+
 import json
 import os
 import shutil
@@ -154,8 +155,10 @@ def test_gains_as_python_lists_work_under_jit():
 
 # ------------------------------------------------------------------ the methods' own rules
 
+
 class _LeastSquares:
     """loss |A u - b|^2 with its exact Gauss-Newton model: minimum at u* = A^-1 b."""
+
     names = ("toy",)
     A = np.array([[2.0, 0.5], [0.0, 1.0]])
     b = np.array([1.0, -0.5])
@@ -190,6 +193,7 @@ def test_lm_damping_falls_after_an_accepted_step_and_rises_after_a_rejected_one(
 
 class _Bowl:
     """A quadratic bowl that records every candidate it scores."""
+
     names = ("toy",)
 
     def __init__(self):

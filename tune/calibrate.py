@@ -19,6 +19,7 @@ screen.json, cma.json, final.json and result.json (docs/RESULTS.md section 8), w
 checkpoints cma-K.checkpoint.json and grad.checkpoint.json; Ctrl-C or SIGTERM stops at the next
 generation or candidate, and --resume DIR continues to the same numbers.
 """
+
 from __future__ import annotations
 
 import logging
@@ -55,6 +56,7 @@ class Config:
     """Horizon `n_steps` of stages 1-3; CMA-ES `popsize` x `generations` from `starts`
     readings; `grad_steps` gradient steps; `top` CMA-ES results and the refined point evaluated
     on the full task on `seeds` held-out noise seeds."""
+
     n_steps: int = 2500
     popsize: int = 8
     generations: int = 15
@@ -92,10 +94,18 @@ def _screen(cfg, out, train, log):
         rds = [r for r in C.readings() if r.units == units]
         loss, ri, full = C.score(C.table3(np.tile(u_def, (len(rds), 1)), rds, train, cfg.n_steps), rds[0])
         for k, rd in enumerate(rds):
-            screen.append({"reading": rd._asdict(), "loss": float(loss[k]), "rise": list(C.RISE)[ri[k]],
-                           "table": full[k].tolist()})
-            log(f"   {rd.i_act:5s} I_arm {rd.i_arm} {rd.limit:9s} {rd.units:10s} loss {loss[k]:.4f} "
-                f"(RISE {list(C.RISE)[ri[k]]})  {time.time() - t0:5.0f} s")
+            screen.append(
+                {
+                    "reading": rd._asdict(),
+                    "loss": float(loss[k]),
+                    "rise": list(C.RISE)[ri[k]],
+                    "table": full[k].tolist(),
+                }
+            )
+            log(
+                f"   {rd.i_act:5s} I_arm {rd.i_arm} {rd.limit:9s} {rd.units:10s} loss {loss[k]:.4f} "
+                f"(RISE {list(C.RISE)[ri[k]]})  {time.time() - t0:5.0f} s"
+            )
     out.write_json("screen.json", screen, indent=2)
     return screen
 
@@ -115,12 +125,16 @@ def _cma(cfg, out, k, rd, train, log, should_stop):
         log(f"2. CMA-ES start {k + 1}/{cfg.starts}: {rd}")
         state = loop.start("cmaes", m, obj, np.clip(C.unit(C.DEFAULT), 0.02, 0.98), opts, log=log)
     save = lambda s: out.write_json(name, {"loop": s, "records": obj.records, "start": obj.start})
-    state = loop.run(m, obj, state, cfg.generations, opts=opts, save=save, log=log, tag="    ",
-                     should_stop=should_stop)
+    state = loop.run(m, obj, state, cfg.generations, opts=opts, save=save, log=log, tag="    ", should_stop=should_stop)
     if state["step"] < cfg.generations and state["stopped"] is None:
         return None
-    return {"reading": rd._asdict(), "u": state["best_u"], "loss": state["best_loss"],
-            "rise": obj.rise_of(state["best_u"]), "history": obj.records}
+    return {
+        "reading": rd._asdict(),
+        "u": state["best_u"],
+        "loss": state["best_loss"],
+        "rise": obj.rise_of(state["best_u"]),
+        "history": obj.records,
+    }
 
 
 def _grad(cfg, out, best, train, log, should_stop):
@@ -134,8 +148,17 @@ def _grad(cfg, out, best, train, log, should_stop):
     else:
         log(f"3. gradient refinement from the best CMA-ES point (loss {best['loss']:.4f})")
         state = loop.start("gd", m, obj, np.asarray(best["u"]), opts, log=log)
-    state = loop.run(m, obj, state, cfg.grad_steps, opts=opts, save=lambda s: out.write_json(name, s), log=log,
-                     tag="    grad ", should_stop=should_stop)
+    state = loop.run(
+        m,
+        obj,
+        state,
+        cfg.grad_steps,
+        opts=opts,
+        save=lambda s: out.write_json(name, s),
+        log=log,
+        tag="    grad ",
+        should_stop=should_stop,
+    )
     if state["step"] < cfg.grad_steps and state["stopped"] is None:
         return None
     hist = [{k: r[k] for k in ("step", "loss", "accepted", "info")} for r in state["history"][1:]]
@@ -148,16 +171,25 @@ def _final(cfg, out, cands, held, log, should_stop):
     final = cli.read_json(p, "delete it and resume again") if os.path.exists(p) else []
     log(f"4. {len(cands)} candidates on the full task, {cfg.seeds} held-out noise seeds")
     bar = cli.Progress("calibrate: final", len(cands), "candidates", done=len(final))
-    for rd_c, u_c, rise_c in cands[len(final):]:
+    for rd_c, u_c, rise_c in cands[len(final) :]:
         if should_stop():
             return None
         tab = C.table3(u_c[None], rd_c, held, default_horizon(), rise=(rise_c,))
         loss, _, full = C.score(tab, rd_c, rise=(rise_c,))
         vals = {k: float(v) for k, v in C.params(np.asarray(u_c)).items()}
         tc_ratio = np.abs(np.log(full[0][..., 0] / C.paper_table()[..., 0]))
-        final.append({"reading": rd_c._asdict(), "rise": rise_c, "params": vals, "u": u_c.tolist(),
-                      "loss_full": float(loss[0]), "table": full[0].tolist(),
-                      "ordering": C.ordering(full[0]).tolist(), "within_2x_tc": bool(np.all(tc_ratio <= math.log(2)))})
+        final.append(
+            {
+                "reading": rd_c._asdict(),
+                "rise": rise_c,
+                "params": vals,
+                "u": u_c.tolist(),
+                "loss_full": float(loss[0]),
+                "table": full[0].tolist(),
+                "ordering": C.ordering(full[0]).tolist(),
+                "within_2x_tc": bool(np.all(tc_ratio <= math.log(2))),
+            }
+        )
         log(f"   {rd_c.units:10s} RISE {rise_c:2s} loss {loss[0]:.4f}  ordering {C.ordering(full[0]).tolist()}")
         out.write_json("final.json", final, indent=2)
         bar.update(len(final))
@@ -170,16 +202,29 @@ def calibrate(cfg: Config, out: cli.OutputFolder, log=_LOG.info, should_stop=_ne
     t_start = time.time()
     train = jax.random.split(jax.random.key(C.TRAIN_SEED), 1)
     held = jax.random.split(jax.random.key(C.EVAL_SEED0), cfg.seeds)
-    out.write_json("bounds.json", {"params": [dataclasses.asdict(p) for p in C.PARAMS], "default": C.DEFAULT,
-                                   "readings": {"i_act": C.I_ACT_SIDE, "i_arm": C.I_ARM_SIGN, "limit": C.TORQUE_LIMIT,
-                                                "units": C.UNITS, "rise": C.RISE}, "paper": C.PAPER,
-                                   "diverged_ratio": C.DIVERGED_RATIO}, indent=2)
+    out.write_json(
+        "bounds.json",
+        {
+            "params": [dataclasses.asdict(p) for p in C.PARAMS],
+            "default": C.DEFAULT,
+            "readings": {
+                "i_act": C.I_ACT_SIDE,
+                "i_arm": C.I_ARM_SIGN,
+                "limit": C.TORQUE_LIMIT,
+                "units": C.UNITS,
+                "rise": C.RISE,
+            },
+            "paper": C.PAPER,
+            "diverged_ratio": C.DIVERGED_RATIO,
+        },
+        indent=2,
+    )
     screen = _screen(cfg, out, train, log)
     order = sorted(range(len(screen)), key=lambda i: screen[i]["loss"])
-    chosen = [C.Reading(**screen[i]["reading"]) for i in order[:cfg.starts]]
+    chosen = [C.Reading(**screen[i]["reading"]) for i in order[: cfg.starts]]
     p = os.path.join(out.partial, "cma.json")
     runs = cli.read_json(p, "delete it and resume again") if os.path.exists(p) else []
-    for k, rd in enumerate(chosen[len(runs):], start=len(runs)):
+    for k, rd in enumerate(chosen[len(runs) :], start=len(runs)):
         r = _cma(cfg, out, k, rd, train, log, should_stop)
         if r is None:
             return None
@@ -191,19 +236,29 @@ def calibrate(cfg: Config, out: cli.OutputFolder, log=_LOG.info, should_stop=_ne
     if g is None:
         return None
     cands = [(C.Reading(**best["reading"]), g[0], best["rise"])]
-    cands += [(C.Reading(**r["reading"]), np.asarray(r["u"]), r["rise"]) for r in runs[:cfg.top]]
+    cands += [(C.Reading(**r["reading"]), np.asarray(r["u"]), r["rise"]) for r in runs[: cfg.top]]
     final = _final(cfg, out, cands, held, log, should_stop)
     if final is None:
         return None
     fit = final[0]
     rd = C.Reading(**fit["reading"])
     robot, _, _ = C.model(fit["params"], rd)
-    return {"best": fit, "candidates": final, "grad": g[1], "routh_dcal": C.routh(robot, rd),
-            "iarm_floor_mm": {law: C.iarm_floor(robot, rd, law, held[0]) for law in C.LAWS},
-            "routh_dcal_default": C.routh(dj.T3KR(), C.Reading("joint", "+10 %", "unclipped", "kg")),
-            "config": {**dataclasses.asdict(cfg), "held_out_seeds": cfg.seeds, "train_seed": C.TRAIN_SEED,
-                       "eval_seed0": C.EVAL_SEED0},
-            "paper": C.PAPER, "seconds": time.time() - t_start}
+    return {
+        "best": fit,
+        "candidates": final,
+        "grad": g[1],
+        "routh_dcal": C.routh(robot, rd),
+        "iarm_floor_mm": {law: C.iarm_floor(robot, rd, law, held[0]) for law in C.LAWS},
+        "routh_dcal_default": C.routh(dj.T3KR(), C.Reading("joint", "+10 %", "unclipped", "kg")),
+        "config": {
+            **dataclasses.asdict(cfg),
+            "held_out_seeds": cfg.seeds,
+            "train_seed": C.TRAIN_SEED,
+            "eval_seed0": C.EVAL_SEED0,
+        },
+        "paper": C.PAPER,
+        "seconds": time.time() - t_start,
+    }
 
 
 def _parser():
@@ -212,18 +267,38 @@ def _parser():
     p.add_argument("--out", type=cli.non_empty, default=None, help="output folder (default out/calibrate)")
     p.add_argument("--overwrite", action="store_true", help=f"replace an output folder written by {NAME}")
     p.add_argument("--resume", type=cli.non_empty, default=None, metavar="DIR", help="continue the run of DIR")
-    p.add_argument("--n-steps", type=cli.positive_int, default=None,
-                   help=f"horizon of stages 1-3 (samples of 0.4 ms; default {D.n_steps})")
-    p.add_argument("--popsize", type=cli.positive_int, default=None,
-                   help=f"CMA-ES population (default {D.popsize}: the screen's batch, one compile)")
+    p.add_argument(
+        "--n-steps",
+        type=cli.positive_int,
+        default=None,
+        help=f"horizon of stages 1-3 (samples of 0.4 ms; default {D.n_steps})",
+    )
+    p.add_argument(
+        "--popsize",
+        type=cli.positive_int,
+        default=None,
+        help=f"CMA-ES population (default {D.popsize}: the screen's batch, one compile)",
+    )
     p.add_argument("--generations", type=cli.positive_int, default=None, help=f"default {D.generations}")
-    p.add_argument("--starts", type=cli.positive_int, default=None,
-                   help=f"CMA-ES starts (the best readings of the screen; default {D.starts})")
+    p.add_argument(
+        "--starts",
+        type=cli.positive_int,
+        default=None,
+        help=f"CMA-ES starts (the best readings of the screen; default {D.starts})",
+    )
     p.add_argument("--grad-steps", type=cli.non_negative_int, default=None, help=f"default {D.grad_steps}")
-    p.add_argument("--seeds", type=cli.positive_int, default=None,
-                   help=f"held-out noise seeds of the final evaluation (default {D.seeds})")
-    p.add_argument("--top", type=cli.positive_int, default=None,
-                   help=f"CMA-ES results evaluated on the full task (default {D.top})")
+    p.add_argument(
+        "--seeds",
+        type=cli.positive_int,
+        default=None,
+        help=f"held-out noise seeds of the final evaluation (default {D.seeds})",
+    )
+    p.add_argument(
+        "--top",
+        type=cli.positive_int,
+        default=None,
+        help=f"CMA-ES results evaluated on the full task (default {D.top})",
+    )
     return p
 
 
@@ -233,8 +308,10 @@ def _setup(a):
     if a.resume is not None:
         given = [k for k in RUN_OPTIONS if getattr(a, k) is not None] + (["overwrite"] if a.overwrite else [])
         if given:
-            raise cli.UsageError(f"--resume takes its settings from the run's {CONFIG}; do not pass "
-                                 + ", ".join("--" + k.replace("_", "-") for k in given))
+            raise cli.UsageError(
+                f"--resume takes its settings from the run's {CONFIG}; do not pass "
+                + ", ".join("--" + k.replace("_", "-") for k in given)
+            )
         out = cli.OutputFolder(a.resume, NAME, resume=True, option="--resume")
         if not os.path.isdir(out.partial):
             return None, out, f"{a.resume} is already finished; nothing to do"
@@ -266,8 +343,10 @@ def _main(argv) -> int:
     with cli.Stop(NAME) as stop:
         out.begin()
         out.write_json(CONFIG, cli.config_to_json(cfg))
-        log(f"calibrating {len(C.PARAMS)} parameters x {len(C.readings())} readings against Table 3 "
-            f"(jax {jax.__version__}); working in {out.partial}")
+        log(
+            f"calibrating {len(C.PARAMS)} parameters x {len(C.readings())} readings against Table 3 "
+            f"(jax {jax.__version__}); working in {out.partial}"
+        )
         r = calibrate(cfg, out, log=log, should_stop=lambda: stop.requested)
         if r is None:
             stop.check(f"saved in {out.partial}; continue with: {PROG} --resume {target}")
@@ -275,10 +354,14 @@ def _main(argv) -> int:
         out.write_json("result.json", r, indent=2)
         out.commit()
     b = r["best"]
-    print(f"\nbest fit: loss {b['loss_full']:.4f} ({b['reading']}, RISE {b['rise']}), "
-          + ", ".join(f"{k} = {v:.4g}" for k, v in b["params"].items()))
-    print(f"ordering RDCAL-AG < RISE < DCAL [S1 tc, S1 j], [S2 tc, S2 j]: {b['ordering']}; "
-          f"RMSE_Tc within 2x of the paper: {b['within_2x_tc']}; {r['seconds']:.0f} s")
+    print(
+        f"\nbest fit: loss {b['loss_full']:.4f} ({b['reading']}, RISE {b['rise']}), "
+        + ", ".join(f"{k} = {v:.4g}" for k, v in b["params"].items())
+    )
+    print(
+        f"ordering RDCAL-AG < RISE < DCAL [S1 tc, S1 j], [S2 tc, S2 j]: {b['ordering']}; "
+        f"RMSE_Tc within 2x of the paper: {b['within_2x_tc']}; {r['seconds']:.0f} s"
+    )
     print(f"wrote {os.path.join(target, 'result.json')}")
     return 0
 

@@ -3,6 +3,7 @@ search): the model parameters the paper does not print, its discrete readings, o
 batch of points, and the mean squared log ratio of our 12 Table 3 numbers (RMSE_Tc, RMSE_J; S1,
 S2; the three laws) to the paper's, a diverged run counting as DIVERGED_RATIO; the adaptive-RISE
 adaptation law is chosen per point as the best of its options (controllers/arise_r.py)."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -32,6 +33,7 @@ TRAIN_SEED, EVAL_SEED0 = 0, 1000  # calibration noise key; held-out keys EVAL_SE
 @dataclasses.dataclass(frozen=True)
 class Param:
     """A continuous model parameter searched in [lo, hi] (in log space when `log`)."""
+
     name: str
     lo: float
     hi: float
@@ -65,14 +67,15 @@ DEFAULT = {"R": 0.30, "r": 0.10, "i_ip": 0.03, "noise_std": 1e-5, "vel_tau": 0.0
 # Discrete readings: numeric ones are vmapped, the adaptation-law ones name controllers.
 N_GEAR = 20.0
 I_ACT_SIDE = {"joint": 1.0, "motor": N_GEAR**2}  # Table 1's I_act at the joint, or the rotor's behind N
-I_ARM_SIGN = {"+10 %": 0.10, "-10 %": -0.10}      # the controller's I_arm 10 % above / below the plant's
+I_ARM_SIGN = {"+10 %": 0.10, "-10 %": -0.10}  # the controller's I_arm 10 % above / below the plant's
 TORQUE_LIMIT = {"unclipped": 0.0, "clipped": 1.0}  # N tau_max joint side, as in MODEL.md
-UNITS = {"kg": "", "normalised": "_nrm"}            # eq. (4) as printed / K on a normalised regressor
+UNITS = {"kg": "", "normalised": "_nrm"}  # eq. (4) as printed / K on a normalised regressor
 RISE = {"e2": "arise", "r": "arise_r", "dr": "arise_rd"}  # controllers/arise.py, arise_r.py
 
 
 class Reading(NamedTuple):
     """A discrete model reading: I_act side, I_arm error sign, torque limit, adaptation-law units."""
+
     i_act: str
     i_arm: str
     limit: str
@@ -109,10 +112,13 @@ def model(values: dict, reading):
     `numeric` array (values and the array may be traced)."""
     d = numeric(reading) if isinstance(reading, Reading) else reading
     base = dj.T3KR()
-    robot = base.replace(R=values["R"], r=values["r"], i_ip=values["i_ip"], I_act=base.I_act * d[0],
-                         gear_ratio=N_GEAR)
-    scen = {s: dj.scenario(s, noise_std=values["noise_std"], vel_tau=values["vel_tau"], I_arm_error=d[1])
-            ._replace(saturate=jnp.asarray(d[2], jnp.result_type(float))) for s in SCENARIOS}
+    robot = base.replace(R=values["R"], r=values["r"], i_ip=values["i_ip"], I_act=base.I_act * d[0], gear_ratio=N_GEAR)
+    scen = {
+        s: dj.scenario(s, noise_std=values["noise_std"], vel_tau=values["vel_tau"], I_arm_error=d[1])._replace(
+            saturate=jnp.asarray(d[2], jnp.result_type(float))
+        )
+        for s in SCENARIOS
+    }
     return robot, scen, values["eps"]
 
 
@@ -202,8 +208,11 @@ def objective(u, reading: Reading, rise: str, keys, n_steps: int, laws=LAWS, sce
             if s not in scenarios:
                 continue
             task = dj.pick_and_throw(A_MAX[s], robot, n_steps=n_steps)
-            sm = jax.vmap(lambda k, name=name, s=s, task=task: dj.simulate(
-                robot, name, gains(name, eps), sc[s], k, task, record=False).summary)(keys)
+            sm = jax.vmap(
+                lambda k, name=name, s=s, task=task: (
+                    dj.simulate(robot, name, gains(name, eps), sc[s], k, task, record=False).summary
+                )
+            )(keys)
             tc_k, j_k = summary_rmse(sm)  # per key; pooled over the keys below
             tc, j = jnp.sqrt(jnp.mean(tc_k**2)), jnp.sqrt(jnp.mean(j_k**2))
             terms += [jnp.log(tc / P[li, si, 0]) ** 2, jnp.log(j / P[li, si, 1]) ** 2]
@@ -233,9 +242,15 @@ def routh(robot, reading: Reading, law="dcal"):
         kw2 = g["K"] * w2 / (1 + w2) if reading.units == "normalised" else g["K"] * w2  # K |W|^2 of the law
         slack = m_eff * lam - c
         unstable = (slack > 0) & (kw2 * slack >= c * (c * lam + kp))
-        out[s] = {"m_eff_min": float(m_eff.min()), "time_K_above_K_max": float(unstable.mean()),
-                  "K_max_median": float(np.median(np.where(slack > 0, c * (c * lam + kp) / np.where(
-                      slack > 0, slack, 1) / (kw2 / g["K"]), np.inf)))}
+        out[s] = {
+            "m_eff_min": float(m_eff.min()),
+            "time_K_above_K_max": float(unstable.mean()),
+            "K_max_median": float(
+                np.median(
+                    np.where(slack > 0, c * (c * lam + kp) / np.where(slack > 0, slack, 1) / (kw2 / g["K"]), np.inf)
+                )
+            ),
+        }
     return out
 
 
@@ -256,6 +271,7 @@ class Table3Loss:
     """The loss as an objective of tune/methods (CMA-ES): `batch_loss(U)` scores U (P, 6), each point
     with its best RISE option, one row per batch in `records` (best point and its RISE option,
     median, ordered cells); `loss(u)` scores u in a batch of `popsize` (one compiled shape)."""
+
     names = ("table3",)
 
     def __init__(self, reading: Reading, keys, n_steps: int, popsize: int):
@@ -276,10 +292,18 @@ class Table3Loss:
         i = int(np.argmin(loss))
         n_ord = ordering(full).sum((1, 2))  # cells (of 4) where RDCAL-AG < RISE < DCAL
         dc = full[:, 0, :, 0]
-        self.records.append({"generation": len(self.records), "best": float(loss[i]), "u": U[i].tolist(),
-                             "rise": list(RISE)[ri[i]], "median": float(np.median(loss)),
-                             "ordered_cells_max": int(n_ord.max()), "ordered_cells": n_ord.tolist(),
-                             "dcal_tc_min_mm": float(np.nanmin(dc)) if np.isfinite(dc).any() else None})
+        self.records.append(
+            {
+                "generation": len(self.records),
+                "best": float(loss[i]),
+                "u": U[i].tolist(),
+                "rise": list(RISE)[ri[i]],
+                "median": float(np.median(loss)),
+                "ordered_cells_max": int(n_ord.max()),
+                "ordered_cells": n_ord.tolist(),
+                "dcal_tc_min_mm": float(np.nanmin(dc)) if np.isfinite(dc).any() else None,
+            }
+        )
         return loss
 
     def rise_of(self, u) -> str:
@@ -290,6 +314,7 @@ class Table3Loss:
 
 class SmoothLoss:
     """`objective` at one reading and RISE option for tune/methods: (loss, forward-mode gradient, {})."""
+
     names = ("table3",)
 
     def __init__(self, reading: Reading, rise: str, keys, n_steps: int):

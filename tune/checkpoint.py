@@ -1,5 +1,6 @@
 """The files that let a tuning run resume: checkpoint.json (the loop state of each law), its
 check against the run's configuration before any step, and history.csv."""
+
 from __future__ import annotations
 
 import csv
@@ -36,8 +37,9 @@ def check_folder(cfg: Config, folder: str, remedy: str) -> dict:
             s = cli.read_json(ck, remedy, "file")
             bad = problem(s, cfg, name, space_of(cfg, name).size)
             if bad:
-                raise cli.UsageError(f"{ck} does not belong to the run of {os.path.join(folder, CONFIG)}: {bad}; "
-                                     f"{remedy}")
+                raise cli.UsageError(
+                    f"{ck} does not belong to the run of {os.path.join(folder, CONFIG)}: {bad}; {remedy}"
+                )
             states[name] = s
         res = os.path.join(d, RESULTS)
         if os.path.exists(res):
@@ -118,8 +120,10 @@ def check_own(path: str, prog: str, why: str, partial: str) -> None:
     bad = foreign(path, prog)
     if bad is None or bad:
         what = f"holds {', '.join(bad[:3])}{' and more' if len(bad) > 3 else ''}" if bad else "has no manifest"
-        raise cli.UsageError(f"{why} refused: {path} {what}, which {prog} did not write; move that away first "
-                             f"(nothing was changed{'; the work is in ' + partial if os.path.isdir(partial) else ''})")
+        raise cli.UsageError(
+            f"{why} refused: {path} {what}, which {prog} did not write; move that away first "
+            f"(nothing was changed{'; the work is in ' + partial if os.path.isdir(partial) else ''})"
+        )
 
 
 def check_finite(folder: str, names, remedy: str) -> None:

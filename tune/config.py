@@ -1,5 +1,6 @@
 """The configuration of one tuning run: its defaults, the frozen `Config` and its check, and
 what follows from it (the gain space of a law, the options of its method)."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -20,23 +21,56 @@ from .plant import N_DRAWS, start_gains
 from .risk import parse as parse_risk
 from .robust import RISK_HW
 
-DEFAULTS = dict(controller="rdcal_ag", scenarios="S1,S2", method="lm", steps=None, lr=0.3, seed=0, grad="forward",
-                monte_carlo=None, eval_seeds=8, w_tau=1e3, w_tv=0.1, tau_margin=0.02, clip=1.0,
-                checkpoint_every=1, n_steps=None, tune=None, box=None, init=None, plots=True,
-                per_joint=False, time_limit=None, warmup=None, popsize=None, sigma=None,
-                out=os.path.join("out", "tuned"), schedule=None, plant="hw")
+DEFAULTS = dict(
+    controller="rdcal_ag",
+    scenarios="S1,S2",
+    method="lm",
+    steps=None,
+    lr=0.3,
+    seed=0,
+    grad="forward",
+    monte_carlo=None,
+    eval_seeds=8,
+    w_tau=1e3,
+    w_tv=0.1,
+    tau_margin=0.02,
+    clip=1.0,
+    checkpoint_every=1,
+    n_steps=None,
+    tune=None,
+    box=None,
+    init=None,
+    plots=True,
+    per_joint=False,
+    time_limit=None,
+    warmup=None,
+    popsize=None,
+    sigma=None,
+    out=os.path.join("out", "tuned"),
+    schedule=None,
+    plant="hw",
+)
 STEPS = {"lm": 25, "adam": 150, "cmaes": 150, "random": 150}  # default --steps of each method
-LR_CUT = 0.5            # a rejected Adam step multiplies the learning rate by this
-BLOWUP = 10.0           # a step that multiplies the loss by more than this is rejected too
-ADAM_B2 = 0.99          # short second-moment memory: the early penalty gradients are large
-ALL_LAWS = ctl.PAPER    # --controller all
-VALIDATE = 256          # held-out hardware Monte Carlo draws of the default run
+LR_CUT = 0.5  # a rejected Adam step multiplies the learning rate by this
+BLOWUP = 10.0  # a step that multiplies the loss by more than this is rejected too
+ADAM_B2 = 0.99  # short second-moment memory: the early penalty gradients are large
+ALL_LAWS = ctl.PAPER  # --controller all
+VALIDATE = 256  # held-out hardware Monte Carlo draws of the default run
 # What each --plant trains on and how; explicit options win. None: the named --scenarios alone,
 # the settings of the ideal-plant study (mean, no constraint, no validation).
-PLANTS = {"hw": dict(scenarios="S1-hw,S2-hw", draws=N_DRAWS, risk=RISK_HW, constrain_torque=True, validate=VALIDATE,
-                    popsize=8, steps={**STEPS, "lm": 8}),
-          "rigid": dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validate=0),
-          None: dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validate=0)}
+PLANTS = {
+    "hw": dict(
+        scenarios="S1-hw,S2-hw",
+        draws=N_DRAWS,
+        risk=RISK_HW,
+        constrain_torque=True,
+        validate=VALIDATE,
+        popsize=8,
+        steps={**STEPS, "lm": 8},
+    ),
+    "rigid": dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validate=0),
+    None: dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validate=0),
+}
 
 
 def default_tuned(controller: str) -> tuple:
@@ -63,6 +97,7 @@ class Config:
     are the deflection-compensated `<law>_defl` (`controller` names it; with 'all', `controllers`
     are those of ALL_LAWS), k_hat tuned with the other gains.
     The defaults of these fields are those of runs made before they existed."""
+
     controller: str
     controllers: tuple[str, ...]
     scenarios: tuple[str, ...]
@@ -125,8 +160,9 @@ def _check_numbers(c: Config):
         _need(_pos(getattr(c, k)), k, "a positive integer", getattr(c, k))
     for k in ("monte_carlo", "n_steps", "popsize"):
         _need(getattr(c, k) is None or _pos(getattr(c, k)), k, "a positive integer", getattr(c, k))
-    _need(c.warmup is None or (isinstance(c.warmup, int) and c.warmup >= 0), "warmup",
-          "a non-negative integer", c.warmup)
+    _need(
+        c.warmup is None or (isinstance(c.warmup, int) and c.warmup >= 0), "warmup", "a non-negative integer", c.warmup
+    )
     _need(isinstance(c.seed, int) and c.seed >= 0, "seed", "a non-negative integer", c.seed)
     for k in ("lr", "clip"):
         _need(_fin(getattr(c, k)) and getattr(c, k) > 0, k, "finite and positive", getattr(c, k))
@@ -153,8 +189,9 @@ def _check_robust(c: Config):
     except (ValueError, TypeError):
         _need(False, "risk", "mean, cvar:ALPHA (0 < ALPHA <= 1) or max", c.risk)
     if c.draws and c.monte_carlo:
-        raise ValueError("--monte-carlo samples its own training scenarios; it cannot be combined with --draws "
-                         "or --plant hw")
+        raise ValueError(
+            "--monte-carlo samples its own training scenarios; it cannot be combined with --draws or --plant hw"
+        )
 
 
 def all_laws(deflection: bool) -> tuple:
@@ -166,8 +203,9 @@ def _check_names(c: Config):
     if c.scenario_file is None:
         cli.names(",".join(c.scenarios), SCENARIOS, "--scenarios", "scenario")
     elif c.scenarios or c.monte_carlo:
-        raise ValueError("--scenario-file names the training scenario; it cannot be combined with --scenarios "
-                         "or --monte-carlo")
+        raise ValueError(
+            "--scenario-file names the training scenario; it cannot be combined with --scenarios or --monte-carlo"
+        )
     want = all_laws(c.deflection) if c.controller == "all" else (c.controller,)
     _need(isinstance(c.deflection, bool), "deflection", "a flag", c.deflection)
     if c.deflection and c.controller != "all" and not c.controller.endswith("_defl"):
@@ -185,8 +223,10 @@ def _check_names(c: Config):
         cli.names(",".join(c.tune), ctl.gain_names(c.controller), "--tune", "gain")
     _need(c.schedule in (None, "carry"), "schedule", "carry (or absent)", c.schedule)
     if c.schedule and c.monte_carlo:
-        raise ValueError("--schedule cannot be combined with --monte-carlo: the held-out Monte Carlo study "
-                         "runs gains constant over the task")
+        raise ValueError(
+            "--schedule cannot be combined with --monte-carlo: the held-out Monte Carlo study "
+            "runs gains constant over the task"
+        )
     if (c.init is None) != (c.init_gains is None):
         raise ValueError("init and init_gains must be given together")
     for name in c.controllers:  # every space must build (unknown gains, zero tuned gains, bounds)
@@ -207,17 +247,27 @@ def plant_fields(a) -> tuple[dict, dict]:
         plant = "hw" if a.scenario_file_hw else None
     P = PLANTS[plant]
     pick = lambda k: getattr(a, k) if getattr(a, k) is not None else P[k]
-    return P, dict(plant=plant, draws=a.draws if a.draws is not None else (0 if a.scenarios else P["draws"]),
-                   risk=pick("risk"), constrain_torque=P["constrain_torque"] and not a.no_torque_constraint,
-                   validate=pick("validate"))
+    return P, dict(
+        plant=plant,
+        draws=a.draws if a.draws is not None else (0 if a.scenarios else P["draws"]),
+        risk=pick("risk"),
+        constrain_torque=P["constrain_torque"] and not a.no_torque_constraint,
+        validate=pick("validate"),
+    )
 
 
 def space_of(cfg: Config, name: str):
     """The GainSpace of law `name` under cfg (start gains, tuned names, box, per joint, schedule).
     Start gains: --init, else Table 2, on the hardware plant Table 2 with K x 0.1 (`plant.start_gains`)."""
     base = cfg.init_gains if cfg.init_gains is not None or cfg.plant != "hw" else start_gains(name, "hw")
-    return make_space(name, base=base, tune=cfg.tune or default_tuned(name), box=cfg.box,
-                      per_joint=cfg.per_joint, phases=schedule_phases(cfg.schedule))
+    return make_space(
+        name,
+        base=base,
+        tune=cfg.tune or default_tuned(name),
+        box=cfg.box,
+        per_joint=cfg.per_joint,
+        phases=schedule_phases(cfg.schedule),
+    )
 
 
 def method_options(cfg: Config) -> dict:

@@ -2,6 +2,7 @@
 scenarios of --monte-carlo, the per-scenario statistics, and the results of one law.
 
 `cfg` is a `tune.config.Config`; nothing here writes a file (tune/report.py does)."""
+
 from __future__ import annotations
 
 import logging
@@ -29,6 +30,7 @@ def eval_names(cfg) -> tuple:
         return EVAL
     if getattr(cfg, "scenario_file", None) is not None:
         from .robust import file_label
+
         return (file_label(cfg),)
     hw = {any(getattr(dj.scenario(s), f) is not None for f in HW_FIELDS) for s in cfg.scenarios}
     return (EVAL if False in hw else ()) + (EVAL_HW if True in hw else ())
@@ -41,9 +43,11 @@ def train_names(cfg) -> list:
     draws = getattr(cfg, "draws", 0)
     if getattr(cfg, "scenario_file", None) is not None:
         from . import plant, robust
+
         around = draws and plant.is_hardware(robust.file_scenario(cfg))
-        return [f"{robust.file_label(cfg)} (scenario file {cfg.scenario_file})"] + \
-            ([f"{draws} hardware Monte Carlo training draws around it"] if around else [])
+        return [f"{robust.file_label(cfg)} (scenario file {cfg.scenario_file})"] + (
+            [f"{draws} hardware Monte Carlo training draws around it"] if around else []
+        )
     return list(cfg.scenarios) + ([f"{draws} hardware Monte Carlo training draws"] if draws else [])
 
 
@@ -67,11 +71,18 @@ def stats(ev, names=EVAL) -> dict:
         land = sel("landing")
         land = land[np.isfinite(land)]
         f = lambda x, op: float(op(x)) if x.size else None
-        out[s] = dict(rmse_tc=f(sel("rmse_tc"), np.mean), rmse_tc_sd=f(sel("rmse_tc"), np.std),
-                      rmse_j=f(sel("rmse_j"), np.mean), rmse_j_sd=f(sel("rmse_j"), np.std),
-                      peak_motor=f(sel("peak_motor"), np.max), landing=f(land, np.mean),
-                      landing_max=f(land, np.max), chatter=f(sel("chatter"), np.mean),
-                      diverged=int(div.sum()), n=int(div.size))
+        out[s] = dict(
+            rmse_tc=f(sel("rmse_tc"), np.mean),
+            rmse_tc_sd=f(sel("rmse_tc"), np.std),
+            rmse_j=f(sel("rmse_j"), np.mean),
+            rmse_j_sd=f(sel("rmse_j"), np.std),
+            peak_motor=f(sel("peak_motor"), np.max),
+            landing=f(land, np.mean),
+            landing_max=f(land, np.max),
+            chatter=f(sel("chatter"), np.mean),
+            diverged=int(div.sum()),
+            n=int(div.size),
+        )
     return out
 
 
@@ -111,11 +122,15 @@ def held_out(cfg, space, obj):
     names = eval_names(cfg)
     if getattr(cfg, "scenario_file", None) is not None:  # the file's scenario on its robot
         from . import robust
+
         scs, rb = [robust.file_scenario(cfg)], robust.robot(cfg)
     else:
         scs, rb = names, None
-    ev = obj if tuple(obj.names) == names and not cfg.monte_carlo else \
-        Objective(space, scs, names=names, robot=rb, n_steps=cfg.n_steps, seed=cfg.seed)
+    ev = (
+        obj
+        if tuple(obj.names) == names and not cfg.monte_carlo
+        else Objective(space, scs, names=names, robot=rb, n_steps=cfg.n_steps, seed=cfg.seed)
+    )
     return names, ev, eval_keys(cfg.seed, cfg.eval_seeds, len(names)), to_floats(space.base_gains())
 
 
@@ -138,6 +153,7 @@ def record_kw(cfg) -> dict:
     if getattr(cfg, "scenario_file", None) is None:
         return {}
     from . import robust
+
     return dict(robot=robust.robot(cfg), scenarios=[robust.file_scenario(cfg)])
 
 
@@ -147,6 +163,7 @@ def finish(cfg, name, space, obj, start, best, state, log=_LOG.info, should_stop
     scenarios with --monte-carlo; return the results of law `name`. None when should_stop()
     turns true between two evaluations."""
     from . import robust
+
     names, ev, keys, before = held_out(cfg, space, obj)
     log(f"evaluating on {cfg.eval_seeds} held-out noise seeds x {', '.join(names)}")
     sb = stats(ev.evaluate(before, keys), names)
@@ -159,13 +176,30 @@ def finish(cfg, name, space, obj, start, best, state, log=_LOG.info, should_stop
     mc = _mc(cfg, name, before, best) if cfg.monte_carlo else None
     if should_stop():
         return None
-    res = dict(controller=name, steps=state["step"], steps_requested=cfg.steps, tuned=list(space.names),
-               start_gains=before,
-               rescued_start=start if state.get("rescued") else None, tuned_gains=best, before=sb, after=sa,
-               best_step=state["best_step"], best_loss=state["best_loss"], initial_loss=state["history"][0]["loss"],
-               n_rejected=state["n_rejected"], stopped=state["stopped"], elapsed_s=state["elapsed_s"],
-               compile_s=state.get("compile_s"), monte_carlo=mc, tau_max=tau_max, method=state.get("method", "adam"),
-               per_joint=bool(cfg.per_joint), rollouts=state.get("rollouts"), jacobians=state.get("jacobians"))
+    res = dict(
+        controller=name,
+        steps=state["step"],
+        steps_requested=cfg.steps,
+        tuned=list(space.names),
+        start_gains=before,
+        rescued_start=start if state.get("rescued") else None,
+        tuned_gains=best,
+        before=sb,
+        after=sa,
+        best_step=state["best_step"],
+        best_loss=state["best_loss"],
+        initial_loss=state["history"][0]["loss"],
+        n_rejected=state["n_rejected"],
+        stopped=state["stopped"],
+        elapsed_s=state["elapsed_s"],
+        compile_s=state.get("compile_s"),
+        monte_carlo=mc,
+        tau_max=tau_max,
+        method=state.get("method", "adam"),
+        per_joint=bool(cfg.per_joint),
+        rollouts=state.get("rollouts"),
+        jacobians=state.get("jacobians"),
+    )
     res["improvement_rmse_tc_pct"] = {s: gain_pct(sb[s]["rmse_tc"], sa[s]["rmse_tc"]) for s in names}
     res["within_limit"] = all(sa[s]["peak_motor"] is not None and sa[s]["peak_motor"] <= tau_max for s in names)
     res["risk"], res["constrain_torque"] = getattr(cfg, "risk", "mean"), getattr(cfg, "constrain_torque", False)

@@ -1,6 +1,7 @@
 """The tuner's figures: loss.png (training loss and RMSE per step) and errors.png (Cartesian
 error and torque of the starting and tuned gains on a held-out noise seed). No pyplot state:
 each figure is a matplotlib Figure saved to the path `files(name)` gives."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -64,8 +65,10 @@ def draw(cfg, name, state, before, after, ev_obj, keys, files, tau_max, train_na
     """loss.png and errors.png of law `name` (the rollouts of `before` and `after` gains on the
     first held-out key of each scenario of `names`)."""
     _loss_figure(cfg, name, state, train_names, files("loss.png"))
-    runs = {lab: recorded(name, g, names, ev_obj.tasks, keys[0], ev_obj.space.schedule, **record_kw(cfg))
-            for lab, g in (("before", before), ("tuned", after))}
+    runs = {
+        lab: recorded(name, g, names, ev_obj.tasks, keys[0], ev_obj.space.schedule, **record_kw(cfg))
+        for lab, g in (("before", before), ("tuned", after))
+    }
     _error_figure(name, runs, names, tau_max, files("errors.png"))
 
 
@@ -78,9 +81,13 @@ def validation(v: dict, path: str, tau_max: float) -> None:
     for lab, r in v["runs"].items():
         rm, pk = np.asarray(r["rmse_tc"], float), np.asarray(r["peak_motor"], float)
         s, m = v["sets"][lab], v["margins"][lab]
-        axs[0].hist(rm[np.isfinite(rm)], bins=30, alpha=0.55,
-                    label=f"{lab}: {s['n_diverged']} diverged; delay {m['delay']}, k x {f(m['stiffness'])}, "
-                          f"alpha [{f(m['alpha_lo'])}, {f(m['alpha_hi'])}]")
+        axs[0].hist(
+            rm[np.isfinite(rm)],
+            bins=30,
+            alpha=0.55,
+            label=f"{lab}: {s['n_diverged']} diverged; delay {m['delay']}, k x {f(m['stiffness'])}, "
+            f"alpha [{f(m['alpha_lo'])}, {f(m['alpha_hi'])}]",
+        )
         axs[1].plot(rm, pk, ".", ms=3, label=lab)
     axs[0].set_xlabel("held-out RMSE_Tc [mm]")
     axs[0].set_ylabel("draws")

@@ -10,6 +10,7 @@ Writes DIR/scenario.json (`dj.load_scenario`, `dj.load_robot`), DIR/results.json
 DIR/report.md (each parameter with its 95 % interval from the Gauss-Newton covariance, or "not
 identified"; the correlations; the residual against the noise floor), working in DIR.partial.
 """
+
 from __future__ import annotations
 
 import sys
@@ -42,6 +43,7 @@ def read_logs(paths):
     from dcaljax.logs import load_log
     from dcaljax.scenario_io import scenario_from_json
     from dcaljax.scenarios import HW_FIELDS
+
     logs, structure = [], None
     for p in paths:
         try:
@@ -57,8 +59,9 @@ def read_logs(paths):
             raise cli.UsageError(f"log {p}: the header lacks controller_I_arm (the controller's model inertia)")
         s = tuple(getattr(sc, k) is None for k in HW_FIELDS)
         if structure is not None and s != structure:
-            raise cli.UsageError(f"log {p}: its plant has other hardware effects than {paths[0]}'s; "
-                                 "identify logs of one plant together")
+            raise cli.UsageError(
+                f"log {p}: its plant has other hardware effects than {paths[0]}'s; identify logs of one plant together"
+            )
         structure = s
         logs.append((p, log, sc))
     return logs
@@ -66,6 +69,7 @@ def read_logs(paths):
 
 def _delays(text):
     from dcaljax.scenarios import DELAY_MAX
+
     if text is None:
         return None
     try:
@@ -82,6 +86,7 @@ def problems_of(logs):
     task at its header's a_max (the reference the fit regenerates)."""
     from dcaljax import identify as idf
     from dcaljax.scenario_io import robot_from_json
+
     out = []
     for p, log, sc in logs:
         robot = robot_from_json(log.header.get("robot") or {}, f"log {p}")
@@ -89,8 +94,10 @@ def problems_of(logs):
         pr = idf.problem(robot, log.header["controller"], gains, sc, log.q_m, I_hat=log.header["controller_I_arm"])
         gap = float(np.max(np.abs(np.asarray(pr.task.q) - log.q_d)))
         if not gap < 1e-9:
-            raise cli.UsageError(f"log {p}: its reference q_d is not the pick-and-throw task at a_max = "
-                                 f"{float(sc.a_max):.6g} m/s^2 (off by {gap:.3g} rad); the fit needs that task")
+            raise cli.UsageError(
+                f"log {p}: its reference q_d is not the pick-and-throw task at a_max = "
+                f"{float(sc.a_max):.6g} m/s^2 (off by {gap:.3g} rad); the fit needs that task"
+            )
         out.append(pr)
     return out
 
@@ -106,6 +113,7 @@ def _main(argv):
     from dcaljax import identify_stats as st
 
     from .identify_report import forward_time, outputs
+
     with cli.Stop(PROG) as stop:
         prs = problems_of(logs)
         t_fwd = forward_time(prs[0])
@@ -114,8 +122,10 @@ def _main(argv):
 
         def progress(stage, i, cost):
             sys.stderr.write(f"[{NAME}] {stage}: iteration {i}, cost {cost:.6g}, {time.perf_counter() - t0:.1f} s\n")
-        fit, names, profile, times = idf.identify(prs, delays, a.starts, a.iters, a.prefix, seed=a.seed,
-                                                  callback=progress)
+
+        fit, names, profile, times = idf.identify(
+            prs, delays, a.starts, a.iters, a.prefix, seed=a.seed, callback=progress
+        )
         stats = st.summary(fit, names, [int(pr.q_m.shape[0]) for pr in prs])
         times.update(forward_s=t_fwd, fit_over_forward=times["fit_s"] / t_fwd)
         out.begin()

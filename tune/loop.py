@@ -8,6 +8,7 @@ The loop state holds the method's own state ("m"), the best point, one history r
 and the rollouts spent. Save it (JSON) and `run` it again to resume: methods keep every random
 number generator in their state, so a resumed run ends exactly where an uninterrupted one does.
 """
+
 from __future__ import annotations
 
 import logging
@@ -28,8 +29,11 @@ def scalar_terms(terms, names) -> dict:
     if not terms or "rmse_tc" not in terms:
         return {}
     rm = np.asarray(terms["rmse_tc"], float)
-    out = {f"rmse_tc_{n}": float(v) for n, v in zip(names, rm)} if len(names) <= 4 else \
-        {"rmse_tc_mean": float(np.mean(rm)), "rmse_tc_max": float(np.max(rm))}
+    out = (
+        {f"rmse_tc_{n}": float(v) for n, v in zip(names, rm)}
+        if len(names) <= 4
+        else {"rmse_tc_mean": float(np.mean(rm)), "rmse_tc_max": float(np.max(rm))}
+    )
     out["pen_tau"] = float(np.mean(np.asarray(terms["pen_tau"], float)))
     out["pen_tv"] = float(np.mean(np.asarray(terms["pen_tv"], float)))
     out["peak_motor"] = float(np.max(np.asarray(terms["peak_motor"], float)))
@@ -58,9 +62,18 @@ def rescue_start(obj, u0, rng, log=_LOG.info):
 
 
 def _row(step, ev: Eval, names, lr_like, elapsed, rollouts, jacobians):
-    return dict(step=step, accepted=int(ev.accepted), rejected=int(ev.rejected), loss=ev.loss,
-                **scalar_terms(ev.terms, names), rollouts=rollouts, jacobians=jacobians, info=ev.info,
-                elapsed_s=elapsed, **lr_like)
+    return dict(
+        step=step,
+        accepted=int(ev.accepted),
+        rejected=int(ev.rejected),
+        loss=ev.loss,
+        **scalar_terms(ev.terms, names),
+        rollouts=rollouts,
+        jacobians=jacobians,
+        info=ev.info,
+        elapsed_s=elapsed,
+        **lr_like,
+    )
 
 
 def start(method_name: str, method: Method, obj, u0, opts: dict, *, rescue_seed: int = 0, log=_LOG.info) -> dict:
@@ -78,19 +91,45 @@ def start(method_name: str, method: Method, obj, u0, opts: dict, *, rescue_seed:
         raise ValueError("the loss or its gradient is not finite at the starting gains")
     el = time.perf_counter() - t0
     names = tuple(obj.names)
-    return dict(method=method_name, step=0, m=m, init_u=u0.tolist(), best_u=m["u"], best_loss=ev.loss, best_step=0,
-                n_rejected=0, consecutive_rejects=0, rollouts=ev.rollouts, jacobians=ev.jacobians,
-                elapsed_s=el, compile_s=el, stopped=None, rescued=rescued,
-                history=[_row(0, ev, names, _lr_like(m), 0.0, ev.rollouts, ev.jacobians)])
+    return dict(
+        method=method_name,
+        step=0,
+        m=m,
+        init_u=u0.tolist(),
+        best_u=m["u"],
+        best_loss=ev.loss,
+        best_step=0,
+        n_rejected=0,
+        consecutive_rejects=0,
+        rollouts=ev.rollouts,
+        jacobians=ev.jacobians,
+        elapsed_s=el,
+        compile_s=el,
+        stopped=None,
+        rescued=rescued,
+        history=[_row(0, ev, names, _lr_like(m), 0.0, ev.rollouts, ev.jacobians)],
+    )
 
 
 def _lr_like(m) -> dict:
     return {k: m[k] for k in ("lr", "mu", "sigma") if k in m and isinstance(m[k], float)}
 
 
-def run(method: Method, obj, state: dict, steps: int, *, opts: dict, save=None, every: int = 1, log=_LOG.info,
-        tag: str = "", halt_after: int | None = None, time_limit: float | None = None,
-        should_stop=None) -> dict:
+def run(
+    method: Method,
+    obj,
+    state: dict,
+    steps: int,
+    *,
+    opts: dict,
+    save=None,
+    every: int = 1,
+    log=_LOG.info,
+    tag: str = "",
+    halt_after: int | None = None,
+    time_limit: float | None = None,
+    should_stop=None,
+) -> dict:
     """Steps of `method` until state["step"] == steps (or a stop rule); returns the new state.
 
     save(state) is called every `every` steps, at the end and when stopped (checkpoint).
@@ -121,18 +160,30 @@ def run(method: Method, obj, state: dict, steps: int, *, opts: dict, save=None, 
         state["elapsed_s"] = time.perf_counter() - t_start
         if time_limit is not None and state["elapsed_s"] >= time_limit and state["step"] < steps:
             state["stopped"] = f"time limit {time_limit:g} s"
-        state["history"].append(_row(state["step"], ev, names, _lr_like(m), state["elapsed_s"], state["rollouts"],
-                                     state["jacobians"]))
+        state["history"].append(
+            _row(state["step"], ev, names, _lr_like(m), state["elapsed_s"], state["rollouts"], state["jacobians"])
+        )
         rate = (time.perf_counter() - t_run) / max(state["step"] - step_run, 1)
         t = scalar_terms(ev.terms, names)
         rm = " ".join(f"{k[8:]} {v:.4f}" for k, v in t.items() if k.startswith("rmse_tc_"))
-        msg = f"loss {ev.loss:.5g}" + (f" | RMSE_Tc mm {rm}" if rm else "") \
-            + (f" | peak {t['peak_motor']:.1f} N m" if "peak_motor" in t else "") + (f" | {ev.info}" if ev.info else "")
-        log(f"{tag}step {state['step']}/{steps} {msg} | {state['elapsed_s']:.0f} s, "
-            f"{rate:.2f} s/step, ETA {rate * (steps - state['step']):.0f} s")
+        msg = (
+            f"loss {ev.loss:.5g}"
+            + (f" | RMSE_Tc mm {rm}" if rm else "")
+            + (f" | peak {t['peak_motor']:.1f} N m" if "peak_motor" in t else "")
+            + (f" | {ev.info}" if ev.info else "")
+        )
+        log(
+            f"{tag}step {state['step']}/{steps} {msg} | {state['elapsed_s']:.0f} s, "
+            f"{rate:.2f} s/step, ETA {rate * (steps - state['step']):.0f} s"
+        )
         if save is not None and (state["step"] % every == 0 or state["step"] >= steps or state["stopped"]):
             save(state)
-    if save is not None and should_stop is not None and state["step"] < steps and state["stopped"] is None \
-            and should_stop():
+    if (
+        save is not None
+        and should_stop is not None
+        and state["step"] < steps
+        and state["stopped"] is None
+        and should_stop()
+    ):
         save(state)
     return state

@@ -10,6 +10,7 @@ On S1-hw and S2-hw (n_keys noise keys each, the full task), with one change at a
 Each is a bisection on a predicate assumed monotone (stable on one side of one threshold);
 the reported value is the last stable probe, within `tol` (relative for the scales).
 """
+
 from __future__ import annotations
 
 import math
@@ -22,8 +23,8 @@ from dcaljax.scenarios import DELAY_MAX, stack
 
 from .validate import held_out
 
-NOT_FEEDBACK = ("lam", "K", "eps")   # a filter slope, the adaptation gain, the sign's width
-KEY = 1000                           # noise keys fold_in(key(KEY), i), as the held-out seeds of section 7
+NOT_FEEDBACK = ("lam", "K", "eps")  # a filter slope, the adaptation gain, the sign's width
+KEY = 1000  # noise keys fold_in(key(KEY), i), as the held-out seeds of section 7
 
 
 def bisect(stable, good: float, bad: float, tol: float, log: bool = False) -> float:
@@ -56,18 +57,37 @@ def _probe(robot, controller, gains, schedule, n_keys, nominal, n_steps=None):
 
     def stable(alpha=1.0, **changes):
         g = {k: (alpha * np.asarray(v, float) if k in fb else v) for k, v in gains.items()}
-        scs = stack([s._replace(**{k: np.asarray(f(getattr(s, k)), np.asarray(getattr(s, k)).dtype)
-                                   for k, f in changes.items()}) for s in nominal for _ in range(n_keys)])
-        runs = held_out(robot, controller, g, scs, jax.random.key(KEY), schedule=schedule, substeps=substeps,
-                        n_steps=n_steps)
+        scs = stack(
+            [
+                s._replace(
+                    **{k: np.asarray(f(getattr(s, k)), np.asarray(getattr(s, k)).dtype) for k, f in changes.items()}
+                )
+                for s in nominal
+                for _ in range(n_keys)
+            ]
+        )
+        runs = held_out(
+            robot, controller, g, scs, jax.random.key(KEY), schedule=schedule, substeps=substeps, n_steps=n_steps
+        )
         return not bool(np.any(runs["diverged"]))
+
     substeps = dj.simulation.substeps_for(robot, stack(nominal))
     return stable
 
 
-def margins(robot, controller: str, gains: dict, *, schedule: str | None = None, n_keys: int = 2,
-            scenarios=("S1-hw", "S2-hw"), tol: float = 0.02, alpha_range: float = 16.0, n_steps: int | None = None,
-            log=None) -> dict:
+def margins(
+    robot,
+    controller: str,
+    gains: dict,
+    *,
+    schedule: str | None = None,
+    n_keys: int = 2,
+    scenarios=("S1-hw", "S2-hw"),
+    tol: float = 0.02,
+    alpha_range: float = 16.0,
+    n_steps: int | None = None,
+    log=None,
+) -> dict:
     """The margins of `gains` (module doc): delay (int; DELAY_MAX when stable up to the buffer),
     stiffness (ratio; its lowest probe 0.05 when stable there), alpha_lo, alpha_hi (bounded by
     1/alpha_range, alpha_range), and `stable_nominal`; all None where the nominal plant is not.
@@ -82,14 +102,16 @@ def margins(robot, controller: str, gains: dict, *, schedule: str | None = None,
     delay = lambda d: stable(delay_steps=lambda _: d)
     out["delay"] = DELAY_MAX if delay(DELAY_MAX) else bisect_int(delay, d0, DELAY_MAX)
     say(f"margin: delay {out['delay']} samples")
-    ratio = lambda r: (lambda k: r * k)
+    ratio = lambda r: lambda k: r * k
     lo = 0.05
-    out["stiffness"] = lo if stable(joint_stiffness=ratio(lo)) else \
-        bisect(lambda r: stable(joint_stiffness=ratio(r)), 1.0, lo, tol)
+    out["stiffness"] = (
+        lo if stable(joint_stiffness=ratio(lo)) else bisect(lambda r: stable(joint_stiffness=ratio(r)), 1.0, lo, tol)
+    )
     say(f"margin: stiffness x {out['stiffness']:.3f}")
     hi_ok, lo_ok = stable(alpha=alpha_range), stable(alpha=1 / alpha_range)
     out["alpha_hi"] = alpha_range if hi_ok else bisect(lambda a: stable(alpha=a), 1.0, alpha_range, tol, log=True)
-    out["alpha_lo"] = 1 / alpha_range if lo_ok else bisect(lambda a: stable(alpha=a), 1.0, 1 / alpha_range, tol,
-                                                           log=True)
+    out["alpha_lo"] = (
+        1 / alpha_range if lo_ok else bisect(lambda a: stable(alpha=a), 1.0, 1 / alpha_range, tol, log=True)
+    )
     say(f"margin: feedback gains x [{out['alpha_lo']:.3f}, {out['alpha_hi']:.3f}]")
     return out

@@ -20,6 +20,7 @@ square); the smooth penalty P_i, from (1 - tau_margin) x the limit, steers the g
 Gauss-Newton model away from the boundary before the barrier is met. Gradients: forward mode (jax.jacfwd, one tangent per log-gain,
 the DiffTune approach) or reverse mode (jax.grad through the scan).
 """
+
 from __future__ import annotations
 
 from functools import partial
@@ -39,7 +40,7 @@ from .parameterization import GainSpace, from_params
 
 METRICS = ("rmse_tc", "rmse_j", "mse")
 GRAD_MODES = ("forward", "reverse")
-W_TAU = 1e3   # mm (or the metric's unit) per unit of mean-square fractional overshoot
+W_TAU = 1e3  # mm (or the metric's unit) per unit of mean-square fractional overshoot
 TIME_FIELDS = ("t", "X", "Xd", "Xdd", "q", "qd", "qdd", "payload", "obj", "mask")
 _EVAL_SALT = 1_000_003  # evaluation keys are drawn from a different stream than training keys
 
@@ -50,8 +51,9 @@ def truncate_task(task: Task, n_steps: int) -> Task:
     if not 0 < n_steps <= task.t.shape[axis]:
         raise ValueError(f"n_steps must be in 1..{task.t.shape[axis]}, got {n_steps}")
     sl = lambda a: jax.lax.slice_in_dim(a, 0, n_steps, axis=axis)
-    return task._replace(**{f: sl(getattr(task, f)) for f in TIME_FIELDS},
-                         duration=jnp.minimum(task.duration, n_steps * task.dt))
+    return task._replace(
+        **{f: sl(getattr(task, f)) for f in TIME_FIELDS}, duration=jnp.minimum(task.duration, n_steps * task.dt)
+    )
 
 
 def build_tasks(robot, scs: Scenario, n_steps: int | None = None) -> Task:
@@ -75,19 +77,32 @@ def eval_keys(seed: int, n_seeds: int, n: int):
 class _Cfg(NamedTuple):
     """Static (hashable) part of a loss: jitted functions are cached on it, so Objectives with
     the same configuration share compilations."""
+
     space: GainSpace
     metric: str
     w_tau: float
     w_tv: float
     exact_sign: bool
-    alpha: float = 1.0              # risk: 1 mean, 0 max, else CVaR_alpha (`risk.parse`)
-    tau_cap: float | None = None    # motor-side torque constraint (N m) on every scenario, None: off
+    alpha: float = 1.0  # risk: 1 mean, 0 max, else CVaR_alpha (`risk.parse`)
+    tau_cap: float | None = None  # motor-side torque constraint (N m) on every scenario, None: off
 
 
 def _summaries(cfg: _Cfg, data, gains, keys, **sim_kw):
     robot, scs, tasks = data
-    run = lambda sc, k, t: dj.simulate(robot, cfg.space.controller, gains, sc, k, t, record=False,
-                                       exact_sign=cfg.exact_sign, schedule=cfg.space.schedule, **sim_kw).summary
+    run = lambda sc, k, t: (
+        dj.simulate(
+            robot,
+            cfg.space.controller,
+            gains,
+            sc,
+            k,
+            t,
+            record=False,
+            exact_sign=cfg.exact_sign,
+            schedule=cfg.space.schedule,
+            **sim_kw,
+        ).summary
+    )
     return jax.vmap(run)(scs, keys, tasks)
 
 
@@ -103,8 +118,15 @@ def _terms(cfg: _Cfg, data, s):
     pen_tau = s.over2 / (lim**2 * T)
     pen_tv = s.tv / (lim * s.n)
     total = metric + cfg.w_tau * pen_tau + cfg.w_tv * pen_tv
-    return {"total": total, "rmse_tc": rmse_tc, "rmse_j": rmse_j, "pen_tau": pen_tau, "pen_tv": pen_tv,
-            "peak_motor": nan(jnp.max(s.tau_peak, -1) / robot.gear_ratio), "diverged": bad}
+    return {
+        "total": total,
+        "rmse_tc": rmse_tc,
+        "rmse_j": rmse_j,
+        "pen_tau": pen_tau,
+        "pen_tv": pen_tv,
+        "peak_motor": nan(jnp.max(s.tau_peak, -1) / robot.gear_ratio),
+        "diverged": bad,
+    }
 
 
 def _aggregate(cfg: _Cfg, t):
@@ -122,8 +144,7 @@ def _loss(cfg: _Cfg, data, keys, u, sim_kw=()):
 
 
 _loss_jit = jax.jit(_loss, static_argnums=(0, 4))
-_batch_jit = jax.jit(lambda cfg, data, keys, U: jax.vmap(lambda u: _loss(cfg, data, keys, u)[0])(U),
-                     static_argnums=0)
+_batch_jit = jax.jit(lambda cfg, data, keys, U: jax.vmap(lambda u: _loss(cfg, data, keys, u)[0])(U), static_argnums=0)
 
 
 @partial(jax.jit, static_argnums=(0, 4, 5))
@@ -145,14 +166,16 @@ def _residuals(cfg: _Cfg, data, keys, u):
     lim = robot.tau_limit
 
     def one(sc, k, t):
-        o = dj.simulate(robot, cfg.space.controller, gains, sc, k, t, exact_sign=cfg.exact_sign,
-                        schedule=cfg.space.schedule)
+        o = dj.simulate(
+            robot, cfg.space.controller, gains, sc, k, t, exact_sign=cfg.exact_sign, schedule=cfg.space.schedule
+        )
         s, m = o.summary, o.mask[:, None]
         e = jnp.rad2deg(o.q - o.q_d) if cfg.metric == "rmse_j" else 1e3 * (o.X[:, :3] - o.X_d[:, :3])
         rho = (e * m / jnp.sqrt(s.n)).ravel()
         pi = (jnp.maximum(jnp.abs(o.tau) - lim, 0.0) * m / (lim * jnp.sqrt(s.n))).ravel()
         d = (jnp.diff(o.tau, axis=0) * m[1:] / (lim * s.n)).ravel()
         return (rho, pi, d), s
+
     return jax.vmap(one)(scs, keys, tasks)
 
 
@@ -175,16 +198,28 @@ def _gauss_newton(cfg: _Cfg, data, keys, u):
     ad = jnp.maximum(jnp.abs(d), jnp.mean(jnp.abs(d), axis=1, keepdims=True))
     ein = jnp.einsum
     if cfg.alpha >= 1:  # the mean: 1/S on every scenario (the arithmetic of the original mean loss)
-        g = (ein("skn,sk->n", Jr, gr) + 2 * cfg.w_tau * ein("skn,sk->n", Jp, pi)
-             + cfg.w_tv * ein("skn,sk->n", Jd, jnp.sign(d))) / m.size
-        H = (ein("skn,skm,s->nm", Jr, Jr, wr) + 2 * cfg.w_tau * ein("skn,skm->nm", Jp, Jp)
-             + cfg.w_tv * ein("skn,skm,sk->nm", Jd, Jd, 1.0 / ad)) / m.size
+        g = (
+            ein("skn,sk->n", Jr, gr)
+            + 2 * cfg.w_tau * ein("skn,sk->n", Jp, pi)
+            + cfg.w_tv * ein("skn,sk->n", Jd, jnp.sign(d))
+        ) / m.size
+        H = (
+            ein("skn,skm,s->nm", Jr, Jr, wr)
+            + 2 * cfg.w_tau * ein("skn,skm->nm", Jp, Jp)
+            + cfg.w_tv * ein("skn,skm,sk->nm", Jd, Jd, 1.0 / ad)
+        ) / m.size
         return _aggregate(cfg, t), g, H, t
     w = _risk.weights(t["total"], cfg.alpha)  # per-scenario weights of the risk, held fixed
-    g = (ein("skn,sk,s->n", Jr, gr, w) + 2 * cfg.w_tau * ein("skn,sk,s->n", Jp, pi, w)
-         + cfg.w_tv * ein("skn,sk,s->n", Jd, jnp.sign(d), w))
-    H = (ein("skn,skm,s->nm", Jr, Jr, wr * w) + 2 * cfg.w_tau * ein("skn,skm,s->nm", Jp, Jp, w)
-         + cfg.w_tv * ein("skn,skm,sk,s->nm", Jd, Jd, 1.0 / ad, w))
+    g = (
+        ein("skn,sk,s->n", Jr, gr, w)
+        + 2 * cfg.w_tau * ein("skn,sk,s->n", Jp, pi, w)
+        + cfg.w_tv * ein("skn,sk,s->n", Jd, jnp.sign(d), w)
+    )
+    H = (
+        ein("skn,skm,s->nm", Jr, Jr, wr * w)
+        + 2 * cfg.w_tau * ein("skn,skm,s->nm", Jp, Jp, w)
+        + cfg.w_tv * ein("skn,skm,sk,s->nm", Jd, Jd, 1.0 / ad, w)
+    )
     return _aggregate(cfg, t), g, H, t
 
 
@@ -193,15 +228,32 @@ def _evaluate(cfg: _Cfg, data, gains, keys):
     robot, scs, tasks = data
 
     def one(ks):
-        run = lambda sc, k, t: dj.simulate(robot, cfg.space.controller, gains, sc, k, t, record=False,
-                                           exact_sign=cfg.exact_sign, schedule=cfg.space.schedule)
+        run = lambda sc, k, t: dj.simulate(
+            robot,
+            cfg.space.controller,
+            gains,
+            sc,
+            k,
+            t,
+            record=False,
+            exact_sign=cfg.exact_sign,
+            schedule=cfg.space.schedule,
+        )
+
         def metrics(sc, k, t):
             out = run(sc, k, t)
-            return {"rmse_tc": dj.rmse_cartesian(out), "rmse_j": dj.rmse_joint(out),
-                    "peak_motor": dj.peak_torque(out), "landing": dj.landing_error(out),
-                    "saturation": dj.saturation_fraction(out), "diverged": out.diverged,
-                    "chatter": out.summary.tv / (out.summary.n * out.gear_ratio)}
+            return {
+                "rmse_tc": dj.rmse_cartesian(out),
+                "rmse_j": dj.rmse_joint(out),
+                "peak_motor": dj.peak_torque(out),
+                "landing": dj.landing_error(out),
+                "saturation": dj.saturation_fraction(out),
+                "diverged": out.diverged,
+                "chatter": out.summary.tv / (out.summary.n * out.gear_ratio),
+            }
+
         return jax.vmap(metrics)(scs, ks, tasks)
+
     return jax.lax.map(one, keys)
 
 
@@ -216,10 +268,24 @@ class Objective:
     peak motor torque of every scenario must stay within the robot's limit (loss +inf outside).
     """
 
-    def __init__(self, space: GainSpace, scenarios: Sequence = ("S1", "S2"), *, robot=None, n_steps=None,
-                 seed: int = 0, metric: str = "rmse_tc", w_tau: float = W_TAU, w_tv: float = 0.0,
-                 exact_sign: bool = False, keys=None, tau_margin: float = 0.0, names: Sequence | None = None,
-                 risk: str = "mean", constrain_torque: bool = False):
+    def __init__(
+        self,
+        space: GainSpace,
+        scenarios: Sequence = ("S1", "S2"),
+        *,
+        robot=None,
+        n_steps=None,
+        seed: int = 0,
+        metric: str = "rmse_tc",
+        w_tau: float = W_TAU,
+        w_tv: float = 0.0,
+        exact_sign: bool = False,
+        keys=None,
+        tau_margin: float = 0.0,
+        names: Sequence | None = None,
+        risk: str = "mean",
+        constrain_torque: bool = False,
+    ):
         if metric not in METRICS:
             raise ValueError(f"unknown metric {metric!r}; choose one of {', '.join(METRICS)}")
         for name, w in (("w_tau", w_tau), ("w_tv", w_tv)):
@@ -232,8 +298,11 @@ class Objective:
         self.space, self.metric, self.w_tau, self.w_tv, self.exact_sign = space, metric, w_tau, w_tv, exact_sign
         self.robot = robot or dj.T3KR()
         self.tau_margin = tau_margin
-        self.names = tuple(names) if names is not None else tuple(
-            s if isinstance(s, str) else f"scenario{i}" for i, s in enumerate(scenarios))
+        self.names = (
+            tuple(names)
+            if names is not None
+            else tuple(s if isinstance(s, str) else f"scenario{i}" for i, s in enumerate(scenarios))
+        )
         self.scs = stack([dj.scenario(s) if isinstance(s, str) else s for s in scenarios])
         self.tasks = build_tasks(self.robot, self.scs, n_steps)
         self.n_steps = int(self.tasks.t.shape[-1])

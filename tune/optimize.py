@@ -32,6 +32,7 @@ and ends with the same gains) and becomes DIR when finished: gains.json, history
 or in the --scenario-file's scenario: tune/evaluate.py `eval_names`), results.json, config.json,
 checkpoint.json, plots, and the manifest of the files it wrote (dcaljax.cli: `--overwrite` replaces only such a folder).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -59,89 +60,210 @@ NAME = "tune.optimize"
 PROG = "python -m tune.optimize"
 UsageError = cli.UsageError
 # options of a fresh run (not accepted with --resume) and the methods each one applies to
-RUN_OPTIONS = ("controller", "scenarios", "method", "lr", "init", "out", "seed", "grad", "monte_carlo", "tune",
-               "eval_seeds", "w_tau", "w_tv", "tau_margin", "box", "n_steps", "checkpoint_every",
-               "warmup", "popsize", "sigma", "schedule", "plant", "risk", "draws",
-               "validate", "scenario_file")  # --steps, --time-limit, --no-plots may change
-METHOD_ONLY = {"lr": ("adam",), "grad": ("adam",), "warmup": ("lm",), "popsize": ("lm", "cmaes", "random"),
-               "sigma": ("lm", "cmaes", "random")}
+RUN_OPTIONS = (
+    "controller",
+    "scenarios",
+    "method",
+    "lr",
+    "init",
+    "out",
+    "seed",
+    "grad",
+    "monte_carlo",
+    "tune",
+    "eval_seeds",
+    "w_tau",
+    "w_tv",
+    "tau_margin",
+    "box",
+    "n_steps",
+    "checkpoint_every",
+    "warmup",
+    "popsize",
+    "sigma",
+    "schedule",
+    "plant",
+    "risk",
+    "draws",
+    "validate",
+    "scenario_file",
+)  # --steps, --time-limit, --no-plots may change
+METHOD_ONLY = {
+    "lr": ("adam",),
+    "grad": ("adam",),
+    "warmup": ("lm",),
+    "popsize": ("lm", "cmaes", "random"),
+    "sigma": ("lm", "cmaes", "random"),
+}
 
 
 def _parser():
     p = cli.Parser(prog=PROG, description=__doc__.split("\n\n")[0])
     D = DEFAULTS
-    p.add_argument("--method", default=None, choices=("lm", "adam", "cmaes", "random"),
-                   help=f"tuning method (default {D['method']}; see tune/methods/)")
-    p.add_argument("--controller", type=cli.non_empty, default=None,
-                   help=f"law to tune, or 'all' (default {D['controller']})")
-    p.add_argument("--scenarios", default=None,
-                   help="training scenarios, comma-separated (default S1-hw,S2-hw with --draws hardware draws; "
-                        "S1,S2 with --plant rigid); given alone, the named scenarios only, as the ideal-plant study")
-    p.add_argument("--steps", type=cli.positive_int, default=None,
-                   help="iterations (default " + ", ".join(f"{k} {v}" for k, v in STEPS.items()) + ")")
-    p.add_argument("--time-limit", type=cli.positive_float, default=None, metavar="S",
-                   help="stop the optimisation after S seconds (compilation included)")
+    p.add_argument(
+        "--method",
+        default=None,
+        choices=("lm", "adam", "cmaes", "random"),
+        help=f"tuning method (default {D['method']}; see tune/methods/)",
+    )
+    p.add_argument(
+        "--controller", type=cli.non_empty, default=None, help=f"law to tune, or 'all' (default {D['controller']})"
+    )
+    p.add_argument(
+        "--scenarios",
+        default=None,
+        help="training scenarios, comma-separated (default S1-hw,S2-hw with --draws hardware draws; "
+        "S1,S2 with --plant rigid); given alone, the named scenarios only, as the ideal-plant study",
+    )
+    p.add_argument(
+        "--steps",
+        type=cli.positive_int,
+        default=None,
+        help="iterations (default " + ", ".join(f"{k} {v}" for k, v in STEPS.items()) + ")",
+    )
+    p.add_argument(
+        "--time-limit",
+        type=cli.positive_float,
+        default=None,
+        metavar="S",
+        help="stop the optimisation after S seconds (compilation included)",
+    )
     p.add_argument("--per-joint", action="store_true", help="tune each gain on each joint separately (4x the gains)")
-    p.add_argument("--lr", type=cli.positive_float, default=None,
-                   help=f"Adam learning rate on log-gains (default {D['lr']})")
-    p.add_argument("--warmup", type=cli.non_negative_int, default=None,
-                   help="lm: batched random warm-up iterations (default 3)")
-    p.add_argument("--popsize", type=cli.positive_int, default=None,
-                   help="lm warm-up / cmaes / random: points per iteration")
-    p.add_argument("--sigma", type=cli.positive_float, default=None,
-                   help="lm warm-up / cmaes / random: spread of the sampled points in log-gain units")
-    p.add_argument("--init", type=cli.non_empty, default=None, metavar="GAINS_JSON",
-                   help="start from these gains (default Table 2)")
+    p.add_argument(
+        "--lr", type=cli.positive_float, default=None, help=f"Adam learning rate on log-gains (default {D['lr']})"
+    )
+    p.add_argument(
+        "--warmup", type=cli.non_negative_int, default=None, help="lm: batched random warm-up iterations (default 3)"
+    )
+    p.add_argument(
+        "--popsize", type=cli.positive_int, default=None, help="lm warm-up / cmaes / random: points per iteration"
+    )
+    p.add_argument(
+        "--sigma",
+        type=cli.positive_float,
+        default=None,
+        help="lm warm-up / cmaes / random: spread of the sampled points in log-gain units",
+    )
+    p.add_argument(
+        "--init",
+        type=cli.non_empty,
+        default=None,
+        metavar="GAINS_JSON",
+        help="start from these gains (default Table 2)",
+    )
     p.add_argument("--out", type=cli.non_empty, default=None, help=f"output folder (default {D['out']})")
     p.add_argument("--overwrite", action="store_true", help=f"replace an output folder written by {NAME}")
-    p.add_argument("--resume", type=cli.non_empty, default=None, metavar="DIR",
-                   help="continue the interrupted (or finished, with more --steps) run of DIR")
-    p.add_argument("--seed", type=cli.non_negative_int, default=None,
-                   help="seed of the training / held-out noise keys (default 0)")
+    p.add_argument(
+        "--resume",
+        type=cli.non_empty,
+        default=None,
+        metavar="DIR",
+        help="continue the interrupted (or finished, with more --steps) run of DIR",
+    )
+    p.add_argument(
+        "--seed", type=cli.non_negative_int, default=None, help="seed of the training / held-out noise keys (default 0)"
+    )
     p.add_argument("--grad", default=None, choices=("forward", "reverse"), help="gradient mode (default forward)")
-    p.add_argument("--monte-carlo", type=cli.positive_int, default=None, metavar="N",
-                   help="train on N scenarios of dcaljax.montecarlo.sample_scenarios instead of --scenarios")
+    p.add_argument(
+        "--monte-carlo",
+        type=cli.positive_int,
+        default=None,
+        metavar="N",
+        help="train on N scenarios of dcaljax.montecarlo.sample_scenarios instead of --scenarios",
+    )
     p.add_argument("--tune", default=None, help="comma-separated gains to tune (default: all but eps)")
-    p.add_argument("--eval-seeds", type=cli.positive_int, default=None,
-                   help=f"held-out noise seeds (default {D['eval_seeds']})")
-    p.add_argument("--w-tau", type=cli.finite_float, default=None,
-                   help=f"weight of the torque penalty (default {D['w_tau']:g})")
-    p.add_argument("--w-tv", type=cli.finite_float, default=None,
-                   help=f"weight of the chattering penalty, 0 to disable (default {D['w_tv']:g})")
-    p.add_argument("--tau-margin", type=cli.finite_float, default=None,
-                   help=f"penalise torque above (1 - margin) x limit (default {D['tau_margin']})")
-    p.add_argument("--box", type=cli.finite_float, default=None,
-                   help="keep each gain within [g0/F, g0 F] (default: unbounded)")
-    p.add_argument("--devices", type=cli.positive_int, default=None, metavar="N",
-                   help="host devices the scenarios are spread over (default: one per core; "
-                        "--resume uses the run's own)")
-    p.add_argument("--schedule", default=None, choices=("carry",),
-                   help="schedule every gain over the task's two phases: empty / carrying an object "
-                        "(twice the parameters; gains.json is read back with dcaljax.load_schedule)")
-    p.add_argument("--plant", default=None, choices=("hw", "rigid"),
-                   help="hw (default): S1-hw, S2-hw and hardware training draws, risk, torque constraint, "
-                        "held-out validation; rigid: S1, S2, the ideal-plant study (also the default with --scenarios)")
-    p.add_argument("--risk", default=None, metavar="mean|cvar:ALPHA|max",
-                   help=f"aggregate of the training scenarios (default: hw {PLANTS['hw']['risk']}, else mean)")
-    p.add_argument("--draws", type=cli.non_negative_int, default=None,
-                   help=f"hardware training draws besides the scenarios (default: hw {PLANTS['hw']['draws']}, else 0)")
-    p.add_argument("--validate", type=cli.non_negative_int, default=None, metavar="N",
-                   help=f"held-out hardware Monte Carlo draws, and margins (default: hw {PLANTS['hw']['validate']}, else 0)")
-    p.add_argument("--scenario-file", type=cli.non_empty, default=None, metavar="FILE",
-                   help="train on the scenario and robot of FILE (python -m tune.identify, dcaljax.save_scenario) "
-                        "instead of the named scenarios: with hardware fields, the hardware plant's settings and "
-                        "--draws hardware draws around it (its stiffness +-30 %%, delay +-1, bandwidth +-30 %%); "
-                        "the held-out report and validation run on it")
-    p.add_argument("--deflection", action="store_true",
-                   help="tune the deflection-compensated law <controller>_defl: the start gains plus "
-                        "k_hat = 5e4 N m/rad, k_hat tuned with the others")
-    p.add_argument("--no-torque-constraint", action="store_true",
-                   help="the torque limit as a penalty only (the hardware plant's default is a constraint)")
+    p.add_argument(
+        "--eval-seeds", type=cli.positive_int, default=None, help=f"held-out noise seeds (default {D['eval_seeds']})"
+    )
+    p.add_argument(
+        "--w-tau", type=cli.finite_float, default=None, help=f"weight of the torque penalty (default {D['w_tau']:g})"
+    )
+    p.add_argument(
+        "--w-tv",
+        type=cli.finite_float,
+        default=None,
+        help=f"weight of the chattering penalty, 0 to disable (default {D['w_tv']:g})",
+    )
+    p.add_argument(
+        "--tau-margin",
+        type=cli.finite_float,
+        default=None,
+        help=f"penalise torque above (1 - margin) x limit (default {D['tau_margin']})",
+    )
+    p.add_argument(
+        "--box", type=cli.finite_float, default=None, help="keep each gain within [g0/F, g0 F] (default: unbounded)"
+    )
+    p.add_argument(
+        "--devices",
+        type=cli.positive_int,
+        default=None,
+        metavar="N",
+        help="host devices the scenarios are spread over (default: one per core; --resume uses the run's own)",
+    )
+    p.add_argument(
+        "--schedule",
+        default=None,
+        choices=("carry",),
+        help="schedule every gain over the task's two phases: empty / carrying an object "
+        "(twice the parameters; gains.json is read back with dcaljax.load_schedule)",
+    )
+    p.add_argument(
+        "--plant",
+        default=None,
+        choices=("hw", "rigid"),
+        help="hw (default): S1-hw, S2-hw and hardware training draws, risk, torque constraint, "
+        "held-out validation; rigid: S1, S2, the ideal-plant study (also the default with --scenarios)",
+    )
+    p.add_argument(
+        "--risk",
+        default=None,
+        metavar="mean|cvar:ALPHA|max",
+        help=f"aggregate of the training scenarios (default: hw {PLANTS['hw']['risk']}, else mean)",
+    )
+    p.add_argument(
+        "--draws",
+        type=cli.non_negative_int,
+        default=None,
+        help=f"hardware training draws besides the scenarios (default: hw {PLANTS['hw']['draws']}, else 0)",
+    )
+    p.add_argument(
+        "--validate",
+        type=cli.non_negative_int,
+        default=None,
+        metavar="N",
+        help=f"held-out hardware Monte Carlo draws, and margins (default: hw {PLANTS['hw']['validate']}, else 0)",
+    )
+    p.add_argument(
+        "--scenario-file",
+        type=cli.non_empty,
+        default=None,
+        metavar="FILE",
+        help="train on the scenario and robot of FILE (python -m tune.identify, dcaljax.save_scenario) "
+        "instead of the named scenarios: with hardware fields, the hardware plant's settings and "
+        "--draws hardware draws around it (its stiffness +-30 %%, delay +-1, bandwidth +-30 %%); "
+        "the held-out report and validation run on it",
+    )
+    p.add_argument(
+        "--deflection",
+        action="store_true",
+        help="tune the deflection-compensated law <controller>_defl: the start gains plus "
+        "k_hat = 5e4 N m/rad, k_hat tuned with the others",
+    )
+    p.add_argument(
+        "--no-torque-constraint",
+        action="store_true",
+        help="the torque limit as a penalty only (the hardware plant's default is a constraint)",
+    )
     p.add_argument("--no-plots", action="store_true")
-    p.add_argument("--n-steps", type=cli.positive_int, default=None, metavar="N",
-                   help="simulate only the first N samples (0.4 ms each) of the task: quick looks and tests "
-                        "(default: the full task)")
-    p.add_argument("--halt-after", type=cli.positive_int, default=None, help=argparse.SUPPRESS)    # stop as if killed
+    p.add_argument(
+        "--n-steps",
+        type=cli.positive_int,
+        default=None,
+        metavar="N",
+        help="simulate only the first N samples (0.4 ms each) of the task: quick looks and tests "
+        "(default: the full task)",
+    )
+    p.add_argument("--halt-after", type=cli.positive_int, default=None, help=argparse.SUPPRESS)  # stop as if killed
     p.add_argument("--checkpoint-every", type=cli.positive_int, default=None, help=argparse.SUPPRESS)
     return p
 
@@ -183,19 +305,28 @@ def config_from_args(a, devices: int) -> Config:
     a.scenario_file_hw = None
     if a.scenario_file is not None:
         if a.scenarios is not None or a.monte_carlo is not None or a.plant is not None:
-            opt = "--scenarios" if a.scenarios is not None else "--monte-carlo" if a.monte_carlo is not None \
+            opt = (
+                "--scenarios"
+                if a.scenarios is not None
+                else "--monte-carlo"
+                if a.monte_carlo is not None
                 else "--plant"
+            )
             raise UsageError(f"--scenario-file names the training plant; it cannot be combined with {opt}")
         from dcaljax.scenario_io import load_robot, load_scenario
         from .plant import is_hardware
+
         try:
             a.scenario_file_hw = is_hardware(load_scenario(a.scenario_file))
             load_robot(a.scenario_file)
         except ValueError as e:
             raise UsageError(f"--scenario-file: {' '.join(str(e).split())}") from None
     P, robust = plant_fields(a)
-    scen = () if a.scenario_file is not None else \
-        cli.names(a.scenarios if a.scenarios is not None else P["scenarios"], SCENARIOS, "--scenarios", "scenario")
+    scen = (
+        ()
+        if a.scenario_file is not None
+        else cli.names(a.scenarios if a.scenarios is not None else P["scenarios"], SCENARIOS, "--scenarios", "scenario")
+    )
     tune = None
     if a.tune is not None:
         try:
@@ -203,17 +334,39 @@ def config_from_args(a, devices: int) -> Config:
         except ValueError as e:
             raise UsageError(f"--controller: {e} or 'all'") from None
         tune = cli.names(a.tune, ctl.gain_names(c), "--tune", "gain")
-    cfg = Config(controller=c, controllers=all_laws(a.deflection) if c == "all" else (c,), scenarios=scen, method=m,
-                 steps=a.steps if a.steps is not None else P.get("steps", STEPS)[m], lr=pick("lr"),
-                 seed=pick("seed"),
-                 grad=pick("grad"), monte_carlo=a.monte_carlo, eval_seeds=pick("eval_seeds"), w_tau=pick("w_tau"),
-                 w_tv=pick("w_tv"), clip=D["clip"],
-                 tau_margin=a.tau_margin if a.tau_margin is not None else P.get("tau_margin", D["tau_margin"]),
-                 checkpoint_every=pick("checkpoint_every"), n_steps=a.n_steps, tune=tune, box=a.box, init=a.init,
-                 init_gains=init_gains, plots=not a.no_plots, per_joint=bool(a.per_joint),
-                 time_limit=a.time_limit, warmup=a.warmup, sigma=a.sigma, devices=devices,
-                 popsize=a.popsize if a.popsize is not None or m != "lm" else P.get("popsize"),
-                 schedule=schedule, scenario_file=a.scenario_file, deflection=bool(a.deflection), **robust)
+    cfg = Config(
+        controller=c,
+        controllers=all_laws(a.deflection) if c == "all" else (c,),
+        scenarios=scen,
+        method=m,
+        steps=a.steps if a.steps is not None else P.get("steps", STEPS)[m],
+        lr=pick("lr"),
+        seed=pick("seed"),
+        grad=pick("grad"),
+        monte_carlo=a.monte_carlo,
+        eval_seeds=pick("eval_seeds"),
+        w_tau=pick("w_tau"),
+        w_tv=pick("w_tv"),
+        clip=D["clip"],
+        tau_margin=a.tau_margin if a.tau_margin is not None else P.get("tau_margin", D["tau_margin"]),
+        checkpoint_every=pick("checkpoint_every"),
+        n_steps=a.n_steps,
+        tune=tune,
+        box=a.box,
+        init=a.init,
+        init_gains=init_gains,
+        plots=not a.no_plots,
+        per_joint=bool(a.per_joint),
+        time_limit=a.time_limit,
+        warmup=a.warmup,
+        sigma=a.sigma,
+        devices=devices,
+        popsize=a.popsize if a.popsize is not None or m != "lm" else P.get("popsize"),
+        schedule=schedule,
+        scenario_file=a.scenario_file,
+        deflection=bool(a.deflection),
+        **robust,
+    )
     try:
         cfg.check()
     except UsageError:
@@ -226,16 +379,21 @@ def config_from_args(a, devices: int) -> Config:
 def _resume_setup(a):
     """(OutputFolder, raw config document, folder holding it) of --resume DIR; UsageError for
     options that would change the run."""
-    given = [k for k in RUN_OPTIONS if getattr(a, k) is not None] + (["per_joint"] if a.per_joint else []) \
-        + (["no_torque_constraint"] if a.no_torque_constraint else []) + (["deflection"] if a.deflection else [])
+    given = (
+        [k for k in RUN_OPTIONS if getattr(a, k) is not None]
+        + (["per_joint"] if a.per_joint else [])
+        + (["no_torque_constraint"] if a.no_torque_constraint else [])
+        + (["deflection"] if a.deflection else [])
+    )
     if given or a.overwrite:
         opts = ", ".join("--" + k.replace("_", "-") for k in given + (["overwrite"] if a.overwrite else []))
         raise UsageError(f"--resume takes its settings from the run's {CONFIG}; do not pass {opts}")
     out = cli.OutputFolder(a.resume, NAME, resume=True, option="--resume")
     folder = out.partial if os.path.isdir(out.partial) else out.path
     src = os.path.join(folder, CONFIG)
-    doc = cli.read_json(src, f"the run cannot be resumed; restore it, or delete {folder} and start again",
-                        "run configuration")
+    doc = cli.read_json(
+        src, f"the run cannot be resumed; restore it, or delete {folder} and start again", "run configuration"
+    )
     return out, doc, folder
 
 
@@ -247,23 +405,33 @@ def _resume(a):
     src = os.path.join(folder, CONFIG)
     nd_run = doc.get("devices") if isinstance(doc, dict) else None
     if a.devices is not None and isinstance(nd_run, int) and a.devices != nd_run:
-        raise UsageError(f"--resume {a.resume}: the run used {nd_run} device(s), not --devices {a.devices}; "
-                         "resume it on as many (results differ in the last digits otherwise)")
+        raise UsageError(
+            f"--resume {a.resume}: the run used {nd_run} device(s), not --devices {a.devices}; "
+            "resume it on as many (results differ in the last digits otherwise)"
+        )
     explicit = isinstance(nd_run, int) and not isinstance(nd_run, bool) and nd_run > 0
-    nd = cli.use_devices(nd_run if explicit else a.devices, True,
-                         f"--resume {a.resume}: the run used devices" if explicit else "--devices")
+    nd = cli.use_devices(
+        nd_run if explicit else a.devices,
+        True,
+        f"--resume {a.resume}: the run used devices" if explicit else "--devices",
+    )
     cfg = cli.config_from_json(Config, doc, src)
     if cfg.devices != nd:
-        raise UsageError(f"--resume {a.resume}: the run used {cfg.devices} device(s), this process has {nd}; "
-                         "resume it on as many (results differ in the last digits otherwise)")
+        raise UsageError(
+            f"--resume {a.resume}: the run used {cfg.devices} device(s), this process has {nd}; "
+            "resume it on as many (results differ in the last digits otherwise)"
+        )
     finished = folder == out.path
     for k, v in (("steps", a.steps), ("time_limit", a.time_limit), ("plots", False if a.no_plots else None)):
         if v is not None:
             cfg = dataclasses.replace(cfg, **{k: v})
     states = check_folder(cfg, folder, remedy)
     for st in states.values():  # a new --time-limit lets a run stopped by the old one go on
-        if st and str(st["stopped"]).startswith("time limit") and \
-                (cfg.time_limit is None or st["elapsed_s"] < cfg.time_limit):
+        if (
+            st
+            and str(st["stopped"]).startswith("time limit")
+            and (cfg.time_limit is None or st["elapsed_s"] < cfg.time_limit)
+        ):
             st["stopped"] = None
     if finished:
         idle = _nothing_to_do(cfg, states, a.resume)
@@ -282,8 +450,10 @@ def _nothing_to_do(cfg, states, target) -> str | None:
         return None
     st = next(iter(states.values()))
     if any(str(s["stopped"]).startswith("time limit") for s in states.values() if s):
-        return (f"{target} is finished: it stopped at its {st['stopped']} after {st['elapsed_s']:.0f} s and "
-                f"{st['step']} steps; nothing to do (pass --time-limit above {st['elapsed_s']:.0f} to continue)")
+        return (
+            f"{target} is finished: it stopped at its {st['stopped']} after {st['elapsed_s']:.0f} s and "
+            f"{st['step']} steps; nothing to do (pass --time-limit above {st['elapsed_s']:.0f} to continue)"
+        )
     return f"{target} is already finished ({st['step']} steps); nothing to do (pass more --steps to continue)"
 
 

@@ -10,6 +10,7 @@ value (or four) per phase of `simulate`'s gain schedule, a leading axis of P):
 so any u gives admissible (positive, in-box) gains. Gains not tuned keep their base value.
 A `GainSpace` is static configuration (hashable tuples), u a flat (n,) array.
 """
+
 from __future__ import annotations
 
 import math
@@ -28,6 +29,7 @@ class GainSpace(NamedTuple):
     u = [g1 joints 1-4, g2 joints 1-4, ...]; phases: P > 1 schedules every gain over the
     task's phases (`simulate(schedule="carry")`, P = 2), u = [g1 phase 1 (joints), g1 phase 2, ...]
     and every gain, tuned or not, gets the leading axis P."""
+
     controller: str
     names: tuple
     base: tuple
@@ -58,20 +60,35 @@ class GainSpace(NamedTuple):
         """A name per entry of u ("K", "K[2]", "K@1" or "K@1[2]": phase 1, joint 2)."""
         ph = lambda i: f"@{i}" if self.phases > 1 else ""
         jt = lambda j: f"[{j}]" if self.per_joint else ""
-        return tuple(f"{k}{ph(i)}{jt(j)}" for k in self.names for i in range(self.phases)
-                     for j in range(4 if self.per_joint else 1))
+        return tuple(
+            f"{k}{ph(i)}{jt(j)}"
+            for k in self.names
+            for i in range(self.phases)
+            for j in range(4 if self.per_joint else 1)
+        )
 
     def base_gains(self) -> dict:
         """The base gains, each broadcast over the phases of the schedule (phases > 1)."""
         g = {k: np.asarray(v) if isinstance(v, tuple) else v for k, v in self.base}
         if self.phases > 1:  # a base value per phase (shape (P,) or (P, 4)) is kept, one for all broadcast
-            g = {k: np.asarray(v, float) if np.shape(v)[:1] == (self.phases,) else
-                 np.broadcast_to(np.asarray(v, float), (self.phases,) + np.shape(v)).copy() for k, v in g.items()}
+            g = {
+                k: np.asarray(v, float)
+                if np.shape(v)[:1] == (self.phases,)
+                else np.broadcast_to(np.asarray(v, float), (self.phases,) + np.shape(v)).copy()
+                for k, v in g.items()
+            }
         return g
 
 
-def make_space(controller: str, base: dict | None = None, tune=None, bounds=None, box: float | None = None,
-               per_joint: bool = False, phases: int = 1) -> GainSpace:
+def make_space(
+    controller: str,
+    base: dict | None = None,
+    tune=None,
+    bounds=None,
+    box: float | None = None,
+    per_joint: bool = False,
+    phases: int = 1,
+) -> GainSpace:
     """The parameter space of law `controller`.
 
     base: full gains (default Table 2; a gain may be per joint, shape (4,)); tune: names to tune
@@ -121,8 +138,9 @@ def make_space(controller: str, base: dict | None = None, tune=None, bounds=None
             b = (lo, hi)
         out.append(b)
     frozen = lambda v: tuple(frozen(x) for x in np.asarray(v, float)) if np.ndim(v) else float(v)
-    return GainSpace(controller, tuple(names), tuple((k, frozen(base[k])) for k in law), tuple(out), bool(per_joint),
-                     int(phases))
+    return GainSpace(
+        controller, tuple(names), tuple((k, frozen(base[k])) for k in law), tuple(out), bool(per_joint), int(phases)
+    )
 
 
 def to_params(space: GainSpace, gains: dict) -> np.ndarray:
@@ -149,7 +167,7 @@ def from_params(space: GainSpace, u) -> dict:
     g = space.base_gains()
     w = space.width
     for i, (k, b) in enumerate(zip(space.names, space.bounds)):
-        ui = u[w * i:w * (i + 1)].reshape(space.shape) if space.shape else u[i]
+        ui = u[w * i : w * (i + 1)].reshape(space.shape) if space.shape else u[i]
         if b is None:
             g[k] = jnp.exp(ui)
         else:

@@ -14,6 +14,7 @@
 Training draws, validation draws and their noise keys come from disjoint streams of one seed
 (TRAIN_SALT, VALIDATE_SALT): the held-out Monte Carlo is never seen in training.
 """
+
 from __future__ import annotations
 
 import jax
@@ -29,7 +30,7 @@ from .validate import k01
 PLANTS = ("hw", "rigid")
 NOMINAL = {"hw": ("S1-hw", "S2-hw"), "rigid": ("S1", "S2")}
 TRAIN_RANGES = {"torque_bw_hz": (700.0, 1300.0)}  # Hz: S1-hw's 1 kHz current loop +- 30 %
-N_DRAWS = 6        # default training draws besides the two nominal scenarios
+N_DRAWS = 6  # default training draws besides the two nominal scenarios
 TRAIN_SALT, VALIDATE_SALT = 7_001, 9_002
 
 
@@ -50,10 +51,10 @@ def training_set(plant: str, seed: int, n_draws: int = N_DRAWS) -> tuple[list, t
     nominal = list(NOMINAL[plant])
     if plant == "rigid" or n_draws == 0:
         return nominal, tuple(nominal)
-    draws = sample_scenarios(jax.random.fold_in(jax.random.key(seed), TRAIN_SALT), n_draws, hw=True,
-                             **TRAIN_RANGES)
-    return [dj.scenario(s) for s in nominal] + unstack(draws, n_draws), \
-        tuple(nominal) + tuple(f"hw{i}" for i in range(n_draws))
+    draws = sample_scenarios(jax.random.fold_in(jax.random.key(seed), TRAIN_SALT), n_draws, hw=True, **TRAIN_RANGES)
+    return [dj.scenario(s) for s in nominal] + unstack(draws, n_draws), tuple(nominal) + tuple(
+        f"hw{i}" for i in range(n_draws)
+    )
 
 
 def validation_draws(seed: int, n: int, **ranges):
@@ -85,8 +86,13 @@ def draws_around(sc, key, n: int, bandwidth: bool = True):
     out = sample_scenarios(key, n, hw=True, **ranges)
     fixed = {f: v for f, v in hw.items() if f not in ranges}
     rep = {f: jnp.full((n,), v, dtype=getattr(out, f).dtype) for f, v in fixed.items()}
-    rep.update({f: jnp.broadcast_to(jnp.asarray(getattr(sc, f)), (n,) + np.shape(getattr(sc, f)))
-                for f in SENSING_FIELDS if getattr(sc, f) is not None})  # its sensing, as it is
+    rep.update(
+        {
+            f: jnp.broadcast_to(jnp.asarray(getattr(sc, f)), (n,) + np.shape(getattr(sc, f)))
+            for f in SENSING_FIELDS
+            if getattr(sc, f) is not None
+        }
+    )  # its sensing, as it is
     return out._replace(**rep)
 
 

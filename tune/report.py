@@ -2,6 +2,7 @@
 and comparison.md across laws. Nothing is computed here (tune/evaluate.py does): files are
 written through `files(name) -> path` (the output folder's `path_of`, which records them in its
 manifest); `cfg` is a `tune.config.Config`."""
+
 from __future__ import annotations
 
 import math
@@ -33,9 +34,11 @@ def write_law(cfg, res, files, train_names, schedule=None):
 def result_lines(res) -> list:
     """One line per held-out scenario: RMSE_Tc and peak torque before -> after."""
     sb, sa, imp = res["before"], res["after"], res["improvement_rmse_tc_pct"]
-    return [f"{res['controller']} {s}: RMSE_Tc {_fmt(sb[s]['rmse_tc'])} -> {_fmt(sa[s]['rmse_tc'])} mm "
-            f"({_fmt(imp[s], 3)} %), peak motor torque {_fmt(sb[s]['peak_motor'])} -> {_fmt(sa[s]['peak_motor'])} N m"
-            for s in sb]
+    return [
+        f"{res['controller']} {s}: RMSE_Tc {_fmt(sb[s]['rmse_tc'])} -> {_fmt(sa[s]['rmse_tc'])} mm "
+        f"({_fmt(imp[s], 3)} %), peak motor torque {_fmt(sb[s]['peak_motor'])} -> {_fmt(sa[s]['peak_motor'])} N m"
+        for s in sb
+    ]
 
 
 def _cell(st, k, sd=None):
@@ -53,66 +56,117 @@ def method_text(cfg) -> str:
     """How the gains were tuned, in words."""
     m, n = cfg.method, cfg.steps
     pj = (", per joint" if cfg.per_joint else "") + (
-        ", scheduled over the task's two phases (empty / carrying)" if getattr(cfg, "schedule", None) else "")
+        ", scheduled over the task's two phases (empty / carrying)" if getattr(cfg, "schedule", None) else ""
+    )
     if m == "adam":
-        return (f"Gradient descent (Adam on log-gains{pj}, {cfg.grad}-mode gradients, lr {cfg.lr:g}, "
-                f"{n} steps, gradient clipped to norm {cfg.clip:g})")
+        return (
+            f"Gradient descent (Adam on log-gains{pj}, {cfg.grad}-mode gradients, lr {cfg.lr:g}, "
+            f"{n} steps, gradient clipped to norm {cfg.clip:g})"
+        )
     if m == "lm":
-        return (f"Levenberg-Marquardt on log-gains{pj} (Gauss-Newton curvature from forward-mode Jacobians, "
-                f"after a batched random warm-up; {n} iterations)")
-    return {"cmaes": f"CMA-ES on log-gains{pj} ({n} generations)",
-            "random": f"Random search on log-gains{pj} ({n} batches)"}[m]
+        return (
+            f"Levenberg-Marquardt on log-gains{pj} (Gauss-Newton curvature from forward-mode Jacobians, "
+            f"after a batched random warm-up; {n} iterations)"
+        )
+    return {
+        "cmaes": f"CMA-ES on log-gains{pj} ({n} generations)",
+        "random": f"Random search on log-gains{pj} ({n} batches)",
+    }[m]
 
 
 def _report_md(cfg, r, train_names) -> str:
     name, sb, sa, tm = r["controller"], r["before"], r["after"], r["tau_max"]
     L = [f"# Tuned gains of {name}", ""]
-    L.append(f"{method_text(cfg)} on {', '.join(train_names)}; "
-             f"training noise seed {cfg.seed} (common random numbers). Loss = {_risk_text(cfg)} of RMSE_Tc (mm) + "
-             f"{cfg.w_tau:g} x torque-over-limit penalty (limit x (1 - {cfg.tau_margin:g}))"
-             + (f" + {cfg.w_tv:g} x chattering penalty" if cfg.w_tv else "") + " over the scenarios"
-             + ("; the peak motor torque of every training scenario within the limit (a constraint: a step that "
-                "leaves it is refused)" if getattr(cfg, "constrain_torque", False) else "") + ".")
-    L.append(f"Training loss {r['initial_loss']:.5g} -> {r['best_loss']:.5g} (best step {r['best_step']}); "
-             f"{r['n_rejected']} rejected steps; {r.get('rollouts')} rollouts and {r.get('jacobians')} Jacobian passes; "
-             f"optimisation {r['elapsed_s']:.0f} s"
-             + (f" (first evaluation with compilation {r['compile_s']:.0f} s)" if r.get("compile_s") else "") + ".")
+    L.append(
+        f"{method_text(cfg)} on {', '.join(train_names)}; "
+        f"training noise seed {cfg.seed} (common random numbers). Loss = {_risk_text(cfg)} of RMSE_Tc (mm) + "
+        f"{cfg.w_tau:g} x torque-over-limit penalty (limit x (1 - {cfg.tau_margin:g}))"
+        + (f" + {cfg.w_tv:g} x chattering penalty" if cfg.w_tv else "")
+        + " over the scenarios"
+        + (
+            "; the peak motor torque of every training scenario within the limit (a constraint: a step that "
+            "leaves it is refused)"
+            if getattr(cfg, "constrain_torque", False)
+            else ""
+        )
+        + "."
+    )
+    L.append(
+        f"Training loss {r['initial_loss']:.5g} -> {r['best_loss']:.5g} (best step {r['best_step']}); "
+        f"{r['n_rejected']} rejected steps; {r.get('rollouts')} rollouts and {r.get('jacobians')} Jacobian passes; "
+        f"optimisation {r['elapsed_s']:.0f} s"
+        + (f" (first evaluation with compilation {r['compile_s']:.0f} s)" if r.get("compile_s") else "")
+        + "."
+    )
     if r["stopped"]:
         L.append(f"Stopped early: {r['stopped']}.")
     if r["rescued_start"]:
-        L.append("The starting gains diverge, so the run started from the most stable of a few perturbations "
-                 "of them (see results.json, rescued_start).")
+        L.append(
+            "The starting gains diverge, so the run started from the most stable of a few perturbations "
+            "of them (see results.json, rescued_start)."
+        )
     names = list(sb)  # the held-out scenarios (`eval_names`)
     both = "both" if len(names) == 2 else "all"
-    cols = ([f"RMSE_Tc {s} (mm)" for s in names] + [f"RMSE_J {s} (deg)" for s in names]
-            + [f"peak torque {s} (N m)" for s in names] + [f"landing {s} (mm)" for s in names])
-    L += ["", f"## Before / after on {sb[names[0]]['n']} held-out noise seeds (Table 3 style)", "",
-          "Mean ± sd over seeds; peak torque is the maximum over seeds and joints (motor side, "
-          f"limit {tm:g} N m); landing error is the mean over throws and seeds.", "",
-          "| gains | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    cols = (
+        [f"RMSE_Tc {s} (mm)" for s in names]
+        + [f"RMSE_J {s} (deg)" for s in names]
+        + [f"peak torque {s} (N m)" for s in names]
+        + [f"landing {s} (mm)" for s in names]
+    )
+    L += [
+        "",
+        f"## Before / after on {sb[names[0]]['n']} held-out noise seeds (Table 3 style)",
+        "",
+        "Mean ± sd over seeds; peak torque is the maximum over seeds and joints (motor side, "
+        f"limit {tm:g} N m); landing error is the mean over throws and seeds.",
+        "",
+        "| gains | " + " | ".join(cols) + " |",
+        "|---" * (len(cols) + 1) + "|",
+    ]
     for lab, st in (("Table 2" if not cfg.init else "--init", sb), ("tuned", sa)):
-        L.append(f"| {lab} | " + " | ".join([_cell(st[s], "rmse_tc", "rmse_tc_sd") for s in names]
-                                            + [_cell(st[s], "rmse_j", "rmse_j_sd") for s in names]
-                                            + [_cell(st[s], "peak_motor") for s in names]
-                                            + [_cell(st[s], "landing") for s in names]) + " |")
+        L.append(
+            f"| {lab} | "
+            + " | ".join(
+                [_cell(st[s], "rmse_tc", "rmse_tc_sd") for s in names]
+                + [_cell(st[s], "rmse_j", "rmse_j_sd") for s in names]
+                + [_cell(st[s], "peak_motor") for s in names]
+                + [_cell(st[s], "landing") for s in names]
+            )
+            + " |"
+        )
     pct = lambda k, s: _fmt(gain_pct(sb[s][k], sa[s][k]), 3)
-    L.append("| improvement (%) | " + " | ".join([pct("rmse_tc", s) for s in names]
-                                                 + [pct("rmse_j", s) for s in names] + [""] * (2 * len(names))) + " |")
+    L.append(
+        "| improvement (%) | "
+        + " | ".join([pct("rmse_tc", s) for s in names] + [pct("rmse_j", s) for s in names] + [""] * (2 * len(names)))
+        + " |"
+    )
     ch = lambda st: " / ".join(_cell(st[s], "chatter") for s in names)
-    L += ["", f"Chattering (mean |tau_k - tau_k-1| per 0.4 ms step, motor side, N m, {' / '.join(names)}): "
-          f"start {ch(sb)}, tuned {ch(sa)}."]
+    L += [
+        "",
+        f"Chattering (mean |tau_k - tau_k-1| per 0.4 ms step, motor side, N m, {' / '.join(names)}): "
+        f"start {ch(sb)}, tuned {ch(sa)}.",
+    ]
     imp = r["improvement_rmse_tc_pct"]
     ok30 = all(v is not None and v >= 30 for v in imp.values())
-    L += ["", f"RMSE_Tc reduced by >= 30 % in {both} {_and(names)}: **{'yes' if ok30 else 'no'}**; tuned peak motor "
-          f"torque within {tm:g} N m in {both}: **{'yes' if r['within_limit'] else 'no'}**."]
+    L += [
+        "",
+        f"RMSE_Tc reduced by >= 30 % in {both} {_and(names)}: **{'yes' if ok30 else 'no'}**; tuned peak motor "
+        f"torque within {tm:g} N m in {both}: **{'yes' if r['within_limit'] else 'no'}**.",
+    ]
     if r["monte_carlo"]:
-        L += ["", "## Held-out Monte Carlo scenarios", "",
-              "| gains | runs | diverged | RMSE_Tc mean / median / p95 (mm) | peak torque p95 / max (N m) |",
-              "|---|---|---|---|---|"]
+        L += [
+            "",
+            "## Held-out Monte Carlo scenarios",
+            "",
+            "| gains | runs | diverged | RMSE_Tc mean / median / p95 (mm) | peak torque p95 / max (N m) |",
+            "|---|---|---|---|---|",
+        ]
         for lab, s in r["monte_carlo"].items():
             c, p = s["rmse_cartesian_mm"], s["peak_motor_torque_Nm"]
-            L.append(f"| {lab} | {s['n_runs']} | {s['n_diverged']} | {_fmt(c['mean'])} / {_fmt(c['median'])} / "
-                     f"{_fmt(c['p95'])} | {_fmt(p['p95'])} / {_fmt(p['max'])} |")
+            L.append(
+                f"| {lab} | {s['n_runs']} | {s['n_diverged']} | {_fmt(c['mean'])} / {_fmt(c['median'])} / "
+                f"{_fmt(c['p95'])} | {_fmt(p['p95'])} / {_fmt(p['max'])} |"
+            )
     if r.get("validation"):
         L += _validation_md(r["validation"], r["targets"], tm)
     L += ["", "## Gains", "", "| gain | start | tuned | ratio |", "|---|---|---|---|"]
@@ -120,13 +174,19 @@ def _report_md(cfg, r, train_names) -> str:
     for k, v in r["start_gains"].items():
         t = r["tuned_gains"][k]
         ratio = np.asarray(t, float) / np.where(np.asarray(v, float) != 0, np.asarray(v, float), math.nan)
-        L.append(f"| {k}{'' if k in r['tuned'] else ' (fixed)'} | {fmt(v)} | {fmt(t)} | "
-                 f"{', '.join(f'{x:.3g}' for x in np.ravel(ratio))} |")
+        L.append(
+            f"| {k}{'' if k in r['tuned'] else ' (fixed)'} | {fmt(v)} | {fmt(t)} | "
+            f"{', '.join(f'{x:.3g}' for x in np.ravel(ratio))} |"
+        )
     load = "load_schedule" if getattr(cfg, "schedule", None) else "load_gains"
-    L += ["", f"Files: gains.json (load with dcaljax.gainsio.{load}), history.csv, results.json"
-          + (", loss.png, errors.png" if cfg.plots else "") + ".", ""]
+    L += [
+        "",
+        f"Files: gains.json (load with dcaljax.gainsio.{load}), history.csv, results.json"
+        + (", loss.png, errors.png" if cfg.plots else "")
+        + ".",
+        "",
+    ]
     return "\n".join(L)
-
 
 
 def _risk_text(cfg) -> str:
@@ -137,19 +197,27 @@ def _risk_text(cfg) -> str:
 def _validation_md(v, targets, tm) -> list:
     """The held-out hardware Monte Carlo and margins table of report.md."""
     f = lambda x, d=4: "n/a" if x is None else f"{x:.{d}g}"
-    L = ["", f"## Held-out hardware Monte Carlo ({v['n']} draws, seed {v['seed']}, a stream training never sees)", "",
-         "RMSE_Tc over the draws that did not diverge; within the limit: draws stable with the peak motor torque "
-         f"<= {tm:g} N m. Margins by bisection on S1-hw and S2-hw, one change at a time: the largest delay "
-         "(samples, nominal 1), the lowest joint-stiffness ratio, the scale interval of every feedback gain "
-         "(0.05, 1/16 and 16 are the ends of the search: stable there).", "",
-         "| gains | diverged | RMSE_Tc mean / p95 / max (mm) | p95 / mean | within the limit | peak max (N m) "
-         "| delay margin | stiffness ratio | feedback scale |", "|---|---:|---|---:|---:|---:|---:|---:|---|"]
+    L = [
+        "",
+        f"## Held-out hardware Monte Carlo ({v['n']} draws, seed {v['seed']}, a stream training never sees)",
+        "",
+        "RMSE_Tc over the draws that did not diverge; within the limit: draws stable with the peak motor torque "
+        f"<= {tm:g} N m. Margins by bisection on S1-hw and S2-hw, one change at a time: the largest delay "
+        "(samples, nominal 1), the lowest joint-stiffness ratio, the scale interval of every feedback gain "
+        "(0.05, 1/16 and 16 are the ends of the search: stable there).",
+        "",
+        "| gains | diverged | RMSE_Tc mean / p95 / max (mm) | p95 / mean | within the limit | peak max (N m) "
+        "| delay margin | stiffness ratio | feedback scale |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---|",
+    ]
     for lab, s in v["sets"].items():
         m = v["margins"][lab]
-        L.append(f"| {lab} | {s['n_diverged']}/{s['n']} | {f(s['rmse_tc_mean'])} / {f(s['rmse_tc_p95'])} / "
-                 f"{f(s['rmse_tc_max'])} | {f(s['p95_over_mean'], 3)} | {100 * s['within_limit']:.1f} % | "
-                 f"{f(s['peak_motor_max'], 3)} | {m['delay']} | {f(m['stiffness'], 3)} | "
-                 f"[{f(m['alpha_lo'], 3)}, {f(m['alpha_hi'], 3)}] |")
+        L.append(
+            f"| {lab} | {s['n_diverged']}/{s['n']} | {f(s['rmse_tc_mean'])} / {f(s['rmse_tc_p95'])} / "
+            f"{f(s['rmse_tc_max'])} | {f(s['p95_over_mean'], 3)} | {100 * s['within_limit']:.1f} % | "
+            f"{f(s['peak_motor_max'], 3)} | {m['delay']} | {f(m['stiffness'], 3)} | "
+            f"[{f(m['alpha_lo'], 3)}, {f(m['alpha_hi'], 3)}] |"
+        )
     L += ["", "Targets: " + "; ".join(f"{k} **{'yes' if ok else 'no'}**" for k, ok in targets.items()) + "."]
     return L
 
@@ -158,21 +226,29 @@ def write_comparison(cfg, results: dict, files):
     """comparison.md: every law before / after tuning; which law wins once all are tuned."""
     names = eval_names(cfg)
     sl = " / ".join(names)
-    L = ["# Every law tuned the same way", "",
-         f"{method_text(cfg)} each, same loss, training and held-out seeds.", "",
-         "RMSE_Tc in mm (mean over held-out seeds); chattering = mean |tau_k - tau_k-1| per step (motor side, "
-         "N m), which the loss also penalises, so the training loss is the tuner's own ranking.", "",
-         "| law | " + " | ".join([f"RMSE_Tc {s} Table 2" for s in names] + [f"RMSE_Tc {s} tuned" for s in names])
-         + f" | peak torque tuned {sl} (N m) | chattering tuned {sl} | training loss tuned | within limit |",
-         "|---" * (2 * len(names) + 5) + "|"]
+    L = [
+        "# Every law tuned the same way",
+        "",
+        f"{method_text(cfg)} each, same loss, training and held-out seeds.",
+        "",
+        "RMSE_Tc in mm (mean over held-out seeds); chattering = mean |tau_k - tau_k-1| per step (motor side, "
+        "N m), which the loss also penalises, so the training loss is the tuner's own ranking.",
+        "",
+        "| law | "
+        + " | ".join([f"RMSE_Tc {s} Table 2" for s in names] + [f"RMSE_Tc {s} tuned" for s in names])
+        + f" | peak torque tuned {sl} (N m) | chattering tuned {sl} | training loss tuned | within limit |",
+        "|---" * (2 * len(names) + 5) + "|",
+    ]
     score = {}
     for name, r in results.items():
         b, a = r["before"], r["after"]
-        L.append(f"| {name} | " + " | ".join([_cell(b[s], "rmse_tc") for s in names] + [_cell(a[s], "rmse_tc")
-                                                                                       for s in names])
-                 + f" | {' / '.join(_fmt(a[s]['peak_motor']) for s in names)} "
-                 f"| {' / '.join(_fmt(a[s].get('chatter'), 3) for s in names)} | {_fmt(r['best_loss'])} "
-                 f"| {'yes' if r['within_limit'] else 'no'} |")
+        L.append(
+            f"| {name} | "
+            + " | ".join([_cell(b[s], "rmse_tc") for s in names] + [_cell(a[s], "rmse_tc") for s in names])
+            + f" | {' / '.join(_fmt(a[s]['peak_motor']) for s in names)} "
+            f"| {' / '.join(_fmt(a[s].get('chatter'), 3) for s in names)} | {_fmt(r['best_loss'])} "
+            f"| {'yes' if r['within_limit'] else 'no'} |"
+        )
         vals = [a[s]["rmse_tc"] for s in names]
         if r["within_limit"] and all(v is not None for v in vals):
             score[name] = float(np.mean(vals))
@@ -181,8 +257,10 @@ def write_comparison(cfg, results: dict, files):
         win = min(score, key=score.get)
         order = ", ".join(f"{k} {v:.4g} mm" for k, v in sorted(score.items(), key=lambda kv: kv[1]))
         L.append(f"Mean tuned RMSE_Tc over {_and(names)} (laws within the torque limit): {order}.")
-        L.append(f"Once every law is tuned, **{win}** has the lowest error"
-                 + (" (RDCAL-AG still wins)." if win == "rdcal_ag" else " (RDCAL-AG does not win)."))
+        L.append(
+            f"Once every law is tuned, **{win}** has the lowest error"
+            + (" (RDCAL-AG still wins)." if win == "rdcal_ag" else " (RDCAL-AG does not win).")
+        )
         loss = {k: r["best_loss"] for k, r in results.items() if k in score}
         L.append(f"Lowest training loss (RMSE_Tc + penalties): **{min(loss, key=loss.get)}**.")
     else:

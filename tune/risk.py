@@ -11,6 +11,7 @@ ranking; the gradient (and the Gauss-Newton model of `objective`) uses the same 
 fixed: a subgradient of the measure. A non-finite l_i (a diverged scenario) makes the value NaN,
 whatever the measure, so the step is rejected.
 """
+
 from __future__ import annotations
 
 import math

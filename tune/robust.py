@@ -8,6 +8,7 @@
 schedule); with a scenario file, its scenario and robot replace S1-hw, S2-hw and T3KR() throughout;
 nothing here writes a file.
 """
+
 from __future__ import annotations
 
 import logging
@@ -86,8 +87,9 @@ def validation(cfg, name, start, best, log=_LOG.info, should_stop=lambda: False)
         out["runs"][lab] = {k: np.asarray(v, float).tolist() for k, v in runs.items()}
         if should_stop():
             return None
-        out["margins"][lab] = margins.margins(rb, name, g, schedule=sch, n_steps=cfg.n_steps, scenarios=nominal,
-                                              log=lambda s, lab=lab: log(f"{lab} {s}"))
+        out["margins"][lab] = margins.margins(
+            rb, name, g, schedule=sch, n_steps=cfg.n_steps, scenarios=nominal, log=lambda s, lab=lab: log(f"{lab} {s}")
+        )
         if should_stop():
             return None
     out["elapsed_s"] = time.perf_counter() - t0
@@ -102,11 +104,14 @@ def verdict(v: dict) -> dict:
     t, ref = v["sets"]["tuned"], v["sets"]["table2_k01"]
     m = v["margins"]["tuned"]
     ok = lambda x: x is not None
-    return {"0 diverged": t["n_diverged"] == 0, ">= 99.5 % within the limit": t["within_limit"] >= 0.995,
-            "mean <= 0.6 x K x 0.1": ok(t["rmse_tc_mean"]) and ok(ref["rmse_tc_mean"])
-            and t["rmse_tc_mean"] <= 0.6 * ref["rmse_tc_mean"],
-            "p95 <= 1.5 x mean": ok(t["p95_over_mean"]) and t["p95_over_mean"] <= 1.5,
-            "delay >= 3 samples": ok(m["delay"]) and m["delay"] >= 3,
-            "stiffness x 0.6": ok(m["stiffness"]) and m["stiffness"] <= 0.6,
-            "feedback x 0.5 and x 2": ok(m["alpha_lo"]) and m["alpha_lo"] <= 0.5 and m["alpha_hi"] >= 2}
-
+    return {
+        "0 diverged": t["n_diverged"] == 0,
+        ">= 99.5 % within the limit": t["within_limit"] >= 0.995,
+        "mean <= 0.6 x K x 0.1": ok(t["rmse_tc_mean"])
+        and ok(ref["rmse_tc_mean"])
+        and t["rmse_tc_mean"] <= 0.6 * ref["rmse_tc_mean"],
+        "p95 <= 1.5 x mean": ok(t["p95_over_mean"]) and t["p95_over_mean"] <= 1.5,
+        "delay >= 3 samples": ok(m["delay"]) and m["delay"] >= 3,
+        "stiffness x 0.6": ok(m["stiffness"]) and m["stiffness"] <= 0.6,
+        "feedback x 0.5 and x 2": ok(m["alpha_lo"]) and m["alpha_lo"] <= 0.5 and m["alpha_hi"] >= 2,
+    }

@@ -1,5 +1,6 @@
 """A tuning run in its output folder: the objective of a law, the loop that tunes it
 (checkpointed), its held-out evaluation and files, every law of the configuration in turn."""
+
 from __future__ import annotations
 
 import logging
@@ -29,9 +30,20 @@ def build_objective(cfg: Config, name):
         names = tuple(f"mc{i}" for i in range(len(train)))
     else:
         train, names = robust.training(cfg)  # the named scenarios and cfg.draws hardware draws
-    obj = Objective(space, train, n_steps=cfg.n_steps, seed=cfg.seed, w_tau=cfg.w_tau, w_tv=cfg.w_tv,
-                    tau_margin=cfg.tau_margin, names=names, keys=training_keys(cfg.seed, len(train)),
-                    risk=cfg.risk, constrain_torque=cfg.constrain_torque, robot=robust.robot(cfg))
+    obj = Objective(
+        space,
+        train,
+        n_steps=cfg.n_steps,
+        seed=cfg.seed,
+        w_tau=cfg.w_tau,
+        w_tv=cfg.w_tv,
+        tau_margin=cfg.tau_margin,
+        names=names,
+        keys=training_keys(cfg.seed, len(train)),
+        risk=cfg.risk,
+        constrain_torque=cfg.constrain_torque,
+        robot=robust.robot(cfg),
+    )
     return space, obj
 
 
@@ -41,17 +53,27 @@ def _never():
 
 def _start(cfg, name, space, obj, out, tag, log):
     """The loop state at step 0 of law `name`, checkpointed."""
-    state = loop.start(cfg.method, get(cfg.method), obj, to_params(space, space.base_gains()), method_options(cfg),
-                       rescue_seed=cfg.seed, log=log)
+    state = loop.start(
+        cfg.method,
+        get(cfg.method),
+        obj,
+        to_params(space, space.base_gains()),
+        method_options(cfg),
+        rescue_seed=cfg.seed,
+        log=log,
+    )
     state["controller"] = name
-    log(f"{tag}{cfg.method} on {space.size} log-gains: step 0 loss {state['history'][0]['loss']:.5g} "
-        f"({state['compile_s']:.1f} s with compilation)")
+    log(
+        f"{tag}{cfg.method} on {space.size} log-gains: step 0 loss {state['history'][0]['loss']:.5g} "
+        f"({state['compile_s']:.1f} s with compilation)"
+    )
     out.write_json(law_dir(cfg, name) + CHECKPOINT, state)
     return state
 
 
-def tune_law(cfg: Config, name, out: cli.OutputFolder, state=None, log=_LOG.info, halt_after=None,
-             should_stop=_never) -> dict | None:
+def tune_law(
+    cfg: Config, name, out: cli.OutputFolder, state=None, log=_LOG.info, halt_after=None, should_stop=_never
+) -> dict | None:
     """Tune law `name` into `out` (continuing checkpoint `state` if given); returns the results
     of its held-out evaluation, or None when halted or stopped before the end."""
     sub = law_dir(cfg, name)
@@ -72,9 +94,20 @@ def tune_law(cfg: Config, name, out: cli.OutputFolder, state=None, log=_LOG.info
     if halt_after is None:
         pre.start()
     try:
-        state = loop.run(get(cfg.method), obj, state, cfg.steps, opts=method_options(cfg), save=save,
-                         every=cfg.checkpoint_every, log=log, tag=tag, halt_after=halt_after,
-                         time_limit=cfg.time_limit, should_stop=should_stop)
+        state = loop.run(
+            get(cfg.method),
+            obj,
+            state,
+            cfg.steps,
+            opts=method_options(cfg),
+            save=save,
+            every=cfg.checkpoint_every,
+            log=log,
+            tag=tag,
+            halt_after=halt_after,
+            time_limit=cfg.time_limit,
+            should_stop=should_stop,
+        )
     finally:
         if pre.is_alive():
             pre.join()

@@ -76,20 +76,69 @@ Pieces, one module per concern (all re-exported here: `cli.OutputFolder` etc.):
   (143 for SIGTERM). A second signal ends the process at once (atomic writes leave no torn file).
   No exception is ever raised inside JAX, which is what crashed the programs before.
 """
+
 from __future__ import annotations
 
 from ..io import atomic_open, write_json
-from .args import (MAX_COUNT, MAX_SEED, Parser, finite_float, float_or_inf, names, non_empty, non_negative_int,
-                   positive_float, positive_int)
+from .args import (
+    MAX_COUNT,
+    MAX_SEED,
+    Parser,
+    finite_float,
+    float_or_inf,
+    names,
+    non_empty,
+    non_negative_int,
+    positive_float,
+    positive_int,
+)
 from .config import config_from_json, config_to_json, read_json
 from .errors import Interrupted, Stop, UsageError, quit_on_signal, run_main
 from .output import MANIFEST, PARTIAL, OutputFolder, check_name, check_output_file, written_by
 from .progress import Progress
-from .runtime import (compile_cache, distributed_args, distributed_from_args, git_commit, provenance, use_devices,
-                      use_float64)
+from .runtime import (
+    compile_cache,
+    distributed_args,
+    distributed_from_args,
+    git_commit,
+    provenance,
+    use_devices,
+    use_float64,
+)
 
-__all__ = ["UsageError", "Interrupted", "Parser", "positive_int", "non_negative_int", "finite_float",
-           "positive_float", "non_empty", "names", "check_output_file", "read_json", "OutputFolder",
-           "config_from_json", "config_to_json", "Progress", "Stop", "run_main", "MANIFEST", "PARTIAL", "use_devices",
-           "distributed_args", "distributed_from_args", "compile_cache", "use_float64", "provenance", "git_commit",
-           "atomic_open", "write_json", "float_or_inf", "MAX_COUNT", "MAX_SEED", "check_name", "written_by", "quit_on_signal"]
+__all__ = [
+    "UsageError",
+    "Interrupted",
+    "Parser",
+    "positive_int",
+    "non_negative_int",
+    "finite_float",
+    "positive_float",
+    "non_empty",
+    "names",
+    "check_output_file",
+    "read_json",
+    "OutputFolder",
+    "config_from_json",
+    "config_to_json",
+    "Progress",
+    "Stop",
+    "run_main",
+    "MANIFEST",
+    "PARTIAL",
+    "use_devices",
+    "distributed_args",
+    "distributed_from_args",
+    "compile_cache",
+    "use_float64",
+    "provenance",
+    "git_commit",
+    "atomic_open",
+    "write_json",
+    "float_or_inf",
+    "MAX_COUNT",
+    "MAX_SEED",
+    "check_name",
+    "written_by",
+    "quit_on_signal",
+]

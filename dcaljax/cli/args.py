@@ -1,4 +1,5 @@
 """Argument types and the `Parser` of every program (errors raise `UsageError`)."""
+
 from __future__ import annotations
 
 import argparse
@@ -10,7 +11,7 @@ from .errors import UsageError
 
 NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
 MAX_COUNT = 2**31 - 1  # counts (runs, steps, devices): JAX indexes with int32
-MAX_SEED = 2**63 - 1   # seeds and ids: int64
+MAX_SEED = 2**63 - 1  # seeds and ids: int64
 
 
 class Parser(argparse.ArgumentParser):
@@ -86,8 +87,10 @@ def names(text: str, choices, what: str, kind: str = "name") -> tuple[str, ...]:
         raise UsageError(f"{what} {text!r} has an empty {kind}; choose from {', '.join(choices)}")
     bad = [s for s in items if s not in choices]
     if bad:
-        raise UsageError(f"{what}: unknown {kind}{'s' if len(bad) > 1 else ''} {', '.join(map(repr, bad))}; "
-                         f"choose from {', '.join(choices)}")
+        raise UsageError(
+            f"{what}: unknown {kind}{'s' if len(bad) > 1 else ''} {', '.join(map(repr, bad))}; "
+            f"choose from {', '.join(choices)}"
+        )
     if len(set(items)) != len(items):
         raise UsageError(f"{what} repeats a {kind}: {text}")
     return tuple(items)

@@ -1,4 +1,5 @@
 """Typed JSON configurations: `read_json`, `config_from_json`, `config_to_json`."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -70,9 +71,11 @@ def config_from_json(cls, doc, source: str):
     fields = [f.name for f in dataclasses.fields(cls)]
     missing, extra = [f for f in fields if f not in doc], [k for k in doc if k not in fields]
     if missing or extra:
-        raise UsageError(f"{source} does not match this program's configuration"
-                         + (f"; missing {', '.join(missing)}" if missing else "")
-                         + (f"; unknown {', '.join(extra)}" if extra else ""))
+        raise UsageError(
+            f"{source} does not match this program's configuration"
+            + (f"; missing {', '.join(missing)}" if missing else "")
+            + (f"; unknown {', '.join(extra)}" if extra else "")
+        )
     for k in fields:
         if not _is(doc[k], hints[k]):
             raise UsageError(f"{source}: field {k} has a wrong type or value: {doc[k]!r}")

@@ -1,4 +1,5 @@
 """Errors and signals of a program: `UsageError` (exit 2), `Interrupted` (130), `Stop`, `run_main`."""
+
 from __future__ import annotations
 
 import os
@@ -47,8 +48,11 @@ class Stop:
             os.write(2, f"{self.prog}: interrupted again; quitting now\n".encode())
             os._exit(128 + signum)
         self.requested, self.signum = True, signum
-        os.write(2, f"{self.prog}: interrupt received; stopping at the next safe point "
-                    "(press Ctrl-C again to quit at once)\n".encode())
+        os.write(
+            2,
+            f"{self.prog}: interrupt received; stopping at the next safe point "
+            "(press Ctrl-C again to quit at once)\n".encode(),
+        )
 
     def __enter__(self):
         self._old = _install(self._handle)
@@ -67,9 +71,11 @@ class Stop:
 def _quit_early(prog):
     """The handler outside a `Stop` block: nothing is being saved, so end now (no traceback
     from inside an import or a JAX callback), exit 128 + signum."""
+
     def handle(signum, frame):
         os.write(2, f"{prog}: interrupted before any work was saved\n".encode())
         os._exit(128 + signum)
+
     return handle
 
 
@@ -111,8 +117,9 @@ def run_main(prog: str, fn, argv=None) -> int:
     except Exception as e:  # noqa: BLE001 -- XLA's own errors (XlaRuntimeError) have no common type
         if type(e).__name__ != "XlaRuntimeError" or "RESOURCE_EXHAUSTED" not in str(e):
             raise
-        sys.stderr.write(f"{prog}: error: out of memory ({_one_line(e)[:160]}); ask for less work "
-                         "(fewer runs, a smaller chunk)\n")
+        sys.stderr.write(
+            f"{prog}: error: out of memory ({_one_line(e)[:160]}); ask for less work (fewer runs, a smaller chunk)\n"
+        )
         return 1
     finally:
         _restore(old)

@@ -18,6 +18,7 @@ distributed runtime: `--coordinator/--num-processes/--process-id`, or `--distrib
 detects the cluster (SLURM, Open MPI). Every process is given the same options and runs its
 share of every chunk; process 0 alone writes OUT (a resumed one must see OUT: a shared disk).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -40,6 +41,7 @@ class Config:
     where no file was given), scenarios drawn from `ranges` ({name: (lo, hi)}) with `seed`,
     `chunk` runs per vmapped call on `devices` devices, task horizon `n_steps` (None: full);
     `hw`: the hardware plant of S1-hw, joint stiffness and delay drawn from `ranges` too."""
+
     n: int
     controllers: tuple[str, ...]
     gains: dict
@@ -56,6 +58,7 @@ class Config:
     def check(self):
         from .. import controllers as ctl
         from ..montecarlo import check_ranges
+
         for k in ("n", "chunk", "devices"):
             if getattr(self, k) <= 0:
                 raise ValueError(f"{k} must be positive, got {getattr(self, k)}")
@@ -74,36 +77,71 @@ class Config:
 def _parser():
     from .. import montecarlo
     from ..montecarlo import HW_RANGES, RANGES
+
     p = cli.Parser(prog=PROG, description=montecarlo.__doc__.split("\n\n")[0])
     D = DEFAULTS
     p.add_argument("--n", type=cli.positive_int, default=None, help=f"number of runs (default {D['n']})")
     p.add_argument("--controllers", default=None, help=f"comma-separated laws (default {D['controllers']})")
-    p.add_argument("--gains", nargs="+", default=None, metavar="FILE",
-                   help='{"controller": ..., "gains": {...}} files, at most one per law')
+    p.add_argument(
+        "--gains",
+        nargs="+",
+        default=None,
+        metavar="FILE",
+        help='{"controller": ..., "gains": {...}} files, at most one per law',
+    )
     p.add_argument("--seed", type=cli.non_negative_int, default=None, help=f"(default {D['seed']})")
     p.add_argument("--out", type=cli.non_empty, default=None, help=f"output folder (default {D['out']})")
     p.add_argument("--overwrite", action="store_true", help=f"replace an output folder written by {PROG}")
-    p.add_argument("--resume", type=cli.non_empty, default=None, metavar="DIR",
-                   help="continue the interrupted study of DIR with its own settings")
-    p.add_argument("--chunk", type=cli.positive_int, default=None,
-                   help=f"runs per vmapped call (memory bound; default {D['chunk']})")
+    p.add_argument(
+        "--resume",
+        type=cli.non_empty,
+        default=None,
+        metavar="DIR",
+        help="continue the interrupted study of DIR with its own settings",
+    )
+    p.add_argument(
+        "--chunk",
+        type=cli.positive_int,
+        default=None,
+        help=f"runs per vmapped call (memory bound; default {D['chunk']})",
+    )
     p.add_argument("--n-steps", type=cli.positive_int, default=None, help="task horizon (default: the full task)")
     p.add_argument("--saturate", action="store_true", default=None, help="clip torques at the actuator limit")
-    p.add_argument("--devices", type=cli.positive_int, default=None, metavar="N",
-                   help="host devices of this process the runs are spread over (default: one per core; "
-                        "--resume uses the study's own)")
+    p.add_argument(
+        "--devices",
+        type=cli.positive_int,
+        default=None,
+        metavar="N",
+        help="host devices of this process the runs are spread over (default: one per core; "
+        "--resume uses the study's own)",
+    )
     cli.distributed_args(p)
     p.add_argument("--no-plots", action="store_true", default=None)
     for name, (lo, hi) in RANGES.items():
-        p.add_argument("--" + name.replace("_", "-"), type=cli.finite_float, nargs=2, metavar=("LO", "HI"),
-                       default=None, help=f"range of {name} (default {lo:g} {hi:g})")
-    p.add_argument("--hw", action="store_true", default=None,
-                   help="the hardware plant of S1-hw, joint stiffness and delay drawn per run (docs/MODEL.md)")
+        p.add_argument(
+            "--" + name.replace("_", "-"),
+            type=cli.finite_float,
+            nargs=2,
+            metavar=("LO", "HI"),
+            default=None,
+            help=f"range of {name} (default {lo:g} {hi:g})",
+        )
+    p.add_argument(
+        "--hw",
+        action="store_true",
+        default=None,
+        help="the hardware plant of S1-hw, joint stiffness and delay drawn per run (docs/MODEL.md)",
+    )
     for name, (lo, hi) in HW_RANGES.items():
-        p.add_argument("--" + name.replace("_", "-"), type=cli.float_or_inf, nargs=2, metavar=("LO", "HI"),
-                       default=None,
-                       help=f"with --hw: range of {name} (default {lo:g} {hi:g}"
-                            + (" N m/rad; inf inf: rigid joints)" if name == "joint_stiffness" else ", integers)"))
+        p.add_argument(
+            "--" + name.replace("_", "-"),
+            type=cli.float_or_inf,
+            nargs=2,
+            metavar=("LO", "HI"),
+            default=None,
+            help=f"with --hw: range of {name} (default {lo:g} {hi:g}"
+            + (" N m/rad; inf inf: rigid joints)" if name == "joint_stiffness" else ", integers)"),
+        )
     return p
 
 
@@ -116,15 +154,22 @@ def config_from_args(a) -> Config:
     from .. import controllers as ctl
     from ..gainsio import gains_to_json, load_schedule
     from ..montecarlo import HW_RANGES, RANGES, check_ranges
-    names = cli.names(a.controllers if a.controllers is not None else DEFAULTS["controllers"], ctl.NAMES,
-                      "--controllers", "controller")
+
+    names = cli.names(
+        a.controllers if a.controllers is not None else DEFAULTS["controllers"],
+        ctl.NAMES,
+        "--controllers",
+        "controller",
+    )
     gains = {}
     for path in a.gains or ():
         c, g, schedule = load_schedule(path)  # ValueError naming the file
         if schedule is not None:
-            raise cli.UsageError(f"gains file {path} holds gains scheduled over the task's phases ({schedule!r}); a "
-                                 "Monte Carlo study runs constant gains: give a file of constant gains, or run the "
-                                 f"schedule on the paper's scenarios with python -m dcaljax.paper --gains {path}")
+            raise cli.UsageError(
+                f"gains file {path} holds gains scheduled over the task's phases ({schedule!r}); a "
+                "Monte Carlo study runs constant gains: give a file of constant gains, or run the "
+                f"schedule on the paper's scenarios with python -m dcaljax.paper --gains {path}"
+            )
         if c not in names:
             raise cli.UsageError(f"gains file {path} is for {c!r}, which is not in --controllers {','.join(names)}")
         if c in gains:
@@ -137,9 +182,20 @@ def config_from_args(a) -> Config:
     except ValueError as e:
         raise cli.UsageError(str(e)) from None
     pick = lambda k: getattr(a, k) if getattr(a, k) is not None else DEFAULTS[k]
-    cfg = Config(n=pick("n"), controllers=names, gains=used, gains_files=tuple(a.gains or ()), seed=pick("seed"),
-                 chunk=pick("chunk"), n_steps=a.n_steps, saturate=bool(a.saturate),
-                 ranges={k: tuple(v) for k, v in full.items()}, plots=not a.no_plots, devices=1, hw=bool(a.hw))
+    cfg = Config(
+        n=pick("n"),
+        controllers=names,
+        gains=used,
+        gains_files=tuple(a.gains or ()),
+        seed=pick("seed"),
+        chunk=pick("chunk"),
+        n_steps=a.n_steps,
+        saturate=bool(a.saturate),
+        ranges={k: tuple(v) for k, v in full.items()},
+        plots=not a.no_plots,
+        devices=1,
+        hw=bool(a.hw),
+    )
     cfg.check()
     return cfg
 
@@ -161,9 +217,11 @@ def _agree(flag: int):
     """flag of every process (one process: [flag]); a collective, so every process calls it."""
     import jax
     import numpy as np
+
     if jax.process_count() == 1:
         return np.array([flag])
     from jax.experimental import multihost_utils
+
     return np.asarray(multihost_utils.process_allgather(np.int32(flag))).ravel()
 
 
@@ -185,8 +243,10 @@ def _setup(a, dist):
         nd = cli.use_devices(*_resume_devices(a, doc, dist), distributed=dist)
         cfg = cli.config_from_json(Config, doc, src)
         if cfg.devices != nd:
-            raise cli.UsageError(f"--resume {a.resume}: the study ran on {cfg.devices} device(s), this run has {nd}; "
-                                 "resume it on as many (chunks must be computed alike)")
+            raise cli.UsageError(
+                f"--resume {a.resume}: the study ran on {cfg.devices} device(s), this run has {nd}; "
+                "resume it on as many (chunks must be computed alike)"
+            )
         return out, cfg, nd, a.resume
     out = cli.OutputFolder(a.out or DEFAULTS["out"], PROG, overwrite=a.overwrite, resumable=True)
     nd = cli.use_devices(a.devices, a.devices is not None, distributed=dist)
@@ -202,6 +262,7 @@ def _main(argv) -> int:
     import jax
 
     from ..montecarlo import check_scenarios, sample_scenarios
+
     root = jax.random.key(cfg.seed)
     sc = sample_scenarios(jax.random.fold_in(root, 0), cfg.n, saturate=cfg.saturate, hw=cfg.hw, **cfg.ranges)
     check_scenarios(sc)
@@ -213,9 +274,13 @@ def _main(argv) -> int:
         print(f"{NAME}: the interrupt came after the last safe point; the run is finished", file=sys.stderr)
     for c in cfg.controllers:
         s = res.summary[c]
-        fmt = lambda d: "n/a" if d["mean"] is None else f"{d['mean']:.3g}/{d['median']:.3g}/{d['p95']:.3g}/{d['max']:.3g}"
-        print(f"{c}: diverged {s['n_diverged']}/{s['n_runs']}; RMSE_Tc mm mean/median/p95/max "
-              f"{fmt(s['rmse_cartesian_mm'])}; RMSE_J deg {fmt(s['rmse_joint_deg'])}")
+        fmt = lambda d: (
+            "n/a" if d["mean"] is None else f"{d['mean']:.3g}/{d['median']:.3g}/{d['p95']:.3g}/{d['max']:.3g}"
+        )
+        print(
+            f"{c}: diverged {s['n_diverged']}/{s['n_runs']}; RMSE_Tc mm mean/median/p95/max "
+            f"{fmt(s['rmse_cartesian_mm'])}; RMSE_J deg {fmt(s['rmse_joint_deg'])}"
+        )
     n_proc = jax.process_count()
     print(f"wrote {target}" + (f" ({n_proc} processes, {nd} devices)" if n_proc > 1 else ""))
     return 0
@@ -229,6 +294,7 @@ def _run(a, out, cfg, nd, target, sc, key, stop):
 
     from ..montecarlo import chunk_size, monte_carlo
     from . import montecarlo_files as files
+
     lead, n_proc = jax.process_index() == 0, jax.process_count()
     hint = f"continue with: {PROG} --resume {target}"
     if lead:
@@ -240,8 +306,10 @@ def _run(a, out, cfg, nd, target, sc, key, stop):
     kept = [sum(len(v) for v in done.values())]
     seen = _agree(kept[0])
     if len(set(seen.tolist())) > 1:
-        raise cli.UsageError(f"--resume {target}: the processes found {', '.join(map(str, seen))} finished "
-                             f"chunk(s) in {out.partial}; every process must see that folder (a shared filesystem)")
+        raise cli.UsageError(
+            f"--resume {target}: the processes found {', '.join(map(str, seen))} finished "
+            f"chunk(s) in {out.partial}; every process must see that folder (a shared filesystem)"
+        )
     if kept[0] and lead:
         print(f"resuming {target}: {kept[0]} chunk(s) already done", file=sys.stderr, flush=True)
     stop.check(hint)
@@ -251,8 +319,9 @@ def _run(a, out, cfg, nd, target, sc, key, stop):
         if not lead:
             return
         if name not in bars:
-            bars[name] = cli.Progress(name, total, "runs", done=sum(len(m["diverged"]) for m in
-                                                                   done.get(name, {}).values()))
+            bars[name] = cli.Progress(
+                name, total, "runs", done=sum(len(m["diverged"]) for m in done.get(name, {}).values())
+            )
         bars[name].update(k, elapsed)
 
     def on_chunk(name, start, metrics):
@@ -263,8 +332,17 @@ def _run(a, out, cfg, nd, target, sc, key, stop):
         stop.requested = bool(_agree(int(stop.requested)).any())  # every process stops at the same chunk
         stop.check(f"{kept[0]} of {n_chunks} chunks kept {'' if lead else 'by process 0 '}in {out.partial}; {hint}")
 
-    res = monte_carlo(list(cfg.controllers), cfg.gains, sc, key, cfg.chunk, n_steps=cfg.n_steps,
-                      progress=progress, done=done, on_chunk=on_chunk)
+    res = monte_carlo(
+        list(cfg.controllers),
+        cfg.gains,
+        sc,
+        key,
+        cfg.chunk,
+        n_steps=cfg.n_steps,
+        progress=progress,
+        done=done,
+        on_chunk=on_chunk,
+    )
     if not lead:
         print(f"process {jax.process_index()} of {n_proc}: ran its share of the runs; process 0 writes {target}")
         return None

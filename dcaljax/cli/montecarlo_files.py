@@ -1,5 +1,6 @@
 """The files of a Monte Carlo study (`python -m dcaljax.montecarlo`): its finished chunks
 (OUT.partial/resume/, read back on --resume) and results.json / samples.csv / the figures."""
+
 from __future__ import annotations
 
 import csv
@@ -32,10 +33,15 @@ def metric_columns(name, r):
     fin = np.isfinite(land)
     mean = np.where(fin.any(1), np.nansum(np.where(fin, land, 0), 1) / np.maximum(fin.sum(1), 1), np.nan)
     worst = np.where(fin.any(1), np.max(np.where(fin, land, -np.inf), 1), np.nan)
-    return {f"{name}_rmse_cartesian_mm": r["rmse_cartesian"], f"{name}_rmse_joint_deg": r["rmse_joint"],
-            f"{name}_peak_motor_torque_Nm": np.max(r["peak_torque"], 1),
-            f"{name}_saturation_fraction": r["saturation_fraction"], f"{name}_landing_mean_mm": mean,
-            f"{name}_landing_worst_mm": worst, f"{name}_diverged": r["diverged"].astype(int)}
+    return {
+        f"{name}_rmse_cartesian_mm": r["rmse_cartesian"],
+        f"{name}_rmse_joint_deg": r["rmse_joint"],
+        f"{name}_peak_motor_torque_Nm": np.max(r["peak_torque"], 1),
+        f"{name}_saturation_fraction": r["saturation_fraction"],
+        f"{name}_landing_mean_mm": mean,
+        f"{name}_landing_worst_mm": worst,
+        f"{name}_diverged": r["diverged"].astype(int),
+    }
 
 
 def chunk_file(name, start):
@@ -50,17 +56,18 @@ def load_done(folder, cfg) -> dict:
     fix = "delete it and resume again (that chunk is recomputed)"
     for law in cfg.controllers:
         for f in sorted(os.listdir(d)) if os.path.isdir(d) else ():
-            if not (f.startswith(law + "-") and f.endswith(".npz") and f[len(law) + 1:-4].isdigit()):
+            if not (f.startswith(law + "-") and f.endswith(".npz") and f[len(law) + 1 : -4].isdigit()):
                 continue
-            path, start = os.path.join(d, f), int(f[len(law) + 1:-4])
+            path, start = os.path.join(d, f), int(f[len(law) + 1 : -4])
             try:
                 with np.load(path) as z:
                     m = {k: z[k] for k in z.files}
             except Exception as e:  # noqa: BLE001 -- whatever is wrong with the file, it is named (BadZipFile ...)
                 raise cli.UsageError(f"chunk file {path} is damaged ({e}); {fix}") from None
             if start % c or start >= cfg.n or set(m) != set(METRICS) or not _shaped(m, min(c, cfg.n - start)):
-                raise cli.UsageError(f"chunk file {path} does not belong to this study ({cfg.n} runs in chunks "
-                                     f"of {c}); {fix}")
+                raise cli.UsageError(
+                    f"chunk file {path} does not belong to this study ({cfg.n} runs in chunks of {c}); {fix}"
+                )
             done.setdefault(law, {})[start] = {**m, "diverged": diverged(m)}
     return done
 
@@ -68,8 +75,10 @@ def load_done(folder, cfg) -> dict:
 def _shaped(m, k) -> bool:
     """Whether chunk metrics `m` are numbers of k runs each, shaped as `monte_carlo` returns them."""
     ndim = {"peak_torque": 2, "landing_error": 2}
-    return all(v.dtype.kind in "biuf" and v.ndim == ndim.get(name, 1) and len(v) == k for name, v in m.items()) \
+    return (
+        all(v.dtype.kind in "biuf" and v.ndim == ndim.get(name, 1) and len(v) == k for name, v in m.items())
         and m["peak_torque"].shape[1] == 4
+    )
 
 
 def diverged(m) -> np.ndarray:
@@ -86,12 +95,27 @@ def write_outputs(out: cli.OutputFolder, cfg, sc, res, jax_version, platform, pr
     """results.json, samples.csv and the figures of a finished study into OUT.partial
     (`processes`: how many ran it; `res.devices` are those of all of them)."""
     results = {
-        "config": dict(n=cfg.n, seed=cfg.seed, controllers=list(cfg.controllers), gains=cfg.gains,
-                       gains_files=list(cfg.gains_files), ranges={k: list(v) for k, v in cfg.ranges.items()},
-                       saturate=cfg.saturate, n_steps=cfg.n_steps, chunk=res.chunk, devices=res.devices,
-                       processes=processes, jax=jax_version, platform=platform, tau_max_Nm=float(T3KR().tau_max),
-                       hw=cfg.hw, **(dict(hw_fixed=hw_fixed()) if cfg.hw else {})),
-        "summary": res.summary, "timing": res.timing, "rank_correlation_rmse_tc": rank_correlations(sc, res.runs),
+        "config": dict(
+            n=cfg.n,
+            seed=cfg.seed,
+            controllers=list(cfg.controllers),
+            gains=cfg.gains,
+            gains_files=list(cfg.gains_files),
+            ranges={k: list(v) for k, v in cfg.ranges.items()},
+            saturate=cfg.saturate,
+            n_steps=cfg.n_steps,
+            chunk=res.chunk,
+            devices=res.devices,
+            processes=processes,
+            jax=jax_version,
+            platform=platform,
+            tau_max_Nm=float(T3KR().tau_max),
+            hw=cfg.hw,
+            **(dict(hw_fixed=hw_fixed()) if cfg.hw else {}),
+        ),
+        "summary": res.summary,
+        "timing": res.timing,
+        "rank_correlation_rmse_tc": rank_correlations(sc, res.runs),
         "provenance": cli.provenance(cli.config_to_json(cfg)),
     }
     out.write_json("results.json", results)
@@ -102,8 +126,10 @@ def write_outputs(out: cli.OutputFolder, cfg, sc, res, jax_version, platform, pr
         w = csv.writer(f)
         w.writerow(cols)
         for i in range(cfg.n):
-            w.writerow([f"{float(v[i]):.10g}" if np.issubdtype(v.dtype, np.floating) else int(v[i])
-                        for v in cols.values()])
+            w.writerow(
+                [f"{float(v[i]):.10g}" if np.issubdtype(v.dtype, np.floating) else int(v[i]) for v in cols.values()]
+            )
     if cfg.plots:
         from ..plots import mc_figures
+
         mc_figures(sc, res.runs, out.path_of)

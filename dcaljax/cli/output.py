@@ -1,4 +1,5 @@
 """The output-folder policy: `OutputFolder` (OUT.partial, its manifest, commit) and `check_output_file`."""
+
 from __future__ import annotations
 
 import json
@@ -40,13 +41,17 @@ def check_output_file(path, overwrite: bool = False, what: str = "output file", 
         raise UsageError(f"{what} {path}: folder {os.path.dirname(path) or '.'} is not writable")
     if os.path.lexists(a):
         if not overwrite:
-            raise UsageError(f"{what} {path} exists; pass --overwrite to replace it"
-                             + (f" (only a file written by {prog})" if prog else ""))
+            raise UsageError(
+                f"{what} {path} exists; pass --overwrite to replace it"
+                + (f" (only a file written by {prog})" if prog else "")
+            )
         if prog is not None and written_by(a) != prog:
             other = written_by(a)
-            raise UsageError(f"--overwrite refused: {what} {path} was not written by {prog} "
-                             + (f"(it was written by {other})" if other else '(no "program" entry of it)')
-                             + "; move it away or name another file")
+            raise UsageError(
+                f"--overwrite refused: {what} {path} was not written by {prog} "
+                + (f"(it was written by {other})" if other else '(no "program" entry of it)')
+                + "; move it away or name another file"
+            )
     return a
 
 
@@ -69,8 +74,12 @@ def _manifest(folder):
             m = json.load(f)
     except (OSError, ValueError, RecursionError):
         return None
-    ok = isinstance(m, dict) and isinstance(m.get("program"), str) and isinstance(m.get("files"), list) \
+    ok = (
+        isinstance(m, dict)
+        and isinstance(m.get("program"), str)
+        and isinstance(m.get("files"), list)
         and all(isinstance(x, str) and check_name(x) for x in m["files"])
+    )
     return m if ok else None
 
 
@@ -121,8 +130,16 @@ def _remove_own(folder, files) -> list:
 class OutputFolder:
     """The output folder of one run of program `prog` (see the `dcaljax.cli` docstring)."""
 
-    def __init__(self, path, prog: str, *, overwrite: bool = False, resume: bool = False, resumable: bool = False,
-                 option: str = "--out"):
+    def __init__(
+        self,
+        path,
+        prog: str,
+        *,
+        overwrite: bool = False,
+        resume: bool = False,
+        resumable: bool = False,
+        option: str = "--out",
+    ):
         if not path or not str(path).strip():
             raise UsageError(f"{option} is empty; name an output folder")
         self.given, self.prog, self.overwrite, self.resume, self.option = str(path), prog, overwrite, resume, option
@@ -158,10 +175,14 @@ class OutputFolder:
         if os.path.isdir(self.path) and os.listdir(self.path):
             if not self.overwrite:
                 if resumed:
-                    raise UsageError(f"--resume {self.given}: {self.given} is not empty, so the results could not be "
-                                     "moved there; move its contents away first")
-                raise UsageError(f"{option} {self.given} exists and is not empty; name a new folder, or pass "
-                                 f"--overwrite to replace it (only a folder written by {self.prog})")
+                    raise UsageError(
+                        f"--resume {self.given}: {self.given} is not empty, so the results could not be "
+                        "moved there; move its contents away first"
+                    )
+                raise UsageError(
+                    f"{option} {self.given} exists and is not empty; name a new folder, or pass "
+                    f"--overwrite to replace it (only a folder written by {self.prog})"
+                )
             self._own(self.path, "--overwrite")
 
     def _own(self, folder, why) -> dict:
@@ -170,14 +191,17 @@ class OutputFolder:
         m = _manifest(folder)
         if m is None or m["program"] != self.prog:
             whose = f"it was written by {m['program']}" if m is not None else f"no {MANIFEST} of it"
-            raise UsageError(f"{why} refused: {folder} was not written by {self.prog} ({whose}); "
-                             "move it away or name another folder")
+            raise UsageError(
+                f"{why} refused: {folder} was not written by {self.prog} ({whose}); move it away or name another folder"
+            )
         tmp = lambda f: folder == self.partial and os.path.basename(f).startswith(TMP_PREFIX)  # an interrupted write
         foreign = [f for f in _contents(folder) if f not in _expected(m["files"]) and not tmp(f)]
         if foreign:
             more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
-            raise UsageError(f"{why} refused: {folder} holds files or folders {self.prog} did not write "
-                             f"({', '.join(foreign[:3])}{more}); move them away first")
+            raise UsageError(
+                f"{why} refused: {folder} holds files or folders {self.prog} did not write "
+                f"({', '.join(foreign[:3])}{more}); move them away first"
+            )
         return m
 
     def finished(self) -> bool:
@@ -191,15 +215,19 @@ class OutputFolder:
         if os.path.isdir(self.partial) and self.overwrite and not self.resume:
             left = _remove_own(self.partial, self._own(self.partial, "--overwrite")["files"])
             if left:
-                raise UsageError(f"--overwrite refused: {self.partial} holds files {self.prog} did not write "
-                                 f"({', '.join(left[:3])}); move them away first")
+                raise UsageError(
+                    f"--overwrite refused: {self.partial} holds files {self.prog} did not write "
+                    f"({', '.join(left[:3])}); move them away first"
+                )
         os.makedirs(self.partial, exist_ok=True)
         self._save_manifest()
         return self.partial
 
     def _save_manifest(self):
-        write_json(os.path.join(self.partial, MANIFEST), {"program": self.prog, "files": sorted(set(self._files)),
-                                                          "overwrite": bool(self.overwrite)})
+        write_json(
+            os.path.join(self.partial, MANIFEST),
+            {"program": self.prog, "files": sorted(set(self._files)), "overwrite": bool(self.overwrite)},
+        )
 
     def path_of(self, name) -> str:
         """The path of file `name` (relative, '/'-separated) inside PATH.partial, recorded in
@@ -263,8 +291,10 @@ class OutputFolder:
                 os.rename(self.partial, self.path)
                 left = _remove_own(old, old_files)
                 if left:  # filled between the check and the move: kept, named
-                    print(f"{self.prog}: kept {old}: it holds files {self.prog} did not write "
-                          f"({', '.join(left[:3])})", file=sys.stderr)
+                    print(
+                        f"{self.prog}: kept {old}: it holds files {self.prog} did not write ({', '.join(left[:3])})",
+                        file=sys.stderr,
+                    )
                 return self.path
             os.rmdir(self.path)
         os.rename(self.partial, self.path)
@@ -274,5 +304,6 @@ class OutputFolder:
 def check_name(name) -> bool:
     """Whether `name` is a file name inside an output folder (relative, not above it, not the manifest)."""
     rel = os.path.normpath(str(name))
-    return bool(str(name).strip()) and not (rel == "." or rel == ".." or rel.startswith(".." + os.sep)
-                                            or os.path.isabs(rel) or rel == MANIFEST)
+    return bool(str(name).strip()) and not (
+        rel == "." or rel == ".." or rel.startswith(".." + os.sep) or os.path.isabs(rel) or rel == MANIFEST
+    )

@@ -9,6 +9,7 @@ OUT.partial/table3.json (marked "interrupted") and the run can be started again 
 runs with its schedule. Every JSON file it writes says "program": "python -m dcaljax.paper",
 and `--json FILE --overwrite` replaces only such a file.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -25,6 +26,7 @@ NAME = "paper"
 class Config:
     """One reproduction: `laws` on `scenarios`, `seeds` noise seeds each, gains from `gains`
     ({law: gains file}, Table 2 for the others), every K times `k_scale`."""
+
     scenarios: tuple[str, ...]
     laws: tuple[str, ...]
     seeds: int
@@ -37,23 +39,40 @@ class Config:
 
 def _parser():
     from ..paper import LAWS
+
     p = cli.Parser(prog=PROG, description="Reproduce the paper's Table 3 and Figs. 2-11")
     p.add_argument("--scenarios", default="S1,S2")
     p.add_argument("--controllers", default=",".join(LAWS))
     p.add_argument("--seeds", type=cli.positive_int, default=3, help="noise seeds per (law, scenario)")
     p.add_argument("--out", type=cli.non_empty, default="out/paper", help="folder for the figures and the JSON")
     p.add_argument("--json", default=None, help="Table 3 as JSON (default OUT/table3.json)")
-    p.add_argument("--gains", action="append", default=[],
-                   help="gains.json from tune.optimize (repeatable, at most one per law run)")
-    p.add_argument("--k-scale", type=cli.positive_float, default=1.0,
-                   help="multiply every law's adaptation gain K (a deviation from Table 2; docs/RESULTS.md)")
-    p.add_argument("--model", choices=("default", "fit"), default="default",
-                   help="fit: the model calibrated against Table 3 (dj.paper_fit(), docs/RESULTS.md section 8)")
+    p.add_argument(
+        "--gains",
+        action="append",
+        default=[],
+        help="gains.json from tune.optimize (repeatable, at most one per law run)",
+    )
+    p.add_argument(
+        "--k-scale",
+        type=cli.positive_float,
+        default=1.0,
+        help="multiply every law's adaptation gain K (a deviation from Table 2; docs/RESULTS.md)",
+    )
+    p.add_argument(
+        "--model",
+        choices=("default", "fit"),
+        default="default",
+        help="fit: the model calibrated against Table 3 (dj.paper_fit(), docs/RESULTS.md section 8)",
+    )
     p.add_argument("--overwrite", action="store_true", help=f"replace an output folder (or --json file) of {PROG}")
     p.add_argument("--no-figures", action="store_true")
-    p.add_argument("--devices", type=cli.positive_int, default=None, metavar="N",
-                   help="host devices the noise seeds are spread over (default: one per core; used when they "
-                        "divide --seeds)")
+    p.add_argument(
+        "--devices",
+        type=cli.positive_int,
+        default=None,
+        metavar="N",
+        help="host devices the noise seeds are spread over (default: one per core; used when they divide --seeds)",
+    )
     return p
 
 
@@ -63,6 +82,7 @@ def config_from_args(a) -> tuple[Config, dict]:
     from ..gainsio import load_schedule
     from ..paper import LAWS
     from ..scenarios import NAMES as SCENARIOS
+
     scen = cli.names(a.scenarios, SCENARIOS, "--scenarios", "scenario")
     laws = cli.names(a.controllers, ctl.NAMES, "--controllers", "controller")
     if a.model == "fit":
@@ -71,8 +91,10 @@ def config_from_args(a) -> tuple[Config, dict]:
             laws = fit_laws
         bad = [x for x in laws if x not in fit_laws]
         if bad or a.gains or a.k_scale != 1.0:
-            raise cli.UsageError("--model fit runs the paper's laws dcal, arise, rdcal_ag with Table 2's gains: "
-                                 "no --gains, no --k-scale" + (f", not {', '.join(bad)}" if bad else ""))
+            raise cli.UsageError(
+                "--model fit runs the paper's laws dcal, arise, rdcal_ag with Table 2's gains: "
+                "no --gains, no --k-scale" + (f", not {', '.join(bad)}" if bad else "")
+            )
         if any(x not in ("S1", "S2") for x in scen):
             raise cli.UsageError("--model fit has the scenarios S1 and S2 only")
     files, gains, schedules = {}, {}, {}
@@ -97,8 +119,10 @@ def _json_target(a, out):
         if j == folder or j.startswith(folder + os.sep):
             rel = os.path.relpath(j, out.path) if folder == out.path else None
             if rel is None or not cli.check_name(rel) or not rel.endswith(".json"):
-                raise cli.UsageError(f"--json {a.json}: inside {a.out} name a .json file that is not "
-                                     f"{cli.MANIFEST}" + ("" if rel is not None else f", and not in {out.partial}"))
+                raise cli.UsageError(
+                    f"--json {a.json}: inside {a.out} name a .json file that is not "
+                    f"{cli.MANIFEST}" + ("" if rel is not None else f", and not in {out.partial}")
+                )
             return rel, None
     return "table3.json", cli.check_output_file(a.json, a.overwrite, "--json", prog=PROG)
 
@@ -114,13 +138,18 @@ def _main(argv) -> int:
 
     from ..paper import study_gains
     from ..robot import T3KR
+
     robot, kw = T3KR(), {}
-    print(f"dcaljax paper reproduction: {', '.join(cfg.laws)} on {', '.join(cfg.scenarios)}, {cfg.seeds} noise seed(s) "
-          f"each (jax {jax.__version__}, {jnp.zeros(()).dtype}, {nd} device(s))" + (f", K x {cfg.k_scale:g}" if cfg.k_scale != 1 else "")
-          + (", model: the calibrated fit (docs/RESULTS.md section 8)" if cfg.model == "fit" else ""))
+    print(
+        f"dcaljax paper reproduction: {', '.join(cfg.laws)} on {', '.join(cfg.scenarios)}, {cfg.seeds} noise seed(s) "
+        f"each (jax {jax.__version__}, {jnp.zeros(()).dtype}, {nd} device(s))"
+        + (f", K x {cfg.k_scale:g}" if cfg.k_scale != 1 else "")
+        + (", model: the calibrated fit (docs/RESULTS.md section 8)" if cfg.model == "fit" else "")
+    )
     g = study_gains(cfg.laws, gains, cfg.k_scale)
     if cfg.model == "fit":
         from ..fit import paper_fit
+
         fit = paper_fit()
         robot, g = fit.robot, {law: fit.gains[law] for law in cfg.laws}
         kw = {"scenarios": fit.scenarios, "controllers": fit.laws}
@@ -139,21 +168,41 @@ def _run(a, cfg, out, robot, g, kw, nd, json_in_out, json_path, stop) -> list:
     """The study inside `stop`, its Table 3 printed, the files written; their paths in OUT.partial."""
     from ..gainsio import gains_to_json
     from ..paper import LABELS, PAPER, run_study, table3, torque_table
+
     bar = cli.Progress(NAME, len(cfg.laws) * len(cfg.scenarios), "runs")
     out.begin()
-    res, rollouts = run_study(robot, list(cfg.laws), list(cfg.scenarios), cfg.seeds, g, log=print, record=cfg.figures,
-                              progress=lambda k, n: bar.update(k), stop=lambda: stop.requested,
-                              schedules=cfg.schedules, **kw)
-    doc = {"program": PROG, "results": res, "paper": PAPER, "seeds": cfg.seeds, "k_scale": cfg.k_scale,
-           "model": cfg.model, "devices": nd, **({"controllers": dict(kw["controllers"])} if kw else {}),
-           **({"schedules": cfg.schedules} if cfg.schedules else {}),
-           "gains": {law: gains_to_json(v) for law, v in g.items()},
-           "provenance": cli.provenance(cli.config_to_json(cfg))}
+    res, rollouts = run_study(
+        robot,
+        list(cfg.laws),
+        list(cfg.scenarios),
+        cfg.seeds,
+        g,
+        log=print,
+        record=cfg.figures,
+        progress=lambda k, n: bar.update(k),
+        stop=lambda: stop.requested,
+        schedules=cfg.schedules,
+        **kw,
+    )
+    doc = {
+        "program": PROG,
+        "results": res,
+        "paper": PAPER,
+        "seeds": cfg.seeds,
+        "k_scale": cfg.k_scale,
+        "model": cfg.model,
+        "devices": nd,
+        **({"controllers": dict(kw["controllers"])} if kw else {}),
+        **({"schedules": cfg.schedules} if cfg.schedules else {}),
+        "gains": {law: gains_to_json(v) for law, v in g.items()},
+        "provenance": cli.provenance(cli.config_to_json(cfg)),
+    }
     if stop.requested:
         n_done = sum(len(v) for v in res.values())
         p = out.write_json("table3.json", {**doc, "interrupted": True}, indent=2)
-        stop.check(f"{n_done} of {bar.total} (law, scenario) runs written to {p}; start again with "
-                   f"{PROG} ... --overwrite")
+        stop.check(
+            f"{n_done} of {bar.total} (law, scenario) runs written to {p}; start again with {PROG} ... --overwrite"
+        )
     t3, tq = table3(res, list(cfg.scenarios)), torque_table(res, list(cfg.scenarios), float(robot.tau_max))
     print("\nTable 3 (ours: mean ± std over noise seeds; paper beside)\n" + t3 + "\n\n" + tq)
     written = [out.write_json(json_in_out, doc, indent=2)]
@@ -161,6 +210,7 @@ def _run(a, cfg, out, robot, g, kw, nd, json_in_out, json_path, stop) -> list:
         from ..plots import paper_figures
         from ..scenarios import scenario
         from ..trajectory import default_horizon, pick_and_throw
+
         task = pick_and_throw(scenario(cfg.scenarios[0]).a_max, robot, n_steps=default_horizon())
         written += paper_figures(robot, task, rollouts, list(cfg.scenarios), list(cfg.laws), LABELS, out.path_of)
     out.commit()

@@ -1,4 +1,5 @@
 """Progress lines of a long run, on stderr."""
+
 from __future__ import annotations
 
 import math

@@ -7,6 +7,7 @@ Writes DIR/log.csv and DIR/log.json (its header) and the manifest, working in DI
 --scenario-file: a scenario file (`dj.save_scenario`, `tune.identify`'s output) instead of a
 named scenario: its robot too. --gains: a gains file of LAW (default Table 2's).
 """
+
 from __future__ import annotations
 
 import sys
@@ -19,6 +20,7 @@ PROG = "python -m dcaljax.record"
 
 def _parser():
     from ..scenarios import NAMES
+
     p = cli.Parser(prog=PROG, description="Record one closed-loop run as a log (CSV + JSON header)")
     p.add_argument("--controller", required=True, type=cli.non_empty, help="control law (dcaljax.controllers)")
     p.add_argument("--scenario", default=None, help=f"named scenario: {', '.join(NAMES)}")
@@ -38,6 +40,7 @@ def _inputs(a):
     from ..robot import T3KR
     from ..scenario_io import load_robot, load_scenario
     from ..scenarios import NAMES, scenario
+
     try:
         ctl.check_name(a.controller)
     except ValueError as e:
@@ -55,6 +58,7 @@ def _inputs(a):
         if law != a.controller:
             raise cli.UsageError(f"--gains {a.gains} holds gains of {law}, not of --controller {a.controller}")
     from ..trajectory import default_horizon
+
     if a.n_steps is not None and a.n_steps > default_horizon():
         raise cli.UsageError(f"--n-steps must be at most {default_horizon()} (the task's horizon), got {a.n_steps}")
     if a.n_steps is not None and a.n_steps < 2:
@@ -74,6 +78,7 @@ def _main(argv):
     from ..logs import save_log
     from ..simulation import simulate
     from ..trajectory import default_horizon, pick_and_throw
+
     with cli.Stop(PROG) as stop:
         task = pick_and_throw(sc.a_max, robot, n_steps=a.n_steps or default_horizon())
         key = jax.random.key(a.seed)
@@ -83,13 +88,26 @@ def _main(argv):
         out.begin()
         path = out.path_of("log.csv")
         out.path_of("log.json")
-        save_log(roll, path, controller=law, gains=gains, scenario=sc, robot=robot,
-                 controller_I_arm=float(I_hat), seed=a.seed, scenario_source=label, diverged=bool(roll.diverged))
+        save_log(
+            roll,
+            path,
+            controller=law,
+            gains=gains,
+            scenario=sc,
+            robot=robot,
+            controller_I_arm=float(I_hat),
+            seed=a.seed,
+            scenario_source=label,
+            diverged=bool(roll.diverged),
+        )
         out.commit()
     from ..metrics import summary_rmse
+
     rmse = float(summary_rmse(roll.summary)[0])
-    print(f"{PROG}: {law} on {label}, {task.t.shape[0]} samples ({task.t.shape[0] * float(task.dt):.3f} s), "
-          f"RMSE_Tc {rmse:.4f} mm{' (diverged)' if bool(roll.diverged) else ''} -> {out.given}/log.csv, log.json")
+    print(
+        f"{PROG}: {law} on {label}, {task.t.shape[0]} samples ({task.t.shape[0] * float(task.dt):.3f} s), "
+        f"RMSE_Tc {rmse:.4f} mm{' (diverged)' if bool(roll.diverged) else ''} -> {out.given}/log.csv, log.json"
+    )
     return 0
 
 

@@ -5,6 +5,7 @@ itself, waits 300 s and then aborts the process with a C++ stack trace (SIGABRT)
 Process 0 listens on the coordinator's port; each other process connects (retrying while
 process 0 starts) and says `dcaljax-rendezvous ID N`; when all N - 1 have come, process 0
 answers `go` to each and closes the port, which XLA's coordination service then opens."""
+
 from __future__ import annotations
 
 import os
@@ -51,8 +52,10 @@ def _serve(address, n, _, end):
         try:
             s.bind(("", port))
         except OSError as e:
-            raise UsageError(f"--coordinator {address}: port {port} cannot be opened on this machine "
-                             f"({e.strerror or e}); choose another port") from None
+            raise UsageError(
+                f"--coordinator {address}: port {port} cannot be opened on this machine "
+                f"({e.strerror or e}); choose another port"
+            ) from None
         s.listen(n)
         peers = {}
         try:
@@ -60,9 +63,11 @@ def _serve(address, n, _, end):
                 left = end - time.monotonic()
                 if left <= 0:
                     missing = sorted(set(range(1, n)) - set(peers))
-                    raise UsageError(f"--coordinator {address}: process(es) {', '.join(map(str, missing))} of {n} "
-                                     f"did not join within {TIMEOUT:.0f} s of the start; start every process with "
-                                     "the same --coordinator and --num-processes, each with its own --process-id")
+                    raise UsageError(
+                        f"--coordinator {address}: process(es) {', '.join(map(str, missing))} of {n} "
+                        f"did not join within {TIMEOUT:.0f} s of the start; start every process with "
+                        "the same --coordinator and --num-processes, each with its own --process-id"
+                    )
                 s.settimeout(left)
                 try:
                     c, _addr = s.accept()
@@ -103,5 +108,7 @@ def _join(address, n, pid, end):
         except OSError as e:
             last = e.strerror or str(e)
         time.sleep(0.3)
-    raise UsageError(f"--coordinator {address}: the run did not gather within {TIMEOUT:.0f} s of the start "
-                     f"({last}); start process 0 there with the same --num-processes, or check the address")
+    raise UsageError(
+        f"--coordinator {address}: the run did not gather within {TIMEOUT:.0f} s of the start "
+        f"({last}); start process 0 there with the same --num-processes, or check the address"
+    )

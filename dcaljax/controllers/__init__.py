@@ -1,4 +1,5 @@
 """Control laws: DCAL (eq. 12), RDCAL-AG (eq. 13), adaptive RISE (eq. 14), DCAL + sliding (Fig. 11)."""
+
 from __future__ import annotations
 
 
@@ -9,8 +10,14 @@ import numpy as np
 from . import arise, arise_r, dcal, dcal_sliding, deflection, normalised, rdcal_ag
 from .base import Controller, Meas, Model, Ref, sgn
 
-_LAWS = {"dcal": dcal, "arise": arise, "rdcal_ag": rdcal_ag, "dcal_sliding": dcal_sliding,
-         **arise_r.VARIANTS, **normalised.VARIANTS}  # adaptation-law options (docs/MODEL.md)
+_LAWS = {
+    "dcal": dcal,
+    "arise": arise,
+    "rdcal_ag": rdcal_ag,
+    "dcal_sliding": dcal_sliding,
+    **arise_r.VARIANTS,
+    **normalised.VARIANTS,
+}  # adaptation-law options (docs/MODEL.md)
 _LAWS.update({f"{n}_defl": deflection.wrap(m) for n, m in list(_LAWS.items())})  # deflection feedforward
 NAMES = tuple(_LAWS)
 PAPER_LAWS = ("dcal", "arise", "rdcal_ag")  # the paper's three laws (Table 3)
@@ -25,14 +32,34 @@ EPS_SIGN = 0.05  # width of the smooth sign tanh(x/eps), in the units of e_v (ra
 _TABLE2 = {
     "dcal": {"Lambda_p": 1135.0, "Lambda_v": 22.7, "lam": 100.0, "sigma": 4.5e6, "K": 200.0},
     "arise": {"alpha1": 150.0, "alpha2": 0.3, "Ks": 22.0, "beta": 2.5, "K": 180.0, "eps": EPS_SIGN},
-    "rdcal_ag": {"Lambda_pm": 1135.0, "Lambda_p_bar": 4e7, "Lambda_vm": 22.7, "Lambda_v_bar": 105.0,
-                 "lam": 100.0, "sigma": 4.5e6, "K": 300.0, "beta": 2.5, "eps": EPS_SIGN},
-    "dcal_sliding": {"Lambda_p": 1135.0, "Lambda_v": 22.7, "lam": 100.0, "sigma": 4.5e6, "K": 200.0,
-                     "beta": 2.5, "eps": EPS_SIGN},
+    "rdcal_ag": {
+        "Lambda_pm": 1135.0,
+        "Lambda_p_bar": 4e7,
+        "Lambda_vm": 22.7,
+        "Lambda_v_bar": 105.0,
+        "lam": 100.0,
+        "sigma": 4.5e6,
+        "K": 300.0,
+        "beta": 2.5,
+        "eps": EPS_SIGN,
+    },
+    "dcal_sliding": {
+        "Lambda_p": 1135.0,
+        "Lambda_v": 22.7,
+        "lam": 100.0,
+        "sigma": 4.5e6,
+        "K": 200.0,
+        "beta": 2.5,
+        "eps": EPS_SIGN,
+    },
 }
 # The adaptation-law options (docs/MODEL.md) keep the gains of the law they vary.
-_TABLE2.update({n: _TABLE2["arise" if n.startswith("arise") else n[:-len("_nrm")]]
-                for n in (*arise_r.VARIANTS, *normalised.VARIANTS)})
+_TABLE2.update(
+    {
+        n: _TABLE2["arise" if n.startswith("arise") else n[: -len("_nrm")]]
+        for n in (*arise_r.VARIANTS, *normalised.VARIANTS)
+    }
+)
 _TABLE2.update({f"{n}_defl": {**g, "k_hat": deflection.K_HAT0} for n, g in list(_TABLE2.items())})
 
 
@@ -70,15 +97,25 @@ def validate_gains(name: str, gains, phases: int = 1) -> dict:
     for k in names:
         v = gains[k]
         kind = np.dtype(v.dtype).kind if hasattr(v, "dtype") else None
-        if isinstance(v, (bool, np.bool_)) or kind == "b" or (
-                kind is None and not isinstance(v, (int, float, list, tuple, np.number))) or kind not in (None, "i", "u", "f"):
+        if (
+            isinstance(v, (bool, np.bool_))
+            or kind == "b"
+            or (kind is None and not isinstance(v, (int, float, list, tuple, np.number)))
+            or kind not in (None, "i", "u", "f")
+        ):
             raise ValueError(f"gain {k} of {name} must be a real number, got {v!r}")
         lead = (phases,) if phases > 1 else ()
         if np.shape(v) not in (lead, lead + (4,)):
-            what = (f"an array of shape ({phases},) or ({phases}, 4), one value per phase of the schedule"
-                    if phases > 1 else "a scalar or a per-joint array of shape (4,)")
-            hint = "; gains of a schedule need simulate(..., schedule=...)" if phases == 1 and np.ndim(v) and \
-                np.shape(v)[0] != 4 else ""
+            what = (
+                f"an array of shape ({phases},) or ({phases}, 4), one value per phase of the schedule"
+                if phases > 1
+                else "a scalar or a per-joint array of shape (4,)"
+            )
+            hint = (
+                "; gains of a schedule need simulate(..., schedule=...)"
+                if phases == 1 and np.ndim(v) and np.shape(v)[0] != 4
+                else ""
+            )
             raise ValueError(f"gain {k} of {name} must be {what}, got shape {np.shape(v)}{hint}")
         if isinstance(v, jax.core.Tracer):
             continue
@@ -99,8 +136,10 @@ def gains_out_of_domain(gains: dict):
     """The jitted path's `validate_gains`: True where a gain is not finite (inf allowed for
     k_hat), negative, or eps, k_hat <= 0, so that `simulate` flags the run as diverged instead
     of returning a plausible number."""
-    bad = [jnp.any((jnp.isnan(v) if k in INF_OK else ~jnp.isfinite(v)) | (v < 0) | ((k in POSITIVE) & (v <= 0)))
-           for k, v in ((k, jnp.asarray(v)) for k, v in gains.items())]
+    bad = [
+        jnp.any((jnp.isnan(v) if k in INF_OK else ~jnp.isfinite(v)) | (v < 0) | ((k in POSITIVE) & (v <= 0)))
+        for k, v in ((k, jnp.asarray(v)) for k, v in gains.items())
+    ]
     return jnp.any(jnp.stack(bad)) if bad else jnp.zeros((), bool)
 
 
@@ -109,5 +148,17 @@ def get(name: str, exact_sign: bool = False) -> Controller:
     return _LAWS[check_name(name)].make(exact_sign)
 
 
-__all__ = ["Controller", "Meas", "Model", "Ref", "sgn", "NAMES", "paper_gains", "validate_gains", "get",
-           "gain_names", "check_name", "gains_out_of_domain"]
+__all__ = [
+    "Controller",
+    "Meas",
+    "Model",
+    "Ref",
+    "sgn",
+    "NAMES",
+    "paper_gains",
+    "validate_gains",
+    "get",
+    "gain_names",
+    "check_name",
+    "gains_out_of_domain",
+]

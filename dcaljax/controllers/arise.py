@@ -7,6 +7,7 @@ m_hat' = K W_u(q_d, qd_d, qdd_d)^T e2 (docs/MODEL.md). The integral is a forward
 The adaptation laws of the RISE literature (driven by r = e2' + alpha2 e2) are the options of
 arise_r.py; normalised.py gives the normalised-regressor reading.
 """
+
 import jax.numpy as jnp
 
 from .base import Controller, adapt, errors, feedforward, sgn
@@ -21,8 +22,11 @@ def init(gains, model, ref0):
 
 def log(gains, state):
     one = jnp.ones_like(state["integral"])
-    return {"m_hat": state["m_hat"], "Lambda_p": (gains["Ks"] + 1) * gains["alpha1"] * one,
-            "Lambda_v": (gains["Ks"] + 1) * one}
+    return {
+        "m_hat": state["m_hat"],
+        "Lambda_p": (gains["Ks"] + 1) * gains["alpha1"] * one,
+        "Lambda_v": (gains["Ks"] + 1) * one,
+    }
 
 
 def make(exact_sign=False):
@@ -31,8 +35,14 @@ def make(exact_sign=False):
         e2_0 = jnp.where(state["started"], state["e2_0"], e2)  # e2(t0) is the first measured e2
         ks1 = gains["Ks"] + 1
         tau = feedforward(ref, state["m_hat"]) + ks1 * (e2 - e2_0) + state["integral"]
-        integral = state["integral"] + dt * (ks1 * gains["alpha2"] * e2 + gains["beta"] * sgn(e2, gains["eps"], exact_sign))
-        return tau, {"m_hat": adapt(state["m_hat"], gains["K"], ref, e2, dt), "integral": integral,
-                     "e2_0": e2_0, "started": jnp.ones((), bool)}
+        integral = state["integral"] + dt * (
+            ks1 * gains["alpha2"] * e2 + gains["beta"] * sgn(e2, gains["eps"], exact_sign)
+        )
+        return tau, {
+            "m_hat": adapt(state["m_hat"], gains["K"], ref, e2, dt),
+            "integral": integral,
+            "e2_0": e2_0,
+            "started": jnp.ones((), bool),
+        }
 
     return Controller(init, step, log)

@@ -15,6 +15,7 @@ A per-joint K (4,) weighs each joint's term (V^T K e2). `norm=True` divides V by
 sqrt(1 + |W_u|^2) (|W_u| in N m/kg): K acts on a normalised regressor (normalised gradient
 adaptation), the "_nrm" variants. Gains as "arise"; the feedback part is eq. (14) unchanged.
 """
+
 from types import SimpleNamespace
 
 import jax.numpy as jnp
@@ -27,21 +28,34 @@ GAINS = ("alpha1", "alpha2", "Ks", "beta", "K", "eps")
 def init(gains, model, ref0):
     z = jnp.zeros_like(ref0.q)
     s = jnp.zeros((), ref0.q.dtype)
-    return {"m_hat": jnp.asarray(model.m_hat0, ref0.q.dtype), "m_int": s, "V0e2_0": s, "integral": z, "e2_0": z,
-            "W_prev": ref0.W, "V_prev": jnp.zeros_like(ref0.W), "started": jnp.zeros((), bool)}
+    return {
+        "m_hat": jnp.asarray(model.m_hat0, ref0.q.dtype),
+        "m_int": s,
+        "V0e2_0": s,
+        "integral": z,
+        "e2_0": z,
+        "W_prev": ref0.W,
+        "V_prev": jnp.zeros_like(ref0.W),
+        "started": jnp.zeros((), bool),
+    }
 
 
 def log(gains, state):
     one = jnp.ones_like(state["integral"])
-    return {"m_hat": state["m_hat"], "Lambda_p": (gains["Ks"] + 1) * gains["alpha1"] * one,
-            "Lambda_v": (gains["Ks"] + 1) * one}
+    return {
+        "m_hat": state["m_hat"],
+        "Lambda_p": (gains["Ks"] + 1) * gains["alpha1"] * one,
+        "Lambda_v": (gains["Ks"] + 1) * one,
+    }
 
 
 def regressor(derivative: bool, norm: bool):
     """V(ref, W_prev, started, dt): the adaptation regressor of the variant."""
+
     def V(ref, W_prev, started, dt):
         v = jnp.where(started, (ref.W - W_prev) / dt, 0.0) if derivative else ref.W
         return v / jnp.sqrt(1.0 + jnp.sum(ref.W * ref.W)) if norm else v
+
     return V
 
 
@@ -58,14 +72,21 @@ def make_variant(derivative: bool, norm: bool = False):
             K, a2 = gains["K"], gains["alpha2"]
             VKe2 = jnp.dot(V, K * e2)  # V^T K e2 (K scalar or per joint)
             V0e2_0 = jnp.where(st, state["V0e2_0"], VKe2)
-            m_int = state["m_int"] - jnp.dot(V - V_prev, K * e2)      # - int V'^T K e2
+            m_int = state["m_int"] - jnp.dot(V - V_prev, K * e2)  # - int V'^T K e2
             m_hat = model.m_hat0 + (VKe2 - V0e2_0) + m_int
             ks1 = gains["Ks"] + 1
             tau = feedforward(ref, m_hat) + ks1 * (e2 - e2_0) + state["integral"]
             integral = state["integral"] + dt * (ks1 * a2 * e2 + gains["beta"] * sgn(e2, gains["eps"], exact_sign))
-            return tau, {"m_hat": m_hat, "m_int": m_int + dt * jnp.dot(V, K * a2 * e2), "V0e2_0": V0e2_0,
-                         "integral": integral, "e2_0": e2_0, "W_prev": ref.W, "V_prev": V,
-                         "started": jnp.ones((), bool)}
+            return tau, {
+                "m_hat": m_hat,
+                "m_int": m_int + dt * jnp.dot(V, K * a2 * e2),
+                "V0e2_0": V0e2_0,
+                "integral": integral,
+                "e2_0": e2_0,
+                "W_prev": ref.W,
+                "V_prev": V,
+                "started": jnp.ones((), bool),
+            }
 
         return Controller(init, step, log)
 
@@ -80,5 +101,9 @@ def _law(derivative, norm):
 
 
 # Registered names (dcaljax.controllers): V = W_u or its derivative, plain or normalised.
-VARIANTS = {"arise_r": _law(False, False), "arise_rd": _law(True, False),
-            "arise_r_nrm": _law(False, True), "arise_rd_nrm": _law(True, True)}
+VARIANTS = {
+    "arise_r": _law(False, False),
+    "arise_rd": _law(True, False),
+    "arise_r_nrm": _law(False, True),
+    "arise_rd_nrm": _law(True, True),
+}

@@ -6,6 +6,7 @@ A law is `Controller(init, step, log)`:
   log(gains, state) -> {"m_hat", "Lambda_p", "Lambda_v"}   (what the figures plot)
 Adaptive states are integrated by forward Euler at the control period dt.
 """
+
 from __future__ import annotations
 
 from typing import Callable, NamedTuple
@@ -22,6 +23,7 @@ class Controller(NamedTuple):
 class Model(NamedTuple):
     """What the controller knows: I_arm (4,) (off by the scenario's error), g m_req (4,) and
     the initial mass estimate m_hat(0) (kg; the paper's is 0)."""
+
     I_arm: jnp.ndarray
     g_m_req: jnp.ndarray
     m_hat0: jnp.ndarray
@@ -32,6 +34,7 @@ class Ref(NamedTuple):
 
     q, qd, qdd (4,); W = W_u(q_d, qd_d, qdd_d) (4,), eq. (11); ff = I_arm qdd_d + g M_r cos q_d.
     """
+
     q: jnp.ndarray
     qd: jnp.ndarray
     qdd: jnp.ndarray
@@ -41,6 +44,7 @@ class Ref(NamedTuple):
 
 class Meas(NamedTuple):
     """Measured joint positions (noisy) and their velocity estimate."""
+
     q: jnp.ndarray
     qd: jnp.ndarray
 

@@ -3,6 +3,7 @@
 tau = W_u m_hat + I_arm qdd_d + g M_r cos q_d + Lambda_p e + Lambda_v e_v + sigma ||e||^2 e_v.
 Gains (Table 2): Lambda_p, Lambda_v, lam (lambda of e_v = de + lambda e), sigma, K.
 """
+
 import jax.numpy as jnp
 
 from .base import Controller, adapt, errors, feedforward

@@ -13,6 +13,7 @@ stiffness estimate, to be tuned with the gains or identified. k_hat = inf gives 
 values reach it, but XLA compiles the larger graph differently, 1 ulp in tau). Everything else
 of the law is unchanged; "<law>_defl" is registered for every law with its gains and k_hat.
 """
+
 from types import SimpleNamespace
 
 from .base import Controller, feedforward
@@ -22,6 +23,7 @@ K_HAT0 = 5.0e4  # N m/rad: the nominal joint stiffness of S1-hw / S2-hw (scenari
 
 def wrap(law):
     """`law` (a controller module) with its reference shifted by the deflection of its feedforward."""
+
     def make(exact_sign=False):
         inner = law.make(exact_sign)
         own = lambda gains: {k: v for k, v in gains.items() if k != "k_hat"}
@@ -37,8 +39,9 @@ def wrap(law):
             m = m_hat(gains, state["law"])
             d = feedforward(ref, m) / gains["k_hat"]
             dd = ((ref.W - state["W"]) * m + (ref.ff - state["ff"])) / (gains["k_hat"] * dt)  # m_hat held
-            tau, law_state = inner.step(own(gains), state["law"], meas, ref._replace(q=ref.q + d, qd=ref.qd + dd),
-                                        model, dt)
+            tau, law_state = inner.step(
+                own(gains), state["law"], meas, ref._replace(q=ref.q + d, qd=ref.qd + dd), model, dt
+            )
             return tau, {"law": law_state, "W": ref.W, "ff": ref.ff}
 
         return Controller(init, step, lambda gains, state: inner.log(own(gains), state["law"]))

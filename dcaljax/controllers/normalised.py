@@ -7,6 +7,7 @@ m^2 = 1 + W_u^T W_u, the standard normalised gradient law of adaptive control. E
 else of the wrapped law is unchanged; "<law>_nrm" is registered for dcal, arise and rdcal_ag
 with the gains of the law (the RISE variants of arise_r.py normalise V themselves).
 """
+
 from types import SimpleNamespace
 
 import jax.numpy as jnp
@@ -17,6 +18,7 @@ from .base import Controller
 
 def wrap(law):
     """`law` (a controller module) with K replaced by K / (1 + |W_u|^2) at every step."""
+
     def make(exact_sign=False):
         inner = law.make(exact_sign)
 
@@ -29,5 +31,4 @@ def wrap(law):
     return SimpleNamespace(GAINS=law.GAINS, make=make)
 
 
-VARIANTS = {f"{n}_nrm": wrap(m) for n, m in
-            (("dcal", dcal), ("arise", arise), ("rdcal_ag", rdcal_ag))}
+VARIANTS = {f"{n}_nrm": wrap(m) for n, m in (("dcal", dcal), ("arise", arise), ("rdcal_ag", rdcal_ag))}

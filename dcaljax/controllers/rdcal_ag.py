@@ -6,6 +6,7 @@ tau = W_u m_hat + I_arm qdd_d + g M_r cos q_d + Lambda_p(t) e + Lambda_v(t) e_v
       + sigma ||e||^2 e_v + beta sgn(e_v)                                      (13)
 Element-wise |eta| (diagonal gain matrices). eps is the width of the smooth sign.
 """
+
 import jax.numpy as jnp
 
 from .base import Controller, adapt, errors, feedforward, sgn
@@ -19,8 +20,10 @@ def init(gains, model, ref0):
 
 
 def adaptive_gains(g, state):
-    return (g["Lambda_p_bar"] * jnp.abs(state["eta_p"]) + g["Lambda_pm"],
-            g["Lambda_v_bar"] * jnp.abs(state["eta_v"]) + g["Lambda_vm"])
+    return (
+        g["Lambda_p_bar"] * jnp.abs(state["eta_p"]) + g["Lambda_pm"],
+        g["Lambda_v_bar"] * jnp.abs(state["eta_v"]) + g["Lambda_vm"],
+    )
 
 
 def log(gains, state):
@@ -32,11 +35,18 @@ def make(exact_sign=False):
     def step(gains, state, meas, ref, model, dt):
         e, _, e_v = errors(ref, meas, gains["lam"])
         Lp, Lv = adaptive_gains(gains, state)
-        tau = (feedforward(ref, state["m_hat"]) + Lp * e + Lv * e_v + gains["sigma"] * jnp.sum(e * e) * e_v
-               + gains["beta"] * sgn(e_v, gains["eps"], exact_sign))
-        new = {"m_hat": adapt(state["m_hat"], gains["K"], ref, e_v, dt),
-               "eta_p": state["eta_p"] + dt * (jnp.tanh(e) - state["eta_p"]),
-               "eta_v": state["eta_v"] + dt * (jnp.tanh(e_v) - state["eta_v"])}
+        tau = (
+            feedforward(ref, state["m_hat"])
+            + Lp * e
+            + Lv * e_v
+            + gains["sigma"] * jnp.sum(e * e) * e_v
+            + gains["beta"] * sgn(e_v, gains["eps"], exact_sign)
+        )
+        new = {
+            "m_hat": adapt(state["m_hat"], gains["K"], ref, e_v, dt),
+            "eta_p": state["eta_p"] + dt * (jnp.tanh(e) - state["eta_p"]),
+            "eta_v": state["eta_v"] + dt * (jnp.tanh(e_v) - state["eta_v"]),
+        }
         return tau, new
 
     return Controller(init, step, log)

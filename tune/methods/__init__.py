@@ -11,6 +11,7 @@ Jacobian pass with n tangents counts as one), and a short info string for the pr
 and progress output. NAMES are the tuner's methods; `gd` (projected normalised gradient
 descent in a box) serves the model calibration (tune/calibrate.py).
 """
+
 from __future__ import annotations
 
 from . import adam, cmaes, gd, lm, random_search

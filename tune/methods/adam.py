@@ -4,6 +4,7 @@ A step proposes u' = u - lr adam(clip(grad)); a non-finite loss or gradient at u
 above `blowup` times the current one, refuses it (u and the optimiser state kept) and
 multiplies lr by `lr_cut`.
 """
+
 from __future__ import annotations
 
 import jax
@@ -28,8 +29,9 @@ def _unleaves(template, leaves):
     tl, tdef = jax.tree_util.tree_flatten(template)
     if len(tl) != len(leaves):
         raise ValueError("checkpoint optimiser state does not match the optimiser")
-    return jax.tree_util.tree_unflatten(tdef, [jnp.asarray(np.asarray(v, np.asarray(t).dtype))
-                                               for t, v in zip(tl, leaves)])
+    return jax.tree_util.tree_unflatten(
+        tdef, [jnp.asarray(np.asarray(v, np.asarray(t).dtype)) for t, v in zip(tl, leaves)]
+    )
 
 
 def _vg(obj, opts):
@@ -40,8 +42,14 @@ def init(obj, u0, opts):
     u0 = np.asarray(u0, np.float64)
     loss, g, t = _vg(obj, opts)(u0)
     loss = float(loss)
-    st = dict(u=u0.tolist(), loss=loss, grad=np.asarray(g, float).tolist(),
-              opt_state=_leaves(_tx(opts).init(u0)), lr=float(opts["lr"]), terms=floats(t))
+    st = dict(
+        u=u0.tolist(),
+        loss=loss,
+        grad=np.asarray(g, float).tolist(),
+        opt_state=_leaves(_tx(opts).init(u0)),
+        lr=float(opts["lr"]),
+        terms=floats(t),
+    )
     return st, Eval(finite(loss, g), not finite(loss, g), loss, st["terms"], len(obj.names), 1, f"lr {st['lr']:.3g}")
 
 
@@ -56,8 +64,7 @@ def step(obj, st, opts):
     ok = finite(loss, g, u_new) and loss <= opts["blowup"] * st["loss"]
     st = dict(st)
     if ok:
-        st.update(u=np.asarray(u_new).tolist(), loss=loss, grad=g.tolist(), opt_state=_leaves(opt_new),
-                  terms=floats(t))
+        st.update(u=np.asarray(u_new).tolist(), loss=loss, grad=g.tolist(), opt_state=_leaves(opt_new), terms=floats(t))
         info = f"|g| {np.linalg.norm(g):.3g} | lr {st['lr']:.3g}"
     else:
         st["lr"] *= opts["lr_cut"]

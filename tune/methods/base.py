@@ -1,5 +1,6 @@
 """What every tuning method shares: the `Method` triple, the `Eval` of one iteration, and the
 small helpers (finiteness, ranking, JSON floats, random-number state, a batched random search)."""
+
 from __future__ import annotations
 
 from typing import Callable, NamedTuple

@@ -3,6 +3,7 @@ iteration, its population scored in one vmapped batch; a non-finite candidate is
 state["u"] is the best point so far. The optimiser is stored pickled (with NumPy's global
 random state, which `cma` samples from), so a resumed run continues bit-identically.
 """
+
 from __future__ import annotations
 
 import base64
@@ -45,8 +46,7 @@ def init(obj, u0, opts):
     es = cma.CMAEvolutionStrategy(u0, opts["sigma0"], o)
     loss, t = obj.loss(u0)
     st = dict(u=u0.tolist(), loss=float(loss), terms=floats(t), es=_dump(es))
-    return st, Eval(finite(loss), not finite(loss), st["loss"], st["terms"], len(obj.names), 0,
-                    f"popsize {es.popsize}")
+    return st, Eval(finite(loss), not finite(loss), st["loss"], st["terms"], len(obj.names), 0, f"popsize {es.popsize}")
 
 
 def step(obj, st, opts):

@@ -15,6 +15,7 @@ rollout per scenario, and shares the warm-up's compiled batch) and moves to the 
 falls; mu becomes that candidate's damping. If none falls, mu grows by `mu_up` and the
 iteration counts as rejected.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -31,15 +32,26 @@ def mu_factors(popsize: int) -> np.ndarray:
 
 def _model(obj, u, st):
     loss, g, H, t = obj.gauss_newton(u)
-    st.update(u=np.asarray(u, float).tolist(), loss=float(loss), g=np.asarray(g, float).tolist(),
-              H=np.asarray(H, float).tolist(), terms=floats(t))
+    st.update(
+        u=np.asarray(u, float).tolist(),
+        loss=float(loss),
+        g=np.asarray(g, float).tolist(),
+        H=np.asarray(H, float).tolist(),
+        terms=floats(t),
+    )
     return finite(loss, g, H)
 
 
 def init(obj, u0, opts):
     u0 = np.asarray(u0, np.float64)
-    st = dict(mu=float(opts["mu0"]), sigma=float(opts["sigma"]), warmup_left=int(opts["warmup"]),
-              rng=np.random.default_rng(opts["seed"]).bit_generator.state, g=None, H=None)
+    st = dict(
+        mu=float(opts["mu0"]),
+        sigma=float(opts["sigma"]),
+        warmup_left=int(opts["warmup"]),
+        rng=np.random.default_rng(opts["seed"]).bit_generator.state,
+        g=None,
+        H=None,
+    )
     if st["warmup_left"] > 0:
         loss, t = obj.loss(u0)
         st.update(u=u0.tolist(), loss=float(loss), terms=floats(t))
@@ -61,8 +73,10 @@ def _warmup_step(obj, st, opts):
         if not ok:
             raise ValueError("the loss's Gauss-Newton model is not finite at the warm start")
     n_roll = len(L) * len(obj.names)
-    info = f"warm-up {opts['warmup'] - st['warmup_left']}/{opts['warmup']}: best of {len(L)} " \
-           f"{'kept' if improved else 'no better'}, sigma {st['sigma']:.2g}"
+    info = (
+        f"warm-up {opts['warmup'] - st['warmup_left']}/{opts['warmup']}: best of {len(L)} "
+        f"{'kept' if improved else 'no better'}, sigma {st['sigma']:.2g}"
+    )
     return st, Eval(bool(improved), False, st["loss"], st["terms"], n_roll, jac, info)
 
 
@@ -100,7 +114,10 @@ def step(obj, st, opts):
         if not _model(obj, C[j], st):
             raise ValueError("the loss's Gauss-Newton model is not finite at an accepted point")
         st["mu"] = mu
-        return st, Eval(True, False, st["loss"], st["terms"], n_roll, 1,
-                        f"mu {mu:.2g} | step {np.linalg.norm(C[j] - u):.3g}")
+        return st, Eval(
+            True, False, st["loss"], st["terms"], n_roll, 1, f"mu {mu:.2g} | step {np.linalg.norm(C[j] - u):.3g}"
+        )
     st["mu"] *= opts["mu_up"]
-    return st, Eval(False, True, st["loss"], {}, n_roll, 0, f"REJECTED (no candidate lowers the loss), mu -> {st['mu']:.2g}")
+    return st, Eval(
+        False, True, st["loss"], {}, n_roll, 0, f"REJECTED (no candidate lowers the loss), mu -> {st['mu']:.2g}"
+    )
