@@ -3,13 +3,13 @@
     python -m benchmarks.chunk_sweep [--steps 11586] [--chunks 0,4,8,16,32,64] [--repeats 5]
                                      [--grad-steps 2000] [--no-grad] [--json FILE]
 
-1. One S1 DCAL rollout (record=False) with `simulation._chunked_scan` at each chunk size
+1. One S1 DCAL rollout (record=False) with `simulation.chunked_scan` at each chunk size
    (0: one lax.scan over all steps, no chunking); everything else as in `simulate`.
 2. Reverse-mode gradient of the S1 RMSE_Tc of RDCAL-AG w.r.t. its 8 default-tuned log-gains
    on --grad-steps steps, each as a multiple of the forward pass: `checkpoint=True`
    (jax.checkpoint per step, the default) with the chunked loop and with one scan, and
    jax.checkpoint around each 16-step inner scan instead of each step.
-The chunk size is swapped by replacing `simulation._chunked_scan` in this process (compiled
+The chunk size is swapped by replacing `simulation.chunked_scan` in this process (compiled
 functions are cleared in between); the library is not changed.
 """
 
@@ -31,7 +31,7 @@ from ._timing import machine, rate, s1_task, stats, timed
 PROG = "python -m benchmarks.chunk_sweep"
 
 
-_ORIGINAL = simulation._chunked_scan
+_ORIGINAL = simulation.chunked_scan
 
 
 def _one_scan(body, carry, xs, n, unroll=1, chunk=None):
@@ -39,12 +39,12 @@ def _one_scan(body, carry, xs, n, unroll=1, chunk=None):
 
 
 def _checkpointed_chunks(body, carry, xs, n, unroll=1, chunk=simulation.CHUNK):
-    """`_chunked_scan` with jax.checkpoint around each inner scan (not around each step)."""
+    """`chunked_scan` with jax.checkpoint around each inner scan (not around each step)."""
     return _ORIGINAL(body, carry, xs, n, unroll, chunk, wrap=jax.checkpoint)
 
 
 def _use(loop):
-    simulation._chunked_scan = loop
+    simulation.chunked_scan = loop
     jax.clear_caches()
 
 

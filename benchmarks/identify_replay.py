@@ -11,64 +11,31 @@ gains), whose error stays bounded (docs/RESULTS.md section 10).
 from __future__ import annotations
 
 import argparse
-from functools import partial
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 
 def replay(robot, sc, task, tau_cmd, n_sub=1):
-    """True joints q (N, 4) of the plant driven open loop by tau_cmd (N, 4)."""
-    from dcaljax.closed_loop import _plant
-    from dcaljax.dynamics import _M_ip
-    from dcaljax.kinematics import chain_angles, chain_constants, chain_rates, chain_state, inverse_kinematics
-    from dcaljax.scenarios import DELAY_MAX
-    from dcaljax.simulation import _hold_torque, _motor_link
+    """True joints q (N, 4) of simulate's plant (dcaljax.plant) driven open loop by tau_cmd (N, 4)."""
+    from dcaljax.dynamics import platform_mass
+    from dcaljax.kinematics import chain_angles, chain_constants, chain_state
+    from dcaljax.plant import make_plant, plant_init, plant_step
 
     dtype = task.dt.dtype
-    one = jnp.ones(4, dtype)
     ch = chain_constants(robot, dtype)
+    P = make_plant(robot, sc, ch, task.dt, n_sub)
     m_tp = robot.m_ip0 + jnp.where(task.obj >= 0, sc.payloads[jnp.maximum(task.obj, 0)], 0.0)
-    X0, Xd0 = task.X[0], task.Xd[0]
-    rest = _hold_torque(robot, X0, m_tp[0], dtype) + sc.tau_dist
-    J_m, I_l = (jnp.asarray(v, dtype) for v in _motor_link(robot, sc, jnp))
-    k = jnp.asarray(sc.joint_stiffness, dtype)
-    P = dict(
-        k=k,
-        c=jnp.asarray(sc.joint_damping, dtype),
-        rigid=jnp.isinf(k),
-        J_m=J_m * one,
-        I_l=I_l * one,
-        ideal=jnp.isinf(sc.torque_bw_hz),
-        w_c=2 * jnp.pi * sc.torque_bw_hz,
-        d=jnp.asarray(sc.delay_steps).astype(jnp.int32),
-    )
-    p0 = dict(
-        theta=inverse_kinematics(robot, X0) + (rest - sc.tau_dist) / k,
-        thetad=chain_rates(ch, chain_state(ch, X0), Xd0)[0],
-        tau_a=rest,
-        buf=jnp.broadcast_to(rest, (DELAY_MAX, 4)),
-    )
-    plant = partial(
-        _plant,
-        ch=ch,
-        sc=sc,
-        P=P,
-        I_true=(J_m + I_l) * one,
-        g_m_req=robot.g * robot.m_req * one,
-        grav=jnp.zeros(4, dtype).at[2].set(robot.g),
-        dt=task.dt,
-        n_sub=n_sub,
-    )
+    s0, _ = plant_init(P, task.X[0], task.Xd[0], m_tp[0])
 
     def body(c, xs):
-        X, Xd, p = c
+        X, Xd, s = c
         tau, mk = xs
-        Xn, Xdn, p, _ = plant(X, Xd, p, tau, _M_ip(robot, mk, dtype))
-        return (Xn, Xdn, p), chain_angles(chain_state(ch, X))
+        cs = chain_state(ch, X)
+        Xn, Xdn, s, _ = plant_step(P, X, Xd, cs, s, tau, platform_mass(robot, mk, dtype))
+        return (Xn, Xdn, s), chain_angles(cs)
 
-    return jax.lax.scan(body, (X0, Xd0, p0), (jnp.asarray(tau_cmd), m_tp))[1]
+    return jax.lax.scan(body, (task.X[0], task.Xd[0], s0), (jnp.asarray(tau_cmd), m_tp))[1]
 
 
 def main(argv=None):

@@ -4,7 +4,7 @@
 
 1. Kernels per step: the operations of the compiled inner loop body (record=False rollout),
    by HLO opcode; each fusion is one kernel launched by XLA's CPU runtime.
-2. The plant alone: a scan of `simulation._rk4` on the Cartesian plant (4 evaluations of the
+2. The plant alone: a scan of `plant.rk4` on the Cartesian plant (4 evaluations of the
    platform acceleration per step, constant torque), per step.
 3. The per-rollout precomputation (regressor W_u on every sample, noise samples, feedforward)
    against the whole rollout.
@@ -24,7 +24,8 @@ import jax.numpy as jnp
 import dcaljax as dj
 from dcaljax import cli
 from dcaljax.dynamics import cartesian_regressor
-from dcaljax.simulation import CHUNK, _rk4
+from dcaljax.plant import rk4 as _rk4
+from dcaljax.simulation import CHUNK
 
 from . import output
 from ._timing import machine, s1_task, stats, timed

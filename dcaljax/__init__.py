@@ -46,7 +46,7 @@ _EXPORTS = {
     ),
     "gainsio": ("load_gains", "load_schedule", "save_gains"),
     "devices": ("use_cpu_devices", "shard_batch"),
-    "fit": ("PaperFit", "paper_fit"),
+    "calibrated": ("PaperFit", "paper_fit"),
     "logs": ("Log", "load_log", "save_log"),
     "scenario_io": ("load_robot", "load_scenario", "save_scenario"),
     "montecarlo": ("sample_scenarios", "monte_carlo"),

@@ -24,7 +24,7 @@ from .devices import batch_sharding, pad_index, put_batch
 from .robot import T3KR
 from .scenarios import Scenario, validate
 from .plant import substeps_for
-from .simulation import Rollout, _simulate
+from .simulation import Rollout, simulate_jit
 from .trajectory import Task, TaskPlan, default_horizon, task_plan
 
 
@@ -122,6 +122,6 @@ def simulate_batch(
 def _batched(robot, controller, gains, scenarios, keys, task, per_run, n_steps, exact_sign, n_sub):
     def one(sc, key):
         t = task_plan(sc.a_max, robot, n_steps=n_steps) if task is None else task
-        return _simulate(robot, controller, gains, sc, key, t, exact_sign, False, False, 1, n_sub)
+        return simulate_jit(robot, controller, gains, sc, key, t, exact_sign, False, False, 1, n_sub)
 
     return jax.vmap(one, in_axes=(0 if per_run else None, 0))(scenarios, keys)

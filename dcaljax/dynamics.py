@@ -29,7 +29,8 @@ from .kinematics import (
 from .robot import T3KR
 
 
-def _M_ip(robot: T3KR, m_tp, dtype):
+def platform_mass(robot: T3KR, m_tp, dtype):
+    """The platform's Cartesian mass diagonal M_ip (4,): m_tp for x, y, z and i_ip for psi."""
     m = jnp.asarray(m_tp, dtype)
     return jnp.stack([m, m, m, jnp.asarray(robot.i_ip, dtype) + 0 * m])
 
@@ -54,20 +55,20 @@ def mass_matrix(robot: T3KR, q, m_tp, I_arm=None):
     """M(q) = I_arm + J^T M_ip J (4x4, kg m^2)."""
     dt = _dtype(q)
     J = jacobian(robot, q)
-    return jnp.diag(_I_arm(robot, I_arm, dt)) + J.T @ (_M_ip(robot, m_tp, dt)[:, None] * J)
+    return jnp.diag(_I_arm(robot, I_arm, dt)) + J.T @ (platform_mass(robot, m_tp, dt)[:, None] * J)
 
 
 def coriolis_term(robot: T3KR, q, qd, m_tp):
     """C(q, qd) qd = J^T M_ip Jdot qd (4,)."""
     dt = _dtype(q)
-    return jacobian(robot, q).T @ (_M_ip(robot, m_tp, dt) * jdot_qdot(robot, q, qd))
+    return jacobian(robot, q).T @ (platform_mass(robot, m_tp, dt) * jdot_qdot(robot, q, qd))
 
 
 def gravity_term(robot: T3KR, q, m_tp):
     """G(q) = g M_r cos q + J^T M_ip G (4,)."""
     dt = _dtype(q)
     return robot.g * robot.m_req * jnp.cos(q) + jacobian(robot, q).T @ (
-        _M_ip(robot, m_tp, dt) * _gravity_vec(robot, dt)
+        platform_mass(robot, m_tp, dt) * _gravity_vec(robot, dt)
     )
 
 
@@ -99,7 +100,7 @@ def total_energy(robot: T3KR, q, qd, m_tp, I_arm=None):
     dt = _dtype(q)
     X = forward_kinematics(robot, q)
     Xd = jacobian(robot, q) @ qd
-    T = 0.5 * jnp.sum(_I_arm(robot, I_arm, dt) * qd**2) + 0.5 * jnp.sum(_M_ip(robot, m_tp, dt) * Xd**2)
+    T = 0.5 * jnp.sum(_I_arm(robot, I_arm, dt) * qd**2) + 0.5 * jnp.sum(platform_mass(robot, m_tp, dt) * Xd**2)
     return T + robot.g * (robot.m_req * jnp.sum(jnp.sin(q)) + m_tp * X[2])
 
 
@@ -233,7 +234,7 @@ def cartesian_forward_dynamics(robot: T3KR, X, Xd, tau, m_tp, I_arm=None, viscou
         tau,
         I,
         robot.g * robot.m_req * jnp.ones(4, dt),
-        _M_ip(robot, m_tp, dt),
+        platform_mass(robot, m_tp, dt),
         _gravity_vec(robot, dt),
         viscous,
         coulomb,
@@ -244,7 +245,7 @@ def cartesian_energy(robot: T3KR, X, Xd, m_tp, I_arm=None):
     """total_energy expressed on the platform state (X, Xd)."""
     dt = _dtype(X)
     q, qd, _ = ik_derivatives(robot, X, Xd)
-    T = 0.5 * jnp.sum(_I_arm(robot, I_arm, dt) * qd**2) + 0.5 * jnp.sum(_M_ip(robot, m_tp, dt) * Xd**2)
+    T = 0.5 * jnp.sum(_I_arm(robot, I_arm, dt) * qd**2) + 0.5 * jnp.sum(platform_mass(robot, m_tp, dt) * Xd**2)
     return T + robot.g * (robot.m_req * jnp.sum(jnp.sin(q)) + m_tp * X[2])
 
 

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from .checks import positive_int
 from . import controllers as ctl
-from .dynamics import _M_ip
+from .dynamics import platform_mass
 from .kinematics import chain_angles, chain_constants, chain_state, inverse_kinematics
 from .metrics import DIVERGENCE_RAD, Summary, summary_init, summary_update  # noqa: F401
 from .precision import check_dtype
@@ -36,7 +36,6 @@ from .plant import (  # noqa: F401  (OMEGA_H, OMEGA_H_MAX, measure: re-exported,
     read,
     substeps_for,
 )
-from .plant import hold_torque as _hold_torque, motor_link as _motor_link, rk4 as _rk4, rk4_t as _rk4_t  # noqa: F401
 from .reference import reference
 from .robot import T3KR
 from .scenarios import Scenario, out_of_domain, validate
@@ -77,7 +76,7 @@ class Rollout(NamedTuple):
     q_m: jax.Array | None = None
 
 
-CHUNK = 16  # time steps per inner loop, see `_chunked_scan`
+CHUNK = 16  # time steps per inner loop, see `chunked_scan`
 SCHEDULES = {"carry": 2}  # gain schedules of `simulate`: name -> number of phases
 
 
@@ -88,7 +87,7 @@ def schedule_phases(schedule: str | None) -> int:
     return SCHEDULES.get(schedule, 1)
 
 
-def _chunked_scan(body, carry, xs, n, unroll=1, chunk=CHUNK, wrap=None):
+def chunked_scan(body, carry, xs, n, unroll=1, chunk=CHUNK, wrap=None):
     """lax.scan(body, carry, xs) over n steps as an outer scan over chunks of `chunk` steps.
 
     Same results as one scan. Speed: XLA's CPU runtime runs a loop body's operations one after
@@ -177,7 +176,7 @@ def simulate(
     if substeps is None:
         substeps = substeps_for(robot, scenario, task.dt)
     positive_int(substeps, "substeps")
-    return _simulate(
+    return simulate_jit(
         robot, controller, gains, scenario, key, task, exact_sign, record, checkpoint, unroll, int(substeps), schedule
     )
 
@@ -199,7 +198,7 @@ class Carry(NamedTuple):
 
 
 @partial(jax.jit, static_argnums=(1, 6, 7, 8, 9, 10, 11))
-def _simulate(
+def simulate_jit(
     robot,
     controller,
     gains,
@@ -213,6 +212,8 @@ def _simulate(
     n_sub=1,
     schedule=None,
 ):
+    """The compiled loop behind `simulate` (static arguments by position, no input checks);
+    `simulate_batch` vmaps it."""
     law = ctl.get(controller, exact_sign)
     dtype, dt = task.dt.dtype, task.dt
     n = task.n_steps if isinstance(task, TaskPlan) else task.t.shape[0]
@@ -257,7 +258,7 @@ def _simulate(
         de = alpha * c.de_f + (1 - alpha) * ((st.ref.q - qv) - c.e_prev) / dt
         tau, law_state = law.step(g, c.law, ctl.Meas(qm, st.ref.qd - de), st.ref, model, dt)
         tau_app = jnp.where(sc.saturate > 0, jnp.clip(tau, -lim, lim), tau)
-        Xn, Xdn, p, tau_j = plant_step(P, c.X, c.Xd, cs, c.plant, tau_app, _M_ip(robot, st.m_tp, dtype))
+        Xn, Xdn, p, tau_j = plant_step(P, c.X, c.Xd, cs, c.plant, tau_app, platform_mass(robot, st.m_tp, dtype))
         bad = ~jnp.all(jnp.isfinite(p.theta)) if P.flex else None
         s = summary_update(
             c.summary, st.mask, c.X, c.Xd, st.X, q, st.ref.q, tau, c.tau_prev, lim, st.k, task.release_index, dt, bad
@@ -265,7 +266,7 @@ def _simulate(
         out = (q, c.X, c.Xd, tau, log, tau_j if P.hw else None, qm) if record else None
         return Carry(Xn, Xdn, law_state, st.ref.q - qv, de, tau, s, p, cur), out
 
-    end, ys = _chunked_scan(jax.checkpoint(body) if checkpoint else body, carry0, src.xs, n, unroll)
+    end, ys = chunked_scan(jax.checkpoint(body) if checkpoint else body, carry0, src.xs, n, unroll)
     summ, traj, tau_applied, q_m = end.summary, [None] * 12, None, None
     if record:
         q, X, Xd, tau, lg, tau_applied, q_m = ys

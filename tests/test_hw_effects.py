@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax.dynamics import _M_ip, two_mass_energy
+from dcaljax.dynamics import platform_mass, two_mass_energy
 from dcaljax.kinematics import chain_constants, chain_rates, chain_state
 from dcaljax.plant import PlantState, make_plant, measure, plant_init, plant_step
 from dcaljax.scenarios import DELAY_MAX, HW_OFF
@@ -62,7 +62,7 @@ def test_joint_damping_dissipates_c_times_slip_squared(robot, c):
     q = dj.inverse_kinematics(robot, X)
     s = PlantState(theta=q + jnp.array([2e-3, -1e-3, 1.5e-3, -2e-3]), thetad=jnp.array([1.0, -0.5, 0.3, 0.8]))
     ch = P.ch
-    Xn, Xdn, sn, _ = plant_step(P, X, Xd, chain_state(ch, X), s, jnp.zeros(4), _M_ip(robot, M_TP, jnp.float64))
+    Xn, Xdn, sn, _ = plant_step(P, X, Xd, chain_state(ch, X), s, jnp.zeros(4), platform_mass(robot, M_TP, jnp.float64))
     E = lambda X, Xd, s: float(two_mass_energy(robot, X, Xd, s.theta, s.thetad, M_TP, k, P.J_m, P.I_l))
     slip2 = lambda X, Xd, s: float(jnp.sum((s.thetad - chain_rates(ch, chain_state(ch, X), Xd)[0]) ** 2))
     dissipated = c * dt * 0.5 * (slip2(X, Xd, s) + slip2(Xn, Xdn, sn))
@@ -79,7 +79,7 @@ def test_current_loop_step_response(robot):
     s, X, Xd = PlantState(tau_a=jnp.zeros(4)), jnp.array([0.0, 0.0, -0.8, 0.0]), jnp.zeros(4)
     seen = []
     for _ in range(4):
-        _, _, s, tau_j = plant_step(P, X, Xd, chain_state(P.ch, X), s, u, _M_ip(robot, M_TP, jnp.float64))
+        _, _, s, tau_j = plant_step(P, X, Xd, chain_state(P.ch, X), s, u, platform_mass(robot, M_TP, jnp.float64))
         seen.append(np.asarray(tau_j))
     t = np.arange(4) * dt
     np.testing.assert_allclose(np.array(seen), np.outer(1 - np.exp(-2 * np.pi * f * t), u), rtol=1e-12, atol=1e-12)
@@ -97,7 +97,13 @@ def test_torque_buffer_delays_exactly_d_samples(robot, d):
     seen = []
     for k in range(DELAY_MAX + 2):
         _, _, s, tau_j = plant_step(
-            P, X, Xd, chain_state(P.ch, X), s, pulse if k == 0 else jnp.zeros(4), _M_ip(robot, M_TP, jnp.float64)
+            P,
+            X,
+            Xd,
+            chain_state(P.ch, X),
+            s,
+            pulse if k == 0 else jnp.zeros(4),
+            platform_mass(robot, M_TP, jnp.float64),
         )
         seen.append(np.asarray(tau_j))
     want = np.zeros((DELAY_MAX + 2, 4))

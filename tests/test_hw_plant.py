@@ -12,10 +12,11 @@ import pytest
 
 import dcaljax as dj
 from conftest import short_task
-from dcaljax.dynamics import _M_ip, friction, two_mass_acceleration, two_mass_energy
+from dcaljax.dynamics import platform_mass, friction, two_mass_acceleration, two_mass_energy
 from dcaljax.kinematics import chain_constants, chain_rates, chain_state
 from dcaljax.scenarios import DELAY_MAX, HW_FIELDS, HW_OFF, hardware, stack
-from dcaljax.simulation import _rk4_t, substeps_for
+from dcaljax.plant import rk4_t as _rk4_t
+from dcaljax.simulation import substeps_for
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +52,7 @@ def _free_plant(robot, k, c, viscous=0.0, u=None, m_tp=7.28):
     J_m = robot.gear_ratio**2 * robot.I_act * one
     I_l = (robot.I_arm - robot.I_act) * one
     grav = jnp.zeros(4).at[2].set(robot.g)
-    M_ip = _M_ip(robot, m_tp, jnp.float64)
+    M_ip = platform_mass(robot, m_tp, jnp.float64)
     u = (lambda t: jnp.zeros(4)) if u is None else u
 
     def f(t, P, V):
@@ -271,7 +272,7 @@ def test_substeps_follow_the_mode(robot, task):
     J_m = robot.I_act * jnp.ones(4)
     ch = chain_constants(robot)
     one, grav = jnp.ones(4), jnp.zeros(4).at[2].set(robot.g)
-    M_ip = _M_ip(robot, 7.28, jnp.float64)
+    M_ip = platform_mass(robot, 7.28, jnp.float64)
     g = lambda t, P, V: jnp.concatenate(
         two_mass_acceleration(
             ch,

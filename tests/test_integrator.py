@@ -1,4 +1,4 @@
-"""The simulator's own integrator, `simulation._rk4` on the Cartesian plant of `simulate`
+"""The simulator's own integrator, `plant.rk4` on the Cartesian plant of `simulate`
 (platform state (X, Xdot), eq. (1)/(9) multiplied by K^T): energy conservation with zero
 torque and fourth-order convergence shown by halving the step."""
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax.simulation import _rk4
+from dcaljax.plant import rk4 as _rk4
 
 X0 = jnp.array([0.05, -0.04, -0.80, 0.0])  # inside the workspace
 XD0 = jnp.array([0.1, 0.05, 1.8, -0.2])  # tossed upward: stays inside for 0.3 s (test_dynamics.py)

@@ -289,13 +289,13 @@ def test_unknown_scenario():
 def test_chunked_scan_equals_scan():
     """The simulator's two-level time loop gives lax.scan's carry and outputs, for n below,
     at and off a multiple of the chunk."""
-    from dcaljax.simulation import CHUNK, _chunked_scan
+    from dcaljax.simulation import CHUNK, chunked_scan
 
     body = lambda c, x: (0.9 * c + jnp.sin(x[0]) * x[1], c * x[1])
     for n in (CHUNK - 3, 2 * CHUNK, 5 * CHUNK + 7):
         xs = (jnp.linspace(0.0, 3.0, n), jnp.cos(jnp.arange(n) * 0.1))
         for unroll in (1, 3):
-            c1, y1 = _chunked_scan(body, jnp.ones(2), xs, n, unroll)
+            c1, y1 = chunked_scan(body, jnp.ones(2), xs, n, unroll)
             c2, y2 = jax.lax.scan(body, jnp.ones(2), xs)
             np.testing.assert_array_equal(np.asarray(c1), np.asarray(c2))
             np.testing.assert_array_equal(np.asarray(y1), np.asarray(y2))

@@ -148,7 +148,7 @@ def _main(argv) -> int:
     )
     g = study_gains(cfg.laws, gains, cfg.k_scale)
     if cfg.model == "fit":
-        from ..fit import paper_fit
+        from ..calibrated import paper_fit
 
         fit = paper_fit()
         robot, g = fit.robot, {law: fit.gains[law] for law in cfg.laws}
