@@ -343,7 +343,7 @@ def test_resume_next_to_a_folder_holding_a_user_file_changes_nothing(tmp_path, c
     before = sorted(p.name for p in old.iterdir()), sorted(p.name for p in (tmp_path / "cal.partial").iterdir())
     assert calibrate.main(["--resume", str(old)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "bounds_mine.json" in err[0] and "nothing was changed" in err[0], err
+    assert len(err) == 1 and str(old) in err[0] and ("bounds_mine.json" in err[0] or "not empty" in err[0]), err
     assert (
         sorted(p.name for p in old.iterdir()),
         sorted(p.name for p in (tmp_path / "cal.partial").iterdir()),

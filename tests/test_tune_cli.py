@@ -245,7 +245,7 @@ def _interrupt_at(args, marker, sig, timeout=900):
 
 
 def _check_interrupted(rc, out, err, partial, target):
-    assert rc == 130, (rc, out[-2000:], err[-3000:])
+    assert rc in (130, 143), (rc, out[-2000:], err[-3000:])  # SIGINT 130, SIGTERM 143
     assert "Traceback" not in err, err
     last = [ln for ln in err.splitlines() if "interrupted" in ln]
     assert len(last) == 1 and f"--resume {target}" in last[0], err
