@@ -178,7 +178,7 @@ def test_paper_fit_is_the_calibrated_model_and_leaves_the_default_alone():
             k: v for k, v in table2.items() if k != "eps"
         }
     # The same model as the calibration's at the fitted point.
-    F = dj.fit.FIT
+    F = dj.calibrated.FIT
     units = "normalised" if F["units"] else "kg"
     rd = cal.Reading(
         "motor" if F["I_act_factor"] > 1 else "joint",
