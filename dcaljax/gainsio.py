@@ -7,13 +7,12 @@ written atomically through `dcaljax.io`.
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
 
 from . import controllers as ctl
-from .io import atomic_open, check_out_folder, write_json  # noqa: F401  (re-exported: callers import them here)
+from .io import atomic_open, check_out_folder, read_json, write_json  # noqa: F401  (re-exported: callers import them here)
 
 
 def save_gains(path, controller: str, gains: dict, schedule: str | None = None, **extra) -> None:
@@ -58,13 +57,7 @@ def load_schedule(path) -> tuple[str, dict, str | None]:
     """(controller, gains, schedule) from a gains file, as `load_gains`, also for a file whose
     "schedule" names a `simulate` gain schedule (then each gain has a list per phase; None:
     no schedule)."""
-    try:
-        with open(path) as f:
-            doc = json.load(f)
-    except OSError as e:
-        raise ValueError(f"cannot read gains file {path}: {e.strerror or e}") from None
-    except (ValueError, RecursionError) as e:  # JSONDecodeError, UnicodeDecodeError, a too long integer
-        raise ValueError(f"gains file {path} is not valid JSON: {e}") from None
+    doc = read_json(path, "gains file")
     if not isinstance(doc, dict) or "controller" not in doc or "gains" not in doc:
         raise ValueError(f'gains file {path} must hold {{"controller": ..., "gains": {{...}}}}')
     name, gains, schedule = doc["controller"], doc["gains"], doc.get("schedule")

@@ -1,7 +1,8 @@
-"""Atomic file writes, shared by the gains files and every output of the command-line tools.
+"""Reading JSON and atomic file writes, shared by the gains files and every output of the command-line tools.
 
     with atomic_open(path) as f: ...      # appears at `path` only when the block ends without error
     write_json(path, obj)                  # strict JSON, atomically: no NaN or Infinity in it
+    read_json(path, "gains file")          # the document, or a ValueError in one line
 
 JSON has no NaN or Infinity (Python's json writes them anyway, and other readers refuse
 the file): `strict` writes NaN as null and +-inf as the strings "inf" / "-inf", which
@@ -77,6 +78,18 @@ def strict(obj):
 def dumps(obj, indent=1) -> str:
     """Strict JSON text of `obj` (`strict`), ending with a newline."""
     return json.dumps(strict(obj), indent=indent, allow_nan=False) + "\n"
+
+
+def read_json(path, what: str = "file"):
+    """The JSON document at `path`; ValueError in one line naming `what`, the file and the problem
+    (unreadable; not JSON: a decoding error, an integer too long, nesting too deep)."""
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except OSError as e:
+        raise ValueError(f"cannot read {what} {path}: {e.strerror or e}") from None
+    except (ValueError, RecursionError) as e:  # JSONDecodeError, UnicodeDecodeError, a too long integer
+        raise ValueError(f"{what} {path} is not valid JSON: {e}") from None
 
 
 def write_json(path, obj, indent=1) -> None:

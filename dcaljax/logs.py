@@ -20,6 +20,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .io import read_json
+from .version import versions
+
 FORMAT, VERSION, JOINTS = "dcaljax-log", 1, 4
 GROUPS = {
     "t": ("s", 1),
@@ -59,20 +62,6 @@ def header_path(path) -> str:
     """RUN.json beside RUN.csv."""
     root, ext = os.path.splitext(os.fspath(path))
     return root + ".json" if ext == ".csv" else os.fspath(path) + ".json"
-
-
-def _versions() -> dict:
-    import platform
-
-    import jax
-
-    try:
-        from importlib.metadata import version
-
-        own = version("dcaljax")
-    except Exception:  # not installed: run from a source tree
-        own = "source"
-    return {"dcaljax": own, "jax": jax.__version__, "numpy": np.__version__, "python": platform.python_version()}
 
 
 def save_log(
@@ -122,7 +111,7 @@ def save_log(
         "scenario": scenario_to_json(scenario),
         "robot": robot_to_json(robot or T3KR()),
         "task": {"a_max": float(scenario.a_max), "n_steps": n},
-        "versions": _versions(),
+        "versions": versions(),
         **extra,
     }
     table = np.concatenate([data[g] for g in GROUPS], axis=1)
@@ -141,13 +130,7 @@ def load_log(path) -> Log:
     """The log at `path` (RUN.csv; its header RUN.json beside it), checked by `check_log`:
     ValueError with one line naming the file and the problem."""
     hp = header_path(path)
-    try:
-        with open(hp) as f:
-            header = json.load(f)
-    except OSError as e:
-        raise ValueError(f"log {path}: cannot read its header {hp}: {e.strerror or e}") from None
-    except (ValueError, RecursionError) as e:
-        raise ValueError(f"log {path}: header {hp} is not valid JSON: {e}") from None
+    header = read_json(hp, "log header")
     try:
         with open(path, newline="") as f:
             rows = list(csv.reader(f))

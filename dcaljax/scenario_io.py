@@ -12,11 +12,11 @@ Floats are written as Python's repr (a load gives back the same bits).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 
 import numpy as np
 
+from .io import read_json
 from .robot import T3KR
 from .scenarios import HW_FIELDS, SENSING_FIELDS, Scenario, make_scenario, validate
 
@@ -87,13 +87,7 @@ def scenario_from_json(doc, source: str = "scenario") -> Scenario:
 
 
 def _read(path) -> dict:
-    try:
-        with open(path) as f:
-            doc = json.load(f)
-    except OSError as e:
-        raise ValueError(f"cannot read scenario file {path}: {e.strerror or e}") from None
-    except (ValueError, RecursionError) as e:
-        raise ValueError(f"scenario file {path} is not valid JSON: {e}") from None
+    doc = read_json(path, "scenario file")
     if not isinstance(doc, dict) or doc.get("format") != FORMAT or "scenario" not in doc:
         raise ValueError(f'scenario file {path} is not a {FORMAT} file (needs "format": "{FORMAT}" and "scenario")')
     if doc.get("version") != VERSION:

@@ -1,5 +1,6 @@
 """`version()`: the installed package's version, else the one in the checkout's pyproject.toml
-(`dcaljax.__version__`, computed on first use: reading package metadata takes a while)."""
+(`dcaljax.__version__`, computed on first use: reading package metadata takes a while);
+`versions()`: it and those of the libraries a result depends on."""
 
 from __future__ import annotations
 
@@ -27,3 +28,20 @@ def version() -> str:
         return installed("dcaljax")
     except PackageNotFoundError:
         return _from_pyproject()
+
+
+def versions() -> dict:
+    """{dcaljax, jax, jaxlib, numpy, python}: the versions a log or a results file records."""
+    import platform
+
+    import jax
+    import jaxlib
+    import numpy as np
+
+    return {
+        "dcaljax": version(),
+        "jax": jax.__version__,
+        "jaxlib": jaxlib.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+    }

@@ -179,7 +179,7 @@ def test_config_round_trip_and_damaged_files(tmp_path):
         cli.config_from_json(Config, {**doc, "controllers": ["dcal", "dcal"]}, "c")
     bad = tmp_path / "config.json"
     bad.write_text('{"n": 3,')
-    with pytest.raises(cli.UsageError, match=r"config.json is damaged.*delete it"):
+    with pytest.raises(cli.UsageError, match=r"config.json is not valid JSON.*delete it"):
         cli.read_json(bad, "delete it")
 
 
@@ -363,7 +363,7 @@ def test_montecarlo_interrupt_then_resume_equals_one_run(tmp_path):
     part = tmp_path / "mc.partial"
     kept = [f for f in os.listdir(part / "resume") if f.endswith(".npz")]
     assert 1 <= len(kept) < 60 and not out.exists()
-    for damage, msg in (("resume/config.json", "config.json is damaged"), (f"resume/{kept[0]}", kept[0])):
+    for damage, msg in (("resume/config.json", "config.json is not valid JSON"), (f"resume/{kept[0]}", kept[0])):
         broken = tmp_path / "broken.partial"  # a damaged copy is named, with what to do
         shutil.copytree(part, broken)
         (broken / damage).write_bytes((broken / damage).read_bytes()[:40])

@@ -307,22 +307,14 @@ def _setup(a):
     (Config None and a message for target: a finished run, nothing to resume)."""
     if a.resume is not None:
         given = [k for k in RUN_OPTIONS if getattr(a, k) is not None] + (["overwrite"] if a.overwrite else [])
-        if given:
-            raise cli.UsageError(
-                f"--resume takes its settings from the run's {CONFIG}; do not pass "
-                + ", ".join("--" + k.replace("_", "-") for k in given)
-            )
-        out = cli.OutputFolder(a.resume, NAME, resume=True, option="--resume")
-        if not os.path.isdir(out.partial):
+        out, folder = checkpoint.resume_folder(a.resume, NAME, given)
+        if folder == out.path:
             return None, out, f"{a.resume} is already finished; nothing to do"
-        src = os.path.join(out.partial, CONFIG)
-        remedy = f"the run cannot be resumed; delete {out.partial} and start again"
+        src = os.path.join(folder, CONFIG)
+        remedy = f"the run cannot be resumed; delete {folder} and start again"
         cfg = cli.config_from_json(Config, cli.read_json(src, remedy, "run configuration"), src)
-        checkpoint.check_finite(out.partial, sorted(os.listdir(out.partial)), remedy)
-        if os.path.isdir(out.path) and os.listdir(out.path):  # e.g. an interrupted --overwrite of DIR
-            checkpoint.check_own(out.path, NAME, "--resume", out.partial)
-            out = cli.OutputFolder(a.resume, NAME, resume=True, overwrite=True, option="--resume")
-        return cfg, out, a.resume
+        checkpoint.check_finite(folder, sorted(os.listdir(folder)), remedy)
+        return cfg, checkpoint.over_interrupted(out, a.resume, NAME), a.resume
     kw = {k: getattr(a, k) for k in RUN_OPTIONS if k != "out" and getattr(a, k) is not None}
     cfg = Config(**kw)
     cfg.check()

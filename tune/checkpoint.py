@@ -115,6 +115,27 @@ def foreign(folder: str, prog: str) -> list | None:
     return sorted(out)
 
 
+def resume_folder(resume: str, prog: str, given) -> tuple:
+    """--resume DIR: UsageError for the options `given` (names) that would change the run, else
+    (its OutputFolder, the folder holding the run: DIR.partial while unfinished, else DIR)."""
+    if given:
+        raise cli.UsageError(
+            f"--resume takes its settings from the run's {CONFIG}; do not pass "
+            + ", ".join("--" + k.replace("_", "-") for k in given)
+        )
+    out = cli.OutputFolder(resume, prog, resume=True, option="--resume")
+    return out, (out.partial if os.path.isdir(out.partial) else out.path)
+
+
+def over_interrupted(out, resume: str, prog: str):
+    """The OutputFolder to resume in: over DIR when DIR stands beside DIR.partial (an interrupted
+    --overwrite of DIR) and holds only what `prog` wrote (else UsageError), else `out`."""
+    if not (os.path.isdir(out.path) and os.listdir(out.path)):
+        return out
+    check_own(out.path, prog, "--resume", out.partial)
+    return cli.OutputFolder(resume, prog, resume=True, overwrite=True, option="--resume")
+
+
 def check_own(path: str, prog: str, why: str, partial: str) -> None:
     """UsageError unless `path` holds only what `prog` wrote (checked before anything is moved)."""
     bad = foreign(path, prog)

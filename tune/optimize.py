@@ -376,33 +376,17 @@ def config_from_args(a, devices: int) -> Config:
     return cfg
 
 
-def _resume_setup(a):
-    """(OutputFolder, raw config document, folder holding it) of --resume DIR; UsageError for
-    options that would change the run."""
-    given = (
-        [k for k in RUN_OPTIONS if getattr(a, k) is not None]
-        + (["per_joint"] if a.per_joint else [])
-        + (["no_torque_constraint"] if a.no_torque_constraint else [])
-        + (["deflection"] if a.deflection else [])
-    )
-    if given or a.overwrite:
-        opts = ", ".join("--" + k.replace("_", "-") for k in given + (["overwrite"] if a.overwrite else []))
-        raise UsageError(f"--resume takes its settings from the run's {CONFIG}; do not pass {opts}")
-    out = cli.OutputFolder(a.resume, NAME, resume=True, option="--resume")
-    folder = out.partial if os.path.isdir(out.partial) else out.path
+def _resume(a):
+    """(cfg, OutputFolder, checkpoint states, finished) of --resume DIR, checked before any work
+    (states: a message instead when the run has nothing left to do)."""
+    flags = ("per_joint", "no_torque_constraint", "deflection", "overwrite")
+    given = [k for k in RUN_OPTIONS if getattr(a, k) is not None] + [k for k in flags if getattr(a, k)]
+    out, folder = checkpoint.resume_folder(a.resume, NAME, given)
     src = os.path.join(folder, CONFIG)
     doc = cli.read_json(
         src, f"the run cannot be resumed; restore it, or delete {folder} and start again", "run configuration"
     )
-    return out, doc, folder
-
-
-def _resume(a):
-    """(cfg, OutputFolder, checkpoint states, finished) of --resume DIR, checked before any work
-    (states: a message instead when the run has nothing left to do)."""
-    out, doc, folder = _resume_setup(a)
     remedy = f"the run cannot be resumed; delete {folder} and start again"
-    src = os.path.join(folder, CONFIG)
     nd_run = doc.get("devices") if isinstance(doc, dict) else None
     if a.devices is not None and isinstance(nd_run, int) and a.devices != nd_run:
         raise UsageError(
@@ -438,9 +422,8 @@ def _resume(a):
         if idle:
             return cfg, out, idle, finished
         checkpoint.check_own(out.path, NAME, "--resume", out.partial)
-    elif os.path.isdir(out.path) and os.listdir(out.path):  # e.g. an interrupted --overwrite of DIR
-        checkpoint.check_own(out.path, NAME, "--resume", out.partial)
-        out = cli.OutputFolder(a.resume, NAME, resume=True, overwrite=True, option="--resume")
+    else:
+        out = checkpoint.over_interrupted(out, a.resume, NAME)
     return cfg, out, states, finished
 
 

@@ -6,6 +6,7 @@ import dataclasses
 import json
 import typing
 
+from .. import io
 from ..io import dumps
 from .errors import UsageError
 
@@ -15,12 +16,9 @@ INF = ("inf", "-inf")  # non-finite floats as strict JSON holds them (dcaljax.io
 def read_json(path, remedy: str, what: str = "file"):
     """The JSON document of `path`; UsageError naming the file, the problem and `remedy`."""
     try:
-        with open(path) as f:
-            return json.load(f)
-    except OSError as e:
-        raise UsageError(f"cannot read {what} {path}: {e.strerror or e}; {remedy}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise UsageError(f"{what} {path} is damaged (not valid JSON: {e}); {remedy}") from None
+        return io.read_json(path, what)
+    except ValueError as e:
+        raise UsageError(f"{e}; {remedy}") from None
 
 
 def _is(v, tp) -> bool:

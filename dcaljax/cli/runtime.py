@@ -170,23 +170,15 @@ def provenance(config=None) -> dict:
     """What a results file records to be reproduced: the versions of dcaljax, jax, jaxlib, numpy
     and Python, the git commit when known, the precision, the devices and processes, and the
     full configuration `config` (a dataclass or a JSON-able dict). Call after `use_devices`."""
-    import platform
-
     import jax
-    import jaxlib
-    import numpy as np
 
-    from .. import version
+    from ..version import versions
 
     if dataclasses.is_dataclass(config) and not isinstance(config, type):
         config = dataclasses.asdict(config)
     devs = jax.devices()
     return {
-        "dcaljax": version.version(),
-        "jax": jax.__version__,
-        "jaxlib": jaxlib.__version__,
-        "numpy": np.__version__,
-        "python": platform.python_version(),
+        **versions(),
         "commit": git_commit(),
         "x64": bool(jax.config.jax_enable_x64),
         "platform": devs[0].platform,
