@@ -168,6 +168,18 @@ def _check_done(done: dict, controllers, n: int, c: int) -> dict:
     return done
 
 
+def _law_names(controllers) -> tuple:
+    """controllers (a name or a sequence) as a tuple; ValueError for none, an unknown or a repeated name."""
+    controllers = (controllers,) if isinstance(controllers, str) else tuple(controllers)
+    if not controllers:
+        raise ValueError("no controller given")
+    for c in controllers:
+        ctl.check_name(c)
+    if len(set(controllers)) != len(controllers):
+        raise ValueError(f"controllers repeat a name: {', '.join(controllers)}")
+    return controllers
+
+
 def monte_carlo(
     controllers,
     gains,
@@ -203,13 +215,7 @@ def monte_carlo(
     batch (`substeps_for`; 1 for rigid joints and for S1-hw's stiffness range).
     ValueError for bad controllers, gains or scenarios (`check_scenarios`).
     """
-    controllers = (controllers,) if isinstance(controllers, str) else tuple(controllers)
-    if not controllers:
-        raise ValueError("no controller given")
-    for c in controllers:
-        ctl.check_name(c)
-    if len(set(controllers)) != len(controllers):
-        raise ValueError(f"controllers repeat a name: {', '.join(controllers)}")
+    controllers = _law_names(controllers)
     gains = _gains_for(controllers, gains)
     robot = robot or T3KR()
     n = check_scenarios(scenarios)
@@ -226,9 +232,8 @@ def monte_carlo(
 
     def batch(start):
         idx = pad_index(n, c, start)  # a last short chunk repeats the last run
-        return put_batch(jax.tree_util.tree_map(lambda a: a[idx], host), sharding), put_batch(
-            idx.astype(np.int32), sharding
-        )
+        sub = jax.tree_util.tree_map(lambda a: a[idx], host)
+        return put_batch(sub, sharding), put_batch(idx.astype(np.int32), sharding)
 
     runs, summary, timing = {}, {}, {}
     for name in controllers:

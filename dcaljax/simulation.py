@@ -267,8 +267,13 @@ def simulate_jit(
         return Carry(Xn, Xdn, law_state, st.ref.q - qv, de, tau, s, p, cur), out
 
     end, ys = chunked_scan(jax.checkpoint(body) if checkpoint else body, carry0, src.xs, n, unroll)
+    return _rollout(robot, task, src, lim, end, ys if record else None)
+
+
+def _rollout(robot, task, src, lim, end: Carry, ys) -> Rollout:
+    """The Rollout of the scan's final carry and its recorded outputs (None: the summary only)."""
     summ, traj, tau_applied, q_m = end.summary, [None] * 12, None, None
-    if record:
+    if ys is not None:
         q, X, Xd, tau, lg, tau_applied, q_m = ys
         traj = [
             task.t,
@@ -284,14 +289,5 @@ def simulate_jit(
             src.xs[3],
             task.mask,
         ]
-    return Rollout(
-        *traj,
-        task.release_times,
-        task.target,
-        lim,
-        jnp.asarray(robot.gear_ratio, dtype),
-        summ,
-        summ.diverged,
-        tau_applied,
-        q_m,
-    )
+    gear = jnp.asarray(robot.gear_ratio, lim.dtype)
+    return Rollout(*traj, task.release_times, task.target, lim, gear, summ, summ.diverged, tau_applied, q_m)

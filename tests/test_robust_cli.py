@@ -22,7 +22,7 @@ def _main(*args):
 
 
 def _config(*args):
-    a = opt._parser().parse_args(list(args))
+    a = opt.parser().parse_args(list(args))
     return opt.config_from_args(a, 1)
 
 

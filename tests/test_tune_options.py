@@ -96,7 +96,7 @@ def test_deflection_tunes_the_compensated_law_with_k_hat(tmp_path):
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["deflection"] is True and cfg["controller"] == "rdcal_ag_defl"
     assert opt.config_from_args(
-        opt._parser().parse_args(["--deflection", "--controller", "all"]), 1
+        opt.parser().parse_args(["--deflection", "--controller", "all"]), 1
     ).controllers == tuple(f"{n}_defl" for n in opt.ALL_LAWS)
 
 
@@ -104,5 +104,5 @@ def test_deflection_from_init_gains_adds_k_hat(tmp_path):
     """--init with the plain law's gains: the compensated law starts from them plus k_hat = K_HAT0."""
     p = tmp_path / "g.json"
     dj.save_gains(p, "dcal", dj.paper_gains("dcal"))
-    cfg = opt.config_from_args(opt._parser().parse_args(["--deflection", "--init", str(p)]), 1)
+    cfg = opt.config_from_args(opt.parser().parse_args(["--deflection", "--init", str(p)]), 1)
     assert cfg.controllers == ("dcal_defl",) and cfg.init_gains == {**dj.paper_gains("dcal"), "k_hat": K_HAT0}

@@ -75,8 +75,15 @@ def method_text(cfg) -> str:
 
 
 def _report_md(cfg, r, train_names) -> str:
-    name, sb, sa, tm = r["controller"], r["before"], r["after"], r["tau_max"]
-    L = [f"# Tuned gains of {name}", ""]
+    L = _summary_md(cfg, r, train_names) + _before_after_md(cfg, r) + _monte_carlo_md(r)
+    if r.get("validation"):
+        L += _validation_md(r["validation"], r["targets"], r["tau_max"])
+    return "\n".join(L + _gains_md(cfg, r))
+
+
+def _summary_md(cfg, r, train_names) -> list:
+    """The title, the method and loss, the training run."""
+    L = [f"# Tuned gains of {r['controller']}", ""]
     L.append(
         f"{method_text(cfg)} on {', '.join(train_names)}; "
         f"training noise seed {cfg.seed} (common random numbers). Loss = {_risk_text(cfg)} of RMSE_Tc (mm) + "
@@ -105,6 +112,13 @@ def _report_md(cfg, r, train_names) -> str:
             "The starting gains diverge, so the run started from the most stable of a few perturbations "
             "of them (see results.json, rescued_start)."
         )
+    return L
+
+
+def _before_after_md(cfg, r) -> list:
+    """Table 3 style: the start and tuned gains on the held-out noise seeds."""
+    sb, sa, tm = r["before"], r["after"], r["tau_max"]
+    L = []
     names = list(sb)  # the held-out scenarios (`eval_names`)
     both = "both" if len(names) == 2 else "all"
     cols = (
@@ -153,6 +167,12 @@ def _report_md(cfg, r, train_names) -> str:
         f"RMSE_Tc reduced by >= 30 % in {both} {_and(names)}: **{'yes' if ok30 else 'no'}**; tuned peak motor "
         f"torque within {tm:g} N m in {both}: **{'yes' if r['within_limit'] else 'no'}**.",
     ]
+    return L
+
+
+def _monte_carlo_md(r) -> list:
+    """The held-out Monte Carlo scenarios of --monte-carlo (none: [])."""
+    L = []
     if r["monte_carlo"]:
         L += [
             "",
@@ -167,8 +187,12 @@ def _report_md(cfg, r, train_names) -> str:
                 f"| {lab} | {s['n_runs']} | {s['n_diverged']} | {_fmt(c['mean'])} / {_fmt(c['median'])} / "
                 f"{_fmt(c['p95'])} | {_fmt(p['p95'])} / {_fmt(p['max'])} |"
             )
-    if r.get("validation"):
-        L += _validation_md(r["validation"], r["targets"], tm)
+    return L
+
+
+def _gains_md(cfg, r) -> list:
+    """The gains, start and tuned, and the files of the folder."""
+    L = []
     L += ["", "## Gains", "", "| gain | start | tuned | ratio |", "|---|---|---|---|"]
     fmt = lambda x: ", ".join(f"{y:.6g}" for y in np.ravel(x)) if isinstance(x, list) else f"{x:.6g}"
     for k, v in r["start_gains"].items():
@@ -186,7 +210,7 @@ def _report_md(cfg, r, train_names) -> str:
         + ".",
         "",
     ]
-    return "\n".join(L)
+    return L
 
 
 def _risk_text(cfg) -> str:
