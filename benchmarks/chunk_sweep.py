@@ -26,7 +26,7 @@ import dcaljax as dj
 from dcaljax import cli, simulation
 
 from . import output
-from ._timing import machine, rate, s1_task, stats, timed
+from .timing import machine, rate, s1_task, stats, timed
 
 PROG = "python -m benchmarks.chunk_sweep"
 

@@ -27,7 +27,7 @@ import dcaljax as dj
 from dcaljax import cli
 
 from . import output
-from ._timing import machine, rate, s1_task, timed
+from .timing import machine, rate, s1_task, timed
 
 PROG = "python -m benchmarks.compute_limit"
 

@@ -109,7 +109,7 @@ def _main(argv) -> int:
         print(json.dumps(run_variant(a.child, a.controller, a.n_steps, a.repeats)))
         return 0
 
-    from ._timing import machine
+    from .timing import machine
 
     info = machine()
     print("machine:", json.dumps(info))

@@ -27,7 +27,7 @@ from dcaljax.scenarios import hardware
 from dcaljax.simulation import OMEGA_H, substeps_for
 from dcaljax.trajectory import DT, default_horizon
 
-from ._timing import machine, rate, fmt_rate
+from .timing import machine, rate, fmt_rate
 
 KEYS = (1000, 1001, 1002)  # evaluation noise seeds, as in docs/RESULTS.md
 SCENARIOS = ("S1", "S2", "S1-hw", "S2-hw")

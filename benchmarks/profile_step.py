@@ -28,7 +28,7 @@ from dcaljax.plant import rk4 as _rk4
 from dcaljax.simulation import CHUNK
 
 from . import output
-from ._timing import machine, s1_task, stats, timed
+from .timing import machine, s1_task, stats, timed
 
 PROG = "python -m benchmarks.profile_step"
 

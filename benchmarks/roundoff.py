@@ -21,7 +21,7 @@ from dcaljax import cli
 
 from . import output
 from . import reference_numpy as ref
-from ._timing import machine, s1_task
+from .timing import machine, s1_task
 
 PROG = "python -m benchmarks.roundoff"
 

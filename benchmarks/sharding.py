@@ -34,7 +34,7 @@ import dcaljax as dj
 nd, B, n_mc, chunk, repeats, streamed = (int(v) for v in sys.argv[1:7])
 dj.use_cpu_devices(nd)
 import jax, jax.numpy as jnp, numpy as np
-from benchmarks._timing import compile_time, rate, stats, timed
+from benchmarks.timing import compile_time, rate, stats, timed
 from dcaljax import montecarlo as mc
 from dcaljax.trajectory import default_horizon, pick_and_throw, task_plan
 r, g, N = dj.T3KR(), dj.paper_gains("rdcal_ag"), default_horizon()
@@ -92,7 +92,7 @@ def _main(argv) -> int:
     json_path = output.check_json(a, PROG)
     cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     counts = output.comma_ints(a.devices, "--devices")
-    from benchmarks._timing import fmt_rate, machine
+    from benchmarks.timing import fmt_rate, machine
 
     R = dict(machine=machine(), args=vars(a), runs=[])
     for nd in counts:

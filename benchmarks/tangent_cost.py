@@ -49,7 +49,7 @@ def _main(argv) -> int:
     from tune import Objective, make_space, to_params
     from tune import optimize as opt
 
-    from . import _timing
+    from . import timing
 
     D = opt.DEFAULTS
 
@@ -58,7 +58,7 @@ def _main(argv) -> int:
         t = time.perf_counter()
         jax.block_until_ready(f(*x))
         c = time.perf_counter() - t
-        return float(np.median(_timing.timed(f, *x, repeats=a.reps))), c
+        return float(np.median(timing.timed(f, *x, repeats=a.reps))), c
 
     rows = []
     for pj in (False, True):

@@ -30,7 +30,7 @@ import dcaljax as dj
 from dcaljax import cli
 
 from . import output, reference_numpy
-from ._timing import compile_time, fmt_rate, git_rev, machine, rate, s1_task, stats, timed
+from .timing import compile_time, fmt_rate, git_rev, machine, rate, s1_task, stats, timed
 
 PROG = "python -m benchmarks.throughput"
 

@@ -204,7 +204,7 @@ def test_chunk_with_a_nan_metric_counts_as_diverged(tmp_path):
 
 def test_provenance_and_benchmark_results(tmp_path):
     from benchmarks import output
-    from benchmarks._timing import machine
+    from benchmarks.timing import machine
 
     p = cli.provenance({"x": 1})
     for k in ("dcaljax", "jax", "jaxlib", "numpy", "python", "commit", "devices", "platform", "config"):
