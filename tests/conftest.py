@@ -1,21 +1,19 @@
 """Shared fixtures: the default T3KR and random poses / states in its workspace.
 
-JAX's persistent compilation cache is off in the tests and in the programs they start
-(DCALJAX_CACHE_DIR=off): serialising a large CPU executable for the cache (the tuner's
-Gauss-Newton program) crashed a test worker with a segmentation fault in jax 0.10
-(`compilation_cache.put_executable_and_time`), twice in a few full runs. A caller who sets
-JAX_COMPILATION_CACHE_DIR gets the cache there, at that risk. The tests run in float64 (x64 on
-here, and through JAX_ENABLE_X64 in the programs they start).
+The session compiles through JAX's persistent compilation cache in .pytest_cache/jax (every
+program, however quick its compile), and so do the programs the tests start: the settings
+travel in the environment. A second run loads most programs instead of compiling them; the
+cached executables are the same programs, so every number is the same. A cache directory the
+caller set is kept; JAX_ENABLE_COMPILATION_CACHE=false turns it off. The tests run in float64
+(x64 on here, and through JAX_ENABLE_X64 in the programs they start).
 """
 
 import os
 
-CACHE = os.environ.get("JAX_COMPILATION_CACHE_DIR")
-if CACHE:
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
-else:
-    os.environ["DCALJAX_CACHE_DIR"] = "off"
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(ROOT, ".pytest_cache", "jax"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
 # The tests check float64 numbers: x64 on here and in the programs the tests start (JAX reads
 # the variable when it is imported); `import dcaljax` leaves JAX's configuration alone.
 os.environ["JAX_ENABLE_X64"] = "1"
@@ -29,14 +27,13 @@ import dcaljax as dj  # noqa: E402
 
 # The same values in this process, should JAX have been imported before this file (a plugin).
 dj.use_x64()
-if CACHE:
-    jax.config.update("jax_compilation_cache_dir", CACHE)
-    jax.config.update(
-        "jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"])
-    )
-    jax.config.update(
-        "jax_persistent_cache_min_entry_size_bytes", int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"])
-    )
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update(
+    "jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"])
+)
+jax.config.update(
+    "jax_persistent_cache_min_entry_size_bytes", int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"])
+)
 
 # Workspace of the default robot: (x, y) in a disk, z and psi in intervals (m, rad).
 WS_RADIUS, WS_Z, WS_PSI = 0.35, (-1.0, -0.65), 0.3
@@ -110,6 +107,8 @@ def workspace():
 
 
 def pytest_configure(config):
-    # Long tests (a full-horizon rollout and its gradient); they stay in the default run,
-    # `-m "not slow"` leaves them out.
-    config.addinivalue_line("markers", "slow: a long test (full task horizon); part of the default run")
+    # Long tests (over about 3 s on 2 cores: a program run in a subprocess, a tuning or
+    # calibration, a full-horizon rollout or its gradient, or the first user of a costly module
+    # fixture); they stay in the default run, and `python -m pytest -m "not slow"` (the quick
+    # tier of the edit-test loop) leaves them out.
+    config.addinivalue_line("markers", "slow: a long test (over about 3 s); part of the default run")

@@ -59,6 +59,7 @@ def numpy_summary(robot, task, out):
     )
 
 
+@pytest.mark.slow
 def test_summary_equals_numpy_recomputation(recorded):
     robot, obj, task, out, lean = recorded
     ref = numpy_summary(robot, task, out)
@@ -77,6 +78,7 @@ def test_summary_equals_numpy_recomputation(recorded):
     assert float(dj.rmse_cartesian(lean)) == pytest.approx(1e3 * np.sqrt(ref["se_cart"] / ref["n"]), rel=RTOL)
 
 
+@pytest.mark.slow
 def test_loss_terms_equal_numpy_recomputation(recorded):
     """tune/objective.py: RMSE_Tc + w_tau over2 / (lim^2 n dt) + w_tv tv / (lim n), from the
     NumPy sums of the recorded rollout."""

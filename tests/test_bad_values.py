@@ -44,6 +44,7 @@ def hw():
         dict(a_max=jnp.asarray(jnp.nan)),
     ],
 )
+@pytest.mark.slow
 def test_traced_bad_scenario_flags_the_run(jitted, change):
     g = dj.paper_gains("dcal")
     rc, div = jitted(g, hw())
@@ -55,6 +56,7 @@ def test_traced_bad_scenario_flags_the_run(jitted, change):
     assert bool(div) and np.isnan(float(rc))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("gain, value", [("K", -200.0), ("Lambda_p", -1.0), ("lam", np.nan)])
 def test_traced_bad_gain_flags_the_run(jitted, gain, value):
     g = {k: jnp.asarray(v) for k, v in dj.paper_gains("dcal").items()}

@@ -37,6 +37,7 @@ def _probe(n):
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_batch_equals_single_runs():
     r, g = dj.T3KR(), dj.paper_gains("rdcal_ag")
     sc = sample_scenarios(jax.random.key(1), 3)
@@ -58,6 +59,7 @@ def test_batch_equals_single_runs():
     assert a.summary.se_cart[0] != a.summary.se_cart[1]  # the keys reach the noise
 
 
+@pytest.mark.slow
 def test_same_numbers_on_1_2_and_4_devices():
     """The batch sharded over 2 and 4 host devices (7 runs: padded) gives one device's numbers:
     DCAL to 1e-12; RDCAL-AG at Table 2's gains to 1e-10, because a run's lane in the vectorised

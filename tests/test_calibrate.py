@@ -122,6 +122,7 @@ def test_normalised_reading_divides_K_by_one_plus_W2():
         ("arise_nrm", "arise"),
     ],
 )
+@pytest.mark.slow
 def test_options_with_K_zero_are_the_law_itself(variant, base):
     """With K = 0 an adaptation option changes nothing: the closed loop is the base law's, bit for bit."""
     robot = dj.T3KR()
@@ -134,6 +135,7 @@ def test_options_with_K_zero_are_the_law_itself(variant, base):
     assert dj.paper_gains(variant) == dj.paper_gains(base)
 
 
+@pytest.mark.slow
 def test_objective_gradient_matches_finite_differences():
     """Where the loss is smooth (a short task: rest, then the start of the first move), the
     forward-mode derivative of the calibration loss along a direction of the six parameters
@@ -166,6 +168,7 @@ def test_bounds_are_admissible_and_reach_the_task():
     np.testing.assert_allclose({k: float(v) for k, v in cal.params(u).items()}["noise_std"], cal.DEFAULT["noise_std"])
 
 
+@pytest.mark.slow
 def test_paper_fit_is_the_calibrated_model_and_leaves_the_default_alone():
     from tune import calibration as cal
 

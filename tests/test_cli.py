@@ -288,6 +288,7 @@ def test_robot_refuses(kw, field):
         dj.T3KR(**kw)
 
 
+@pytest.mark.slow
 def test_task_horizon_zero_is_an_error():
     with pytest.raises(ValueError, match="n_steps"):
         dj.pick_and_throw(4.2 * 9.81, n_steps=0)
@@ -323,6 +324,7 @@ def test_sample_scenarios_refuses_bad_fixed_values(kw):
 # ------------------------------------------------------------------- the programs
 
 
+@pytest.mark.slow
 def test_montecarlo_bad_input_before_any_work(tmp_path, capsys):
     big = tmp_path / "big.json"
     big.write_text(json.dumps({"controller": "dcal", "gains": {**dj.paper_gains("dcal"), "K": 10**400}}))
@@ -353,6 +355,7 @@ def test_montecarlo_bad_input_before_any_work(tmp_path, capsys):
     assert (precious / "thesis.txt").read_text() == "x" and (precious / "sub").is_dir()
 
 
+@pytest.mark.slow
 def test_montecarlo_interrupt_then_resume_equals_one_run(tmp_path):
     args = MC + SMALL + ["--n", "60", "--chunk", "1", "--seed", "5"]
     out = tmp_path / "mc"
@@ -386,6 +389,7 @@ def test_montecarlo_interrupt_then_resume_equals_one_run(tmp_path):
     assert _run(MC + ["--resume", str(out)]).stdout.strip().endswith("nothing to do")
 
 
+@pytest.mark.slow
 def test_montecarlo_resume_keeps_its_device_count(tmp_path):
     """A study's chunks are sized for its device count: --resume on another count is refused
     (one line, nothing run), and without --devices it asks for the study's own count."""
@@ -415,6 +419,7 @@ def test_montecarlo_resume_keeps_its_device_count(tmp_path):
     assert json.loads((tmp_path / "mc" / "results.json").read_text())["config"]["devices"] == 3
 
 
+@pytest.mark.slow
 def test_paper_bad_input_before_any_work(tmp_path, capsys):
     dcal = tmp_path / "dcal.json"
     dcal.write_text(json.dumps({"controller": "dcal", "gains": dj.paper_gains("dcal")}))
@@ -435,6 +440,7 @@ def test_paper_bad_input_before_any_work(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_paper_interrupt_leaves_usable_partial(tmp_path):
     out = tmp_path / "paper"
     code, err = _interrupt_after_progress(

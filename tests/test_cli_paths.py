@@ -127,6 +127,7 @@ def _history(path):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow
 def test_paper_study_reports_the_simulated_rmse(runs, robot):
     tmp, out, _ = _ok(runs, "paper")
     assert "Table 3" in out
@@ -142,6 +143,7 @@ def test_paper_study_reports_the_simulated_rmse(runs, robot):
     assert r["rmse_j_deg"][0] == pytest.approx(float(dj.rmse_joint(direct)), rel=RTOL)
 
 
+@pytest.mark.slow
 def test_montecarlo_reports_the_simulated_runs(runs, robot):
     tmp, _, _ = _ok(runs, "mc")
     rows = list(csv.DictReader(open(tmp / "mc" / "samples.csv")))
@@ -166,6 +168,7 @@ def test_montecarlo_reports_the_simulated_runs(runs, robot):
         assert float(row["dcal_sliding_rmse_cartesian_mm"]) == pytest.approx(float(dj.rmse_cartesian(out)), rel=RTOL)
 
 
+@pytest.mark.slow
 def test_tuner_init_tune_box(runs, robot):
     """--init (a good start), --tune (three gains), --box: the untuned gains are the start's,
     bit for bit; the tuned ones moved and stay within [g0 / F, g0 F]; step 0 of history.csv is
@@ -189,6 +192,7 @@ def test_tuner_init_tune_box(runs, robot):
         assert float(h[0][f"rmse_tc_{s}"]) == pytest.approx(float(dj.rmse_cartesian(out)), rel=1e-8)  # 10 digits
 
 
+@pytest.mark.slow
 def test_tuner_controller_all(tmp_path, monkeypatch):
     """--controller all, in this process with the list of laws cut to two (every law of
     dcaljax.controllers.NAMES, 11 with the RISE variants, would take minutes): one folder per law
@@ -225,6 +229,7 @@ def test_tuner_controller_all(tmp_path, monkeypatch):
     assert (out / "comparison.md").stat().st_size > 100
 
 
+@pytest.mark.slow
 def test_tuner_monte_carlo(runs):
     tmp, _, _ = _ok(runs, "mc_tune")
     name, g = load_gains(tmp / "mc_tune" / "gains.json")
@@ -257,6 +262,7 @@ def _check_search(st, obj, u0):
     assert st["best_loss"] <= float(obj.loss(jnp.asarray(u0))[0])
 
 
+@pytest.mark.slow
 def test_random_search(short_objective):
     obj, u0 = short_objective
     st = _search(obj, u0, "random", 5, sigma=0.3, popsize=8, seed=1)
@@ -264,6 +270,7 @@ def test_random_search(short_objective):
     _check_search(st, obj, u0)
 
 
+@pytest.mark.slow
 def test_cma_es(short_objective):
     pytest.importorskip("cma")  # the bench extra
     obj, u0 = short_objective

@@ -66,6 +66,7 @@ def _signal_at(args, sig, delay):
         ("benchmarks.ablations", signal.SIGINT, 0.3, 130),
     ],
 )
+@pytest.mark.slow
 def test_early_signal_exits_at_once_without_traceback(tmp_path, module, sig, delay, code):
     rc, err = _signal_at(
         ["-m", module, *(["--n", "4", "--out", str(tmp_path / "o")] if "montecarlo" in module else [])], sig, delay
@@ -85,6 +86,7 @@ def test_sigterm_at_a_safe_point_exits_143(capsys):
     assert "continue later" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_montecarlo_signal_during_the_final_write(tmp_path, monkeypatch, capsys):
     """SIGINT while the results are written: the run finishes, every file complete, strict JSON
     with the versions of the provenance."""
@@ -160,6 +162,7 @@ def test_rendezvous_gathers_every_process():
     assert errors == [None, None]
 
 
+@pytest.mark.slow
 def test_program_refuses_a_closed_coordinator_port(tmp_path):
     r = subprocess.run(
         [

@@ -59,6 +59,7 @@ def run_step(law, gains, state, d, exact):
     return np.asarray(tau), {k: np.asarray(v) for k, v in new.items()}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("exact", [False, True])
 @pytest.mark.parametrize("law", ["dcal", "rdcal_ag", "dcal_sliding"])
 def test_dcal_family_step_by_hand(inputs, law, exact):

@@ -51,6 +51,7 @@ def joint_error(out):
     return float(jnp.max(jnp.abs(out.q[-50:] - out.q_d[-50:])))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", ["dcal", "rdcal_ag"])
 def test_feedforward_removes_the_static_deflection(robot, hold_task, law):
     """k_hat = k: the link error at rest vanishes (round-off); uncompensated it is the
@@ -69,6 +70,7 @@ def test_feedforward_removes_the_static_deflection(robot, hold_task, law):
     assert not bool(off.diverged | on.diverged | link.diverged)
 
 
+@pytest.mark.slow
 def test_infinite_k_hat_is_the_law(robot):
     """k_hat = inf: the same values reach the law (shift 0); the compiled graph differs, so the
     rollout agrees to round-off (measured: 1 ulp of tau)."""
@@ -82,6 +84,7 @@ def test_infinite_k_hat_is_the_law(robot):
     np.testing.assert_allclose(np.asarray(b.X), np.asarray(a.X), rtol=0, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_gradient_wrt_k_hat_matches_central_differences(robot):
     task = short_task(200)
     sc = elastic(robot)._replace(m_hat0=jnp.asarray(0.0))

@@ -48,6 +48,7 @@ def _probes(*ns):
     return out
 
 
+@pytest.mark.slow
 def test_sharded_loss_and_model_equal_one_device():
     """The scenarios sharded over 2 host devices give the loss, the batch and the LM model's
     gradient of one device (to 1e-10 relative: the partitioned program may sum in another order;

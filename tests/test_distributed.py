@@ -86,6 +86,7 @@ def _results(folder):
     return r
 
 
+@pytest.mark.slow
 def test_two_processes_equal_one(tmp_path):
     addr = f"127.0.0.1:{_free_port()}"
     dist = ["--devices", "1", "--coordinator", addr, "--num-processes", "2"]
@@ -130,6 +131,7 @@ def test_two_processes_equal_one(tmp_path):
         (["--coordinator", "127.0.0.1:{taken}", "--num-processes", "2", "--process-id", "0"], "cannot be opened"),
     ],
 )
+@pytest.mark.slow
 def test_bad_multiprocess_options(tmp_path, args, msg):
     taken = socket.socket()  # a port in use: process 0 could not start the coordinator there
     taken.bind(("", 0))

@@ -55,6 +55,7 @@ def simulate(robot, m_tp):
     return run
 
 
+@pytest.mark.slow
 def test_energy_conserved_without_torque(simulate, workspace):
     """tau = 0: total_energy is constant along a 0.3 s RK4 flight (relative drift < 1e-8).
 
@@ -69,6 +70,7 @@ def test_energy_conserved_without_torque(simulate, workspace):
     assert drift / abs(E[0]) < 1e-8 and drift / kinetic < 1e-8
 
 
+@pytest.mark.slow
 def test_power_balance_under_torque(simulate, workspace):
     """E(T) - E(0) = int_0^T tau.qd dt (to 1e-6 of int |tau.qd| dt), starting from rest under
     gravity compensation at the start pose plus sinusoids of 8 N m."""
@@ -97,6 +99,7 @@ def _euler_lagrange_qdd(robot, q, qd, tau, m_tp):
     return jnp.linalg.solve(M, tau + jax.grad(lag, argnums=0)(q, qd) - mixed @ qd), M
 
 
+@pytest.mark.slow
 def test_forward_dynamics_matches_euler_lagrange(robot, m_tp, random_states):
     """forward_dynamics (eq. 9, built from J, Jdot qd) = Euler-Lagrange of total_energy (rtol 1e-8);
     mass_matrix = d^2L/dqd^2; and E is exactly quadratic in qd (T(2 qd) = 4 T(qd))."""
@@ -165,12 +168,14 @@ def identities(robot, m_tp, random_states):
     return f(q, qd, tau, qdd_any)
 
 
+@pytest.mark.slow
 def test_inverse_dynamics_inverts_forward_dynamics(identities):
     """inverse_dynamics(q, qd, forward_dynamics(q, qd, tau)) = tau."""
     d = identities
     np.testing.assert_allclose(d["tau_back"], d["tau"], rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_cartesian_twins_match_joint_space(identities):
     """cartesian_forward_dynamics(X, Xd, tau) = J qdd + Jdot qd of forward_dynamics; cartesian_energy = total_energy."""
     d = identities
@@ -178,6 +183,7 @@ def test_cartesian_twins_match_joint_space(identities):
     np.testing.assert_allclose(d["E_cart"], d["E"], rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_regressor_eq_10_11(robot, m_tp, identities):
     """Eq. (10)-(11): with i_ip = 0, W_u m_tp + I_arm qdd + g m_req cos q = inverse_dynamics;
     W_u = J^T (Xdd + G) (psi row excluded) with Xdd from FK alone; W_u = d tau / d m_tp;

@@ -27,6 +27,7 @@ def plant(robot, dt=4e-4, n_sub=1, **hw):
     return make_plant(robot, sc, chain_constants(robot, jnp.float64), jnp.asarray(dt), n_sub)
 
 
+@pytest.mark.slow
 def test_encoder_quantum_is_one_count_behind_the_gear_ratio(robot):
     """q_m = round(q / quantum) quantum with quantum = 2 pi / (counts N): on the grid, within
     half a quantum of q; a quantum without N (20x coarser) leaves most samples off this grid."""
@@ -51,6 +52,7 @@ def test_rotor_encoder_reads_theta(robot):
     np.testing.assert_array_equal(np.asarray(measure(P, q, PlantState(theta=theta), nk)), np.asarray(theta + nk))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("c", [6.0, 60.0])
 def test_joint_damping_dissipates_c_times_slip_squared(robot, c):
     """No torque, no friction: E(dt) - E(0) = -c int |thetad - qd|^2 dt (trapezoid over a step
@@ -70,6 +72,7 @@ def test_joint_damping_dissipates_c_times_slip_squared(robot, c):
     np.testing.assert_allclose(E(X, Xd, s) - E(Xn, Xdn, sn), dissipated, rtol=1e-3)
 
 
+@pytest.mark.slow
 def test_current_loop_step_response(robot):
     """A step of the command from rest: the joints see u (1 - exp(-2 pi f t_k)) at t_k, 63 % of
     the step after one time constant 1 / (2 pi f)."""
@@ -87,6 +90,7 @@ def test_current_loop_step_response(robot):
     np.testing.assert_allclose(np.asarray(s.tau_a), u * (1 - np.exp(-4 * dt / tau_c)), rtol=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("d", [0, 1, 3, DELAY_MAX])
 def test_torque_buffer_delays_exactly_d_samples(robot, d):
     """An impulse of the command at step 0 reaches the joints at step d exactly, nothing before."""
@@ -111,6 +115,7 @@ def test_torque_buffer_delays_exactly_d_samples(robot, d):
     np.testing.assert_array_equal(np.array(seen), want)
 
 
+@pytest.mark.slow
 def test_plant_starts_holding_the_platform(robot):
     """At rest the buffer and the current loop hold the torque that holds the platform, and the
     springs are wound by it: theta - q = hold / k."""

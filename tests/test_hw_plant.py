@@ -95,6 +95,7 @@ def _start(robot):
     return jnp.concatenate([X0, th0]), jnp.concatenate([Xd0, jnp.array([1.0, -0.5, 0.3, 0.8])])
 
 
+@pytest.mark.slow
 def test_free_two_mass_plant_conserves_energy(robot):
     """No torque, no damping, no friction: kinetic (arms, rotors, platform) + gravity + springs
     is constant; the RK4 drift shrinks at least 16x when the step halves (4th order)."""
@@ -121,6 +122,7 @@ def test_free_two_mass_plant_conserves_energy(robot):
     assert drift[1] < drift[0] / 16
 
 
+@pytest.mark.slow
 def test_power_balance_with_damping_friction_and_torque(robot):
     """E(T) - E(0) = int [thetad . u - thetad . Gamma_d(thetad) - c |thetad - qd|^2] dt."""
     k, c, fv = 5e4, 6.0, 1.5
@@ -147,6 +149,7 @@ def test_power_balance_with_damping_friction_and_torque(robot):
 # ------------------------------------------------------------------ closed loop
 
 
+@pytest.mark.slow
 def test_stiff_limit_approaches_the_rigid_plant(robot, task):
     """At a fixed damping ratio, the gap to the rigid plant (same rotor reading) falls about
     tenfold per decade of stiffness (the deflection tau/k); inf is the rigid plant."""
@@ -165,6 +168,7 @@ def test_stiff_limit_approaches_the_rigid_plant(robot, task):
     assert gaps[3] < 1e-12
 
 
+@pytest.mark.slow
 def test_off_values_give_the_ideal_plant(robot, task):
     """Every hardware field at its off value (as a number, so in the graph) = the field absent."""
     base = dj.scenario("S1")
@@ -175,6 +179,7 @@ def test_off_values_give_the_ideal_plant(robot, task):
     assert a.tau_applied is None and b.tau_applied is not None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("d", [1, 3])
 def test_pure_delay_shifts_the_applied_torque(robot, task, d):
     """The joints receive the command of d periods before, exactly; before t_d, the holding
@@ -189,6 +194,7 @@ def test_pure_delay_shifts_the_applied_torque(robot, task, d):
     assert not bool(out.diverged)
 
 
+@pytest.mark.slow
 def test_current_loop_is_an_exact_first_order_lag(robot, task):
     """tau_a(t_k+1) = c_k + (tau_a(t_k) - c_k) exp(-2 pi f dt) with c_k the held command, and a
     faster loop brings the rollout to the ideal one."""
@@ -202,6 +208,7 @@ def test_current_loop_is_an_exact_first_order_lag(robot, task):
     assert gap[1] < gap[0] / 5
 
 
+@pytest.mark.slow
 def test_coarse_encoder_costs_accuracy(robot, task):
     """Perfect model, no noise: a 10-bit motor encoder (quantum 3e-4 rad joint side) dominates
     the tracking error (measured 72x); a 24-bit one (2e-8 rad) leaves it as it is."""
@@ -212,6 +219,7 @@ def test_coarse_encoder_costs_accuracy(robot, task):
     assert fine == pytest.approx(base, rel=1e-2)
 
 
+@pytest.mark.slow
 def test_vmap_over_mixed_hardware_values(robot, task):
     """One batch mixing rigid/elastic joints and delays 0-2 = the separate runs."""
     hw = hardware()
@@ -230,6 +238,7 @@ def test_vmap_over_mixed_hardware_values(robot, task):
     assert float(st.joint_stiffness[1]) == hw["joint_stiffness"]
 
 
+@pytest.mark.slow
 def test_gradients_through_the_hw_plant(robot, task):
     """jacfwd of RMSE_Tc w.r.t. the gains through S1-hw is finite; without the encoder counts
     (the one non-smooth effect: off) the jvp matches central differences."""
@@ -260,6 +269,7 @@ def test_named_hw_scenarios(robot):
     assert substeps_for(robot, dj.scenario("S1-hw")) == 1  # the ~75 Hz mode: omega dt < 0.5
 
 
+@pytest.mark.slow
 def test_substeps_follow_the_mode(robot, task):
     """I_act read joint side (rotor 0.000969 kg m^2) puts the mode near 1.1 kHz: substeps_for
     asks for >= 6 RK4 substeps, which keep the free plant's energy where one step of 0.4 ms

@@ -45,6 +45,7 @@ def setup():
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["S1", "S1-hw"])
 def test_the_fit_reads_the_encoder_of_simulate(name):
     """closed_loop is simulate's run; its q_m is what the encoder read: q plus simulate's noise
@@ -66,6 +67,7 @@ def test_the_fit_reads_the_encoder_of_simulate(name):
         assert np.max(np.abs(np.asarray(r.q_m) - np.asarray(r.q))) > quantum  # the rotor, not the link
 
 
+@pytest.mark.slow
 def test_fit_recovers_planted_parameters_and_delay(setup):
     s = setup
     fit, names, profile, _ = idf.identify(
@@ -93,6 +95,7 @@ def test_fit_recovers_planted_parameters_and_delay(setup):
     "sigma on 900-sample logs (docs/RESULTS.md section 9); the target is not met",
     strict=False,
 )
+@pytest.mark.slow
 def test_covariance_is_the_spread_over_noise_seeds(setup):
     """Fits of logs that differ only in the noise seed scatter as the covariance says (Gauss-Newton
     with the Newey-West term of the residual's correlation in time)."""

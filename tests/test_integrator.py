@@ -37,6 +37,7 @@ def flight(robot, m_tp):
     return run
 
 
+@pytest.mark.slow
 def test_cartesian_energy_conserved_without_torque(flight, workspace, robot, m_tp):
     """tau = 0: cartesian_energy is constant along 0.3 s of `_rk4` at dt = 0.4 ms. The drift
     (measured 3e-13 of the initial kinetic energy, 18.5 J) is held to 1e-10 of it: an
@@ -50,6 +51,7 @@ def test_cartesian_energy_conserved_without_torque(flight, workspace, robot, m_t
     assert kinetic > 10.0 and drift < 1e-10 * kinetic, (drift, kinetic)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("torque", [0.0, 15.0])
 def test_rk4_is_fourth_order(flight, torque):
     """Global error at T = 0.2 s against a run at dt/16 for dt = 2, 1, 0.5 ms: each halving divides
@@ -66,6 +68,7 @@ def test_rk4_is_fourth_order(flight, torque):
     assert all(12 < r < 20 for r in ratios), (errs, ratios)
 
 
+@pytest.mark.slow
 def test_friction_dissipates_what_the_power_balance_says(robot, m_tp, workspace):
     """Zero torque, viscous and Coulomb joint friction Gamma_d (eq. 1) on: the energy falls, and
     E(T) - E(0) = -int qd . Gamma_d(qd) dt along the `_rk4` flight (trapezoid rule on the 0.4 ms

@@ -11,6 +11,7 @@ import dcaljax as dj
 H = 1e-6  # central-difference step
 
 
+@pytest.mark.slow
 def test_fk_of_ik_is_identity(robot, random_poses, fk_batch):
     """FK(IK(X)) = X to 1e-10 (m, rad) over 1000 random workspace poses, float64."""
     X = random_poses(1000, seed=0)
@@ -21,6 +22,7 @@ def test_fk_of_ik_is_identity(robot, random_poses, fk_batch):
     assert np.max(np.abs(X2 - X)) < 1e-10
 
 
+@pytest.mark.slow
 def test_ik_of_fk_is_identity(robot, random_poses, fk_batch):
     """IK(FK(q)) = q to 1e-10 rad for 1000 joint vectors drawn independently around the workspace."""
     q0 = dj.inverse_kinematics(robot, random_poses(1000, seed=1))
@@ -68,6 +70,7 @@ def jac_data(robot, random_states):
     return q, qd, *jnp.split(J3, 3), *jd(q, qd)
 
 
+@pytest.mark.slow
 def test_jacobian_matches_finite_differences(jac_data, fk_batch):
     """J = dFK/dq against central differences of forward_kinematics (h = 1e-6, rtol 1e-6)."""
     q, _, J, *_ = jac_data
@@ -77,6 +80,7 @@ def test_jacobian_matches_finite_differences(jac_data, fk_batch):
     np.testing.assert_allclose(J, J_fd, rtol=1e-6, atol=1e-6 * np.max(np.abs(J)))
 
 
+@pytest.mark.slow
 def test_jdot_qdot_matches_finite_differences(jac_data):
     """Jdot qd = (J(q + h qd) - J(q - h qd)) / 2h @ qd, and = d^2/dt^2 FK(q + t qd) at t = 0 (Taylor mode)."""
     q, qd, J, Jp, Jm, jd, xdd = jac_data
@@ -86,6 +90,7 @@ def test_jdot_qdot_matches_finite_differences(jac_data):
     np.testing.assert_allclose(jd, xdd, rtol=1e-9, atol=1e-10 * scale)
 
 
+@pytest.mark.slow
 def test_fk_gradient_wrt_q_and_robot_matches_finite_differences(robot, random_states):
     """grad through the custom_jvp (implicit function theorem) FK, w.r.t. q and the robot pytree
     (checked on L and r) against central differences of forward_kinematics."""
@@ -106,6 +111,7 @@ def test_fk_gradient_wrt_q_and_robot_matches_finite_differences(robot, random_st
     assert abs(g_rb.L) > 1e-3 and abs(g_rb.r) > 1e-3
 
 
+@pytest.mark.slow
 def test_closed_form_derivatives_match_autodiff_of_ik(robot, random_poses):
     """ik_jacobian and ik_derivatives (implicit-function formulas) = jacfwd / nested jvp of the closed-form IK."""
     X = random_poses(200, seed=7)

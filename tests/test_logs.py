@@ -29,6 +29,7 @@ def log_file(tmp_path_factory):
     return path, roll, tr, sc
 
 
+@pytest.mark.slow
 def test_round_trip_bit_for_bit(log_file):
     path, roll, tr, _ = log_file
     log = dj.load_log(path)
@@ -42,6 +43,7 @@ def test_round_trip_bit_for_bit(log_file):
     assert np.max(np.abs(log.q_m - log.q)) > 1e-4
 
 
+@pytest.mark.slow
 def test_plain_csv_with_header_row(log_file):
     path = log_file[0]
     with open(path, newline="") as f:
@@ -51,6 +53,7 @@ def test_plain_csv_with_header_row(log_file):
         assert list(rows[0]) == json.load(f)["columns"]
 
 
+@pytest.mark.slow
 def test_the_log_holds_what_the_encoder_read():
     """Rigid joints: q_m = q plus simulate's noise; the log keeps the Rollout's own reading."""
     rb, sc, g = dj.T3KR(), dj.scenario("S1"), dj.paper_gains("dcal")
@@ -103,6 +106,7 @@ BAD = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(BAD))
 def test_bad_logs_refused_in_one_line(log_file, tmp_path, case, capsys):
     rows, header, msg = BAD[case]
@@ -132,6 +136,7 @@ def test_scenario_file_round_trip(tmp_path):
         dj.load_scenario(p)
 
 
+@pytest.mark.slow
 def test_record_cli(tmp_path, capsys):
     from dcaljax.cli.record import main
 
@@ -143,6 +148,7 @@ def test_record_cli(tmp_path, capsys):
     assert main(["--controller", "dcal", "--scenario", "S9", "--out", str(tmp_path / "x")]) == 2
 
 
+@pytest.mark.slow
 def test_loaded_scenario_runs_in_simulate_and_monte_carlo(tmp_path):
     """A scenario file's Scenario is an ordinary one: simulate and monte_carlo (stacked) take it."""
     from dcaljax.montecarlo import monte_carlo

@@ -31,6 +31,7 @@ def _run(args, env=None, timeout=900):
     )
 
 
+@pytest.mark.slow
 def test_sample_scenarios_ranges_and_prefix():
     key = jax.random.key(3)
     sc = mc.sample_scenarios(
@@ -101,6 +102,7 @@ def test_summarize_excludes_diverged():
     assert all_div["n_diverged"] == 4 and all_div["rmse_joint_deg"]["mean"] is None
 
 
+@pytest.mark.slow
 def test_diverged_run_is_flagged_and_left_out():
     key = jax.random.key(7)
     sc = mc.sample_scenarios(jax.random.key(1), 8)
@@ -126,6 +128,7 @@ def test_diverged_run_is_flagged_and_left_out():
     np.testing.assert_allclose(runs["peak_torque"][3], dj.peak_torque(out), rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_same_numbers_on_4_devices_and_any_chunk(tmp_path):
     script = textwrap.dedent(f"""
         import jax, numpy as np
@@ -153,6 +156,7 @@ def test_same_numbers_on_4_devices_and_any_chunk(tmp_path):
     assert len(np.unique(r["B_rmse_cartesian"])) == 10
 
 
+@pytest.mark.slow
 def test_cli_writes_outputs(tmp_path):
     p = _run(
         [
@@ -185,6 +189,7 @@ def test_cli_writes_outputs(tmp_path):
         assert (tmp_path / f).stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_cli_bad_input_exits_2(tmp_path, capsys):
     """Each bad input: exit 2, one line, nothing written. The program itself for the first case
     and the last, its main() in this process for the others (each start pays JAX's import)."""
@@ -238,6 +243,7 @@ def _k01(law="rdcal_ag"):
     return {**g, "K": 0.1 * g["K"]}  # Table 2 with K x 0.1: stable on S1-hw and S2-hw (docs/RESULTS.md 7)
 
 
+@pytest.mark.slow
 def test_hw_sampling_is_opt_in_and_pairs_the_rigid_draws():
     key = jax.random.key(11)
     rigid, off = mc.sample_scenarios(key, 64), mc.sample_scenarios(key, 64, hw=False)
@@ -298,6 +304,7 @@ def _per_run(sc, i, key, n_steps, substeps=None):
     )
 
 
+@pytest.mark.slow
 def test_hw_monte_carlo_vmapped_over_delay_and_stiffness_equals_per_run_simulate():
     key = jax.random.key(4)
     sc = mc.sample_scenarios(jax.random.key(2), 6, hw=True)
@@ -319,6 +326,7 @@ def test_hw_monte_carlo_vmapped_over_delay_and_stiffness_equals_per_run_simulate
     assert rho["joint_stiffness"] is not None and rho["delay_steps"] is not None
 
 
+@pytest.mark.slow
 def test_hw_monte_carlo_resolves_a_stiffness_one_rk4_step_cannot():
     """A spring stiff enough that one RK4 step per period is flagged (omega_max dt > 1): the
     Monte Carlo integrates the batch with the substeps of its stiffest run, as simulate does."""
@@ -342,6 +350,7 @@ def test_hw_monte_carlo_resolves_a_stiffness_one_rk4_step_cannot():
     assert bool(flagged.diverged)
 
 
+@pytest.mark.slow
 def test_rank_correlations_of_the_hw_factors():
     sc = mc.sample_scenarios(jax.random.key(3), 40, hw=True)
     runs = {"x": {"rmse_cartesian": -np.asarray(sc.joint_stiffness), "diverged": np.zeros(40, bool)}}
@@ -351,6 +360,7 @@ def test_rank_correlations_of_the_hw_factors():
     assert "joint_stiffness" not in rigid and "delay_steps" not in rigid
 
 
+@pytest.mark.slow
 def test_cli_hw_flag_and_bad_hw_ranges(tmp_path):
     from dcaljax import cli
     from dcaljax.cli.montecarlo import Config

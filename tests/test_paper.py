@@ -17,6 +17,7 @@ from dcaljax import paper
         (["--k-scale", "-1"], "--k-scale: must be finite and positive"),
     ],
 )
+@pytest.mark.slow
 def test_bad_input_exits_2(tmp_path, args, msg):
     r = subprocess.run(
         [sys.executable, "-m", "dcaljax.paper", "--out", str(tmp_path / "o"), *args], capture_output=True, text=True

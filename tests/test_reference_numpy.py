@@ -23,6 +23,7 @@ def setup():
     return robot, sc, task, key, noise
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", ("dcal", "rdcal_ag"))
 def test_same_rmse_as_numpy_reference(setup, law):
     robot, sc, task, key, noise = setup
@@ -34,6 +35,7 @@ def test_same_rmse_as_numpy_reference(setup, law):
     assert float(dj.rmse_joint(out)) == pytest.approx(r["rmse_j"], rel=1e-9)
 
 
+@pytest.mark.slow
 def test_reference_is_sensitive(setup):
     """The comparison means something: 1 % more Lambda_p, or other noise, moves the NumPy RMSE
     by far more than the 1e-9 tolerance."""
@@ -67,6 +69,7 @@ HARD = dict(
 @pytest.mark.parametrize(
     "law, exact", [("dcal", False), ("rdcal_ag", False), ("arise", False), ("dcal_sliding", False), ("rdcal_ag", True)]
 )
+@pytest.mark.slow
 def test_same_run_as_numpy_reference_with_friction_disturbance_saturation(setup, law, exact):
     """Every law (and the exact sign) against the NumPy loop on HARD: same RMSE_Tc, RMSE_J, peak
     commanded torque and saturated samples, adaptation gains K x 0.1 (with Table 2's, adaptive

@@ -52,6 +52,7 @@ def _transformed(fn, robot, nargs, w):
     return jax.jit(jax.vmap(one))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(CASES))
 def test_jit_vmap_grad_f64_f32(name, robot, inputs):
     """Under jit(vmap(grad)): rows equal across the batch, the gradient matches a central finite

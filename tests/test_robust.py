@@ -59,6 +59,7 @@ def rigid_pair():
     return space, np.asarray(to_params(space, space.base_gains()))
 
 
+@pytest.mark.slow
 def test_a_diverged_training_scenario_rejects_the_step(rigid_pair):
     """S1 with Table 2 is stable, S1 with 4 samples of delay diverges: the loss is NaN for every
     risk (the worst-case ranking must not drop it), and an LM step whose candidates all land
@@ -87,6 +88,7 @@ def test_a_diverged_training_scenario_rejects_the_step(rigid_pair):
     assert ev.rejected and not ev.accepted and st2["u"] == st["u"]
 
 
+@pytest.mark.slow
 def test_torque_constraint_holds_on_every_training_scenario(rigid_pair):
     """From Table 2 with the feedback gains x 0.3 (a low peak torque), a short LM run without a
     torque term raises the peak above 1.02 x the start's (so the check can fail); with the torque
@@ -154,6 +156,7 @@ def test_held_out_summary_by_hand():
     assert s["within_limit"] == pytest.approx(2 / 4)  # the diverged run is not within the limit
 
 
+@pytest.mark.slow
 def test_sampler_bandwidth_draws_are_opt_in_and_leave_the_default_draws():
     k = jax.random.key(3)
     base = sample_scenarios(k, 5, hw=True)

@@ -59,6 +59,7 @@ def test_bad_robust_options_exit_2_in_one_line(tmp_path, capsys, args, words):
     assert len(err.splitlines()) == 1 and words in err and not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_plant_rigid_reproduces_the_rigid_study(tmp_path):
     """--plant rigid and --scenarios S1,S2 write the same gains.json, byte for byte, and those are
     the gains of the mean-loss objective on S1 + S2 run through the loop directly."""

@@ -22,6 +22,7 @@ def _setup():
     return r, sc, key, dict(g, K=g["K"] * 0.1), dj.pick_and_throw(sc.a_max, r, n_steps=N)
 
 
+@pytest.mark.slow
 def test_equal_phases_are_the_constant_gains_and_phase_1_acts_only_while_carrying():
     r, sc, key, g, task = _setup()
     a = dj.simulate(r, "rdcal_ag", g, sc, key, task)
@@ -41,6 +42,7 @@ def test_equal_phases_are_the_constant_gains_and_phase_1_acts_only_while_carryin
     np.testing.assert_allclose(p.summary.se_cart, s.summary.se_cart, rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_schedule_input_errors():
     r, sc, key, g, task = _setup()
     both = {k: jnp.array([v, v]) for k, v in g.items()}
@@ -54,6 +56,7 @@ def test_schedule_input_errors():
         make_space("rdcal_ag", phases=3)
 
 
+@pytest.mark.slow
 def test_space_and_objective_with_phases():
     for per_joint in (False, True):
         sp = make_space("rdcal_ag", tune=("Lambda_pm", "K"), per_joint=per_joint, phases=2)

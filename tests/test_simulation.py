@@ -22,6 +22,7 @@ def task1k():
     return short_task(1000)  # 0.4 s: rest, move P0 -> P1, start of throw 1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", LAWS)
 def test_perfect_model_tracks_sub_micrometre(robot, task1k, law):
     """No noise, exact I_arm, exact initial mass, no payload: every law tracks below 1 um.
@@ -38,6 +39,7 @@ def test_perfect_model_tracks_sub_micrometre(robot, task1k, law):
     assert float(jnp.max(jnp.linalg.norm(task1k.X[:, :3] - task1k.X[0, :3], axis=1))) > 0.1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", ("rdcal_ag", "dcal_sliding"))
 def test_stable_laws_keep_sub_micrometre_with_adaptation_on(robot, task1k, law):
     sc = dj.scenario("S1", noise_std=0.0, I_arm_error=0.0, m_hat0=robot.m_ip0, payloads=np.zeros(8))
@@ -45,6 +47,7 @@ def test_stable_laws_keep_sub_micrometre_with_adaptation_on(robot, task1k, law):
     assert float(dj.rmse_cartesian(out)) < 1e-3
 
 
+@pytest.mark.slow
 def test_mass_estimate_converges_on_constant_payload(robot):
     """m_hat(0) = 0, a 150 g payload carried all along, the whole task then 1 s of rest:
     the estimate reaches the true platform mass."""
@@ -66,6 +69,7 @@ def test_mass_estimate_converges_on_constant_payload(robot):
         assert np.all(np.abs(m_end - m_true) < bound), (law, np.abs(m_end - m_true).max())
 
 
+@pytest.mark.slow
 def test_adaptive_gains_stay_above_minimum(robot):
     task = short_task(3000)
     g = dj.paper_gains("rdcal_ag")
@@ -75,6 +79,7 @@ def test_adaptive_gains_stay_above_minimum(robot):
     assert float(jnp.max(out.Lambda_p)) > g["Lambda_pm"] * 1.01  # the gains do adapt
 
 
+@pytest.mark.slow
 def test_adaptive_gains_follow_eta_dynamics_in_the_loop(robot, task1k):
     """Eq. (6)/(11) inside the closed loop: without noise the measured error is the true one, so
     eta_p, eta_v can be rebuilt from the recorded q, q_d by the forward-Euler recursion
@@ -128,6 +133,7 @@ def hold_under_disturbance():
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", LAWS)
 def test_feedback_rejects_a_constant_disturbance(robot, hold_under_disturbance, law):
     """The feedback part of each law, in the loop (the perfect-model tracking test above is
@@ -204,6 +210,7 @@ def test_rmse_matches_hand_computation():
     assert np.isnan(float(dj.rmse_cartesian(out._replace(diverged=jnp.ones((), bool)))))
 
 
+@pytest.mark.slow
 def test_summary_matches_recorded_trajectories(robot, task1k):
     sc = dj.scenario("S1")
     full = dj.simulate(robot, "rdcal_ag", dj.paper_gains("rdcal_ag"), sc, jax.random.key(1), task1k)
@@ -214,6 +221,7 @@ def test_summary_matches_recorded_trajectories(robot, task1k):
     np.testing.assert_allclose(np.asarray(lean.summary.tau_peak), np.max(np.abs(np.asarray(full.tau)), 0), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_vmap_over_scenarios_equals_separate_calls(robot, task1k):
     scs = [dj.scenario("S1", I_arm_error=e, noise_std=s) for e, s in ((0.1, 1e-5), (-0.1, 2e-5), (0.0, 0.0))]
     g = dj.paper_gains("dcal_sliding")
@@ -224,6 +232,7 @@ def test_vmap_over_scenarios_equals_separate_calls(robot, task1k):
         assert float(batched.summary.se_cart[i]) == pytest.approx(float(one.summary.se_cart), rel=1e-10)
 
 
+@pytest.mark.slow
 def test_same_key_same_result_different_key_different_noise(robot, task1k):
     g = dj.paper_gains("rdcal_ag")
     sc = dj.scenario("S1")
@@ -234,6 +243,7 @@ def test_same_key_same_result_different_key_different_noise(robot, task1k):
     assert not np.allclose(np.asarray(a.tau), np.asarray(c.tau))
 
 
+@pytest.mark.slow
 def test_divergence_is_flagged_and_metrics_are_nan(robot, task1k):
     g = dj.paper_gains("dcal")
     g["Lambda_v"] = 1e5  # far past the sampled-data stability limit at dt = 0.4 ms
@@ -242,6 +252,7 @@ def test_divergence_is_flagged_and_metrics_are_nan(robot, task1k):
     assert np.isnan(float(dj.rmse_cartesian(out))) and np.all(np.isnan(np.asarray(dj.peak_torque(out))))
 
 
+@pytest.mark.slow
 def test_landing_error_small_with_good_tracking(robot):
     """With a perfect model and no noise, the thrown objects land close to P_f."""
     task = dj.pick_and_throw(9 * 9.81, n_steps=tr.default_horizon())
@@ -286,6 +297,7 @@ def test_unknown_scenario():
         dj.scenario("S3")
 
 
+@pytest.mark.slow
 def test_chunked_scan_equals_scan():
     """The simulator's two-level time loop gives lax.scan's carry and outputs, for n below,
     at and off a multiple of the chunk."""
@@ -301,6 +313,7 @@ def test_chunked_scan_equals_scan():
             np.testing.assert_array_equal(np.asarray(y1), np.asarray(y2))
 
 
+@pytest.mark.slow
 def test_unroll_keeps_the_rollout(robot, task1k):
     g = dj.paper_gains("rdcal_ag")
     a = dj.simulate(robot, "rdcal_ag", g, dj.scenario("S1"), jax.random.key(2), task1k)
@@ -310,6 +323,7 @@ def test_unroll_keeps_the_rollout(robot, task1k):
         dj.simulate(robot, "rdcal_ag", g, dj.scenario("S1"), jax.random.key(2), task1k, unroll=0)
 
 
+@pytest.mark.slow
 def test_simulate_with_default_task_under_jit(robot):
     """simulate(task=None) builds the P&T task itself; under an outer jit (robot, gains and
     scenario closed over) it gives the eager result."""

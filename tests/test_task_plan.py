@@ -24,6 +24,7 @@ def _pair(law, gains, sc, n_steps=N, **kw):
     return stream.summary, plan.summary
 
 
+@pytest.mark.slow
 def test_sample_plan_is_pick_and_throw_and_plan_at_matches_every_sample():
     for a in (4.2 * G, 7.3 * G, 9.0 * G):
         task, plan = dj.pick_and_throw(a), task_plan(a)
@@ -36,6 +37,7 @@ def test_sample_plan_is_pick_and_throw_and_plan_at_matches_every_sample():
         np.testing.assert_array_equal(dj.trajectory.carried_object(carried), task.obj[k])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", ["dcal", "arise", "rdcal_ag"])
 def test_plan_rollout_equals_streamed_rollout(law):
     g = dj.paper_gains(law)
@@ -47,6 +49,7 @@ def test_plan_rollout_equals_streamed_rollout(law):
     assert not bool(p.diverged)
 
 
+@pytest.mark.slow
 def test_plan_on_hardware_plant_and_payload_schedule():
     # hw plant (delay buffer, current loop, two-mass joints; no encoder counts, whose rounding
     # turns round-off into whole counts), a friction/disturbance scenario and every payload
@@ -61,6 +64,7 @@ def test_plan_on_hardware_plant_and_payload_schedule():
     np.testing.assert_allclose(p2.se_cart, s2.se_cart, rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_plan_vmaps_over_a_max_and_records_like_a_task():
     r, g = dj.T3KR(), dj.paper_gains("dcal")
     a = jnp.array([4.3, 6.0, 8.9]) * G
@@ -80,6 +84,7 @@ def test_plan_vmaps_over_a_max_and_records_like_a_task():
             np.testing.assert_array_equal(u, v, err_msg=f)
 
 
+@pytest.mark.slow
 def test_plan_derivative_equals_streamed_derivative():
     r, sc, key = dj.T3KR(), dj.scenario("S1"), jax.random.key(1)
     g0 = {k: jnp.asarray(v, float) for k, v in dj.paper_gains("rdcal_ag").items()}
@@ -105,6 +110,7 @@ def test_plan_derivative_equals_streamed_derivative():
     assert abs(float(d_plan)) > 0
 
 
+@pytest.mark.slow
 def test_infeasible_plan_is_flagged_under_jit():
     r, g = dj.T3KR(), dj.paper_gains("dcal")
     with pytest.raises(ValueError, match="cannot reach"):

@@ -226,6 +226,7 @@ def test_continuity_at_every_phase_and_segment_boundary(a_max):
 # ------------------------------------------------------------------------- sampled task
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["S1", "S2"])
 def test_task_equals_independent_rebuild_and_respects_limits(tasks, name):
     """X, Xd, Xdd equal the numpy rebuild of Section 4.1 at every sample (1e-9); |acc| <= a_max and
@@ -254,6 +255,7 @@ def test_task_equals_independent_rebuild_and_respects_limits(tasks, name):
             assert np.abs(jk).max() <= j * (1 + 1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["S1", "S2"])
 def test_task_derivatives_match_central_differences(tasks, name):
     """Xd = dX/dt, Xdd = dXd/dt by central differences: with |jerk| <= j the O(dt^2) error of
@@ -281,6 +283,7 @@ def _jacobian_and_jdot_qdot(robot, q, qd):
     return jax.vmap(lambda x, v: (dj.jacobian(robot, x), dj.jdot_qdot(robot, x, v)))(q, qd)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["S1", "S2"])
 def test_joint_reference(robot, tasks, name):
     """q = IK(X); qd, qdd against central differences of q, qd; qd = J^-1 Xd and
@@ -352,6 +355,7 @@ def test_payload_schedule(tasks, name):
     assert np.all(pay[np.asarray(task.mask) == 0] == 0)
 
 
+@pytest.mark.slow
 def test_vmap_over_a_max_equals_separate_calls(robot, tasks):
     """jax.vmap of pick_and_throw over a_max (fixed n_steps) gives the separate calls' samples
     within each mask; an infeasible a_max in the batch (4.0 G) gives NaN samples, not an error."""
@@ -420,6 +424,7 @@ def test_waypoint_outside_workspace_raises(robot):
 # ---------------------------------------------------------------------------------- Fig. 2
 
 
+@pytest.mark.slow
 def test_plot_task_writes_png(tasks, tmp_path):
     from dcaljax.plots import plot_task
 

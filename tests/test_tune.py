@@ -47,6 +47,7 @@ def finite_differences(short_objective):
     return (4 * central(1e-4) - central(2e-4)) / 3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["forward", "reverse"])
 def test_gradient_matches_finite_differences(short_objective, finite_differences, mode):
     obj, u = short_objective
@@ -125,6 +126,7 @@ def smooth_objective():
     return obj, jnp.asarray(u)
 
 
+@pytest.mark.slow
 def test_gauss_newton_gradient_equals_loss_gradient(smooth_objective):
     """J^T r accumulated from the residual Jacobian is the gradient of the tuner's loss (all three
     terms active: the torque limit is lowered so the torque penalty is non-zero)."""
@@ -139,6 +141,7 @@ def test_gauss_newton_gradient_equals_loss_gradient(smooth_objective):
     assert np.min(np.linalg.eigvalsh(H)) >= -1e-10 * np.max(np.abs(H))  # positive semi-definite
 
 
+@pytest.mark.slow
 def test_least_squares_step_decreases_the_loss(smooth_objective):
     from tune.methods import get
 
@@ -156,6 +159,7 @@ def test_least_squares_step_decreases_the_loss(smooth_objective):
     np.testing.assert_allclose(losses[-1], float(obj.loss(jnp.asarray(st["u"]))[0]), rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_per_joint_equal_gains_give_the_shared_rollout():
     """Per-joint gains equal on all joints: the same rollout as the shared gains, for each law
     (to round-off: K W^T s and W^T (K s) differ in the last bits, which RDCAL-AG's rollout
@@ -194,6 +198,7 @@ METHOD_ARGS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", list(METHOD_ARGS))
 def test_resume_equals_uninterrupted_run(tmp_path, method):
     """Killed after step 3 (checkpoint at step 2), resumed: the same gains and history bit for
@@ -228,6 +233,7 @@ def test_gains_json_round_trip(tmp_path):
     assert set(doc) == {"controller", "gains"}
 
 
+@pytest.mark.slow
 def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
     """Each bad input: exit 2, one line naming the error, no traceback, nothing written. The
     first case runs the program itself (`python -m tune.optimize`: the exit code reaches the
@@ -273,6 +279,7 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
     assert not out.exists() and not os.path.exists(str(out) + ".partial")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["lm", "cmaes"])
 def test_plots_with_steps_that_score_no_terms(tmp_path, method):
     """The default run draws its plots: LM's warm-up and CMA-ES's generations record a loss but no

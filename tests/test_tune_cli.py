@@ -85,6 +85,7 @@ def test_silently_reinterpreted_input_is_refused(tmp_path, capsys, args):
     assert not os.path.exists(os.path.join(ROOT, "out", "tuned.partial"))
 
 
+@pytest.mark.slow
 def test_empty_out_accepted_files_readable_and_own_folder_replaced(tmp_path):
     """An existing empty --out is accepted; every file the run writes has the permissions of a
     plain open (0666 less the umask), is listed in the manifest, and config.json reads back as
@@ -166,6 +167,7 @@ def _refused(out, partial, capsys, *words, extra=()):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_checkpoint_of_another_controller(halted, tmp_path, capsys):
     """A folder mixing two laws of the same number of gains (was: NaN steps, then IndexError)."""
     out, partial = _copy(halted, tmp_path)
@@ -173,25 +175,28 @@ def test_resume_refuses_a_checkpoint_of_another_controller(halted, tmp_path, cap
     _refused(out, partial, capsys, opt.CHECKPOINT, "rdcal_ag", "delete")
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_checkpoint_of_another_method(halted, tmp_path, capsys):
     out, partial = _copy(halted, tmp_path)
     _edit_config(partial, method="adam")
     _refused(out, partial, capsys, opt.CHECKPOINT, "adam")
 
 
+@pytest.mark.slow
 def test_resume_names_a_truncated_checkpoint_and_the_remedy(halted, tmp_path, capsys):
     """Was: 'tuning failed: Expecting ',' delimiter', naming neither the file nor the remedy."""
     out, partial = _copy(halted, tmp_path)
     text = (partial / opt.CHECKPOINT).read_text()
     (partial / opt.CHECKPOINT).write_text(text[: len(text) // 2])
-    _refused(out, partial, capsys, str(partial / opt.CHECKPOINT), "damaged", "delete")
+    _refused(out, partial, capsys, str(partial / opt.CHECKPOINT), "not valid JSON", "delete")
 
 
+@pytest.mark.slow
 def test_resume_names_a_truncated_config(halted, tmp_path, capsys):
     out, partial = _copy(halted, tmp_path)
     text = (partial / "config.json").read_text()
     (partial / "config.json").write_text(text[:-20])
-    _refused(out, partial, capsys, str(partial / "config.json"), "damaged")
+    _refused(out, partial, capsys, str(partial / "config.json"), "not valid JSON")
 
 
 @pytest.mark.parametrize(
@@ -206,6 +211,7 @@ def test_resume_names_a_truncated_config(halted, tmp_path, capsys):
         ("tune", ["nope"]),
     ],
 )
+@pytest.mark.slow
 def test_resume_refuses_a_bad_value_in_config_before_any_step(halted, tmp_path, capsys, field, value):
     """Was: found only after every step had run."""
     out, partial = _copy(halted, tmp_path)
@@ -213,6 +219,7 @@ def test_resume_refuses_a_bad_value_in_config_before_any_step(halted, tmp_path, 
     _refused(out, partial, capsys, "config.json")
 
 
+@pytest.mark.slow
 def test_resume_refuses_another_device_count(halted, tmp_path, capsys):
     out, partial = _copy(halted, tmp_path)
     with open(partial / "config.json") as f:
@@ -253,6 +260,7 @@ def _check_interrupted(rc, out, err, partial, target):
         return json.load(f)
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_the_steps_checkpoints_and_resume_finishes(tmp_path):
     """SIGINT after the first step line: exit 130, one line saying how to continue, every
     logged step in the checkpoint (none lost); `--resume` then finishes the run."""
@@ -267,6 +275,7 @@ def test_ctrl_c_during_the_steps_checkpoints_and_resume_finishes(tmp_path):
     assert name == "rdcal_ag" and not (tmp_path / "run.partial").exists()
 
 
+@pytest.mark.slow
 def test_sigterm_during_the_held_out_evaluation_exits_130_and_resumes(tmp_path):
     """SIGTERM once the held-out evaluation starts (was: killed, or a segfault on Ctrl-C):
     exit 130 with the checkpoint of the last step; `--resume` evaluates and finishes."""
@@ -294,6 +303,7 @@ def test_held_out_scenarios_are_the_training_family():
     assert eval_names(NS(monte_carlo=16, scenarios=("S1-hw",))) == ("S1", "S2")  # sampled: the rigid plant
 
 
+@pytest.mark.slow
 def test_tuned_on_the_hw_plant_is_evaluated_on_it(tmp_path):
     """--scenarios S1-hw,S2-hw: the held-out report is on S1-hw and S2-hw (was: S1 and S2), the
     numbers those of a direct simulate of the hardware plant on the held-out keys."""
@@ -337,6 +347,7 @@ def test_tuned_on_the_hw_plant_is_evaluated_on_it(tmp_path):
             assert abs(run(dj.scenario(s[:2])) - hw) > 1e-3 * hw  # and not the rigid plant's number
 
 
+@pytest.mark.slow
 def test_schedule_run_writes_a_schedule_file_and_refuses_monte_carlo(tmp_path, capsys):
     """--schedule carry: 16 parameters, a gains file with a value per phase that load_gains refuses
     and load_schedule reads, the report's figures drawn with the schedule; --monte-carlo refused."""

@@ -5,6 +5,7 @@ k_hat tuned with the gains). Short in-process runs on the first samples of the t
 import json
 
 import numpy as np
+import pytest
 
 import dcaljax as dj
 from dcaljax.controllers.deflection import K_HAT0
@@ -41,6 +42,7 @@ def _identified(tmp_path):
     return path, sc
 
 
+@pytest.mark.slow
 def test_scenario_file_tunes_around_its_plant_and_names_it(tmp_path, capsys):
     path, sc = _identified(tmp_path)
     out = tmp_path / "run"
@@ -81,6 +83,7 @@ def test_bad_scenario_file_and_conflicts_are_refused_in_one_line(tmp_path, capsy
         assert not (tmp_path / "o").exists() and not (tmp_path / "o.partial").exists()
 
 
+@pytest.mark.slow
 def test_deflection_tunes_the_compensated_law_with_k_hat(tmp_path):
     out = tmp_path / "defl"
     assert _main("--deflection", "--draws", "0", "--out", str(out)) == 0

@@ -58,6 +58,7 @@ def _copy(src, tmp_path, name="run"):
     return dst
 
 
+@pytest.mark.slow
 def test_resume_of_a_finished_run_holding_a_user_file_moves_nothing(finished, tmp_path, capsys):
     out = _copy(finished, tmp_path)
     (out / "notes.txt").write_text("mine")
@@ -69,6 +70,7 @@ def test_resume_of_a_finished_run_holding_a_user_file_moves_nothing(finished, tm
     assert _tree(out) == before and not os.path.exists(str(out) + ".partial")
 
 
+@pytest.mark.slow
 def test_interrupted_overwrite_run_resumed_as_the_hint_says_finishes(finished, tmp_path, capsys):
     out = _copy(finished, tmp_path)
     assert _main("--steps", "3", "--out", str(out), "--overwrite", "--halt-after", "1") == 0
@@ -79,6 +81,7 @@ def test_interrupted_overwrite_run_resumed_as_the_hint_says_finishes(finished, t
     assert _json(out / "results.json")["steps"] == 3 and not os.path.exists(str(out) + ".partial")
 
 
+@pytest.mark.slow
 def test_resumed_run_reports_the_steps_it_ran(tmp_path):
     """Halted at step 3 of 5, resumed with --steps 2: the history holds steps 0-3, so 3 steps."""
     out = tmp_path / "run"
@@ -124,6 +127,7 @@ def test_n_steps_is_in_the_help(capsys):
     assert "--n-steps" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_a_scheduled_gains_file_runs_under_init_with_its_schedule(tmp_path):
     g = dj.paper_gains("rdcal_ag")
     sched = {k: [v, 1.5 * v] for k, v in g.items()}  # a value per phase: empty, carrying
@@ -137,6 +141,7 @@ def test_a_scheduled_gains_file_runs_under_init_with_its_schedule(tmp_path):
     assert name == "rdcal_ag" and schedule == "carry" and np.shape(tuned["K"]) == (2,)
 
 
+@pytest.mark.slow
 def test_results_record_their_provenance(finished):
     p = _json(finished / "results.json")["provenance"]
     assert p["jax"] == jax.__version__ and p["dcaljax"] and p["devices"] >= 1
@@ -144,6 +149,7 @@ def test_results_record_their_provenance(finished):
     assert p["commit"] is None or len(p["commit"].removesuffix("-dirty")) == 40
 
 
+@pytest.mark.slow
 def test_gains_as_python_lists_work_under_jit():
     robot, sc = dj.T3KR(), dj.scenario("S1")
     task = dj.pick_and_throw(sc.a_max, robot, n_steps=60)
