@@ -8,6 +8,7 @@ caller set is kept; JAX_ENABLE_COMPILATION_CACHE=false turns it off. The tests r
 (x64 on here, and through JAX_ENABLE_X64 in the programs they start).
 """
 
+import gc
 import os
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -104,6 +105,16 @@ def random_states():
 @pytest.fixture(scope="session")
 def workspace():
     return in_workspace
+
+
+def pytest_runtest_teardown(item, nextitem):
+    # Each compiled XLA:CPU program holds about three memory maps until it is freed, and Linux
+    # allows a process 65,530 (vm.max_map_count): a test worker that had compiled some 20,000
+    # programs died of a segmentation fault inside XLA (a failed mmap), in whatever compiled
+    # next. The compiled programs are freed after each test file (tests/test_tune.py: 11,725 maps).
+    if nextitem is None or nextitem.path != item.path:
+        jax.clear_caches()
+        gc.collect()
 
 
 def pytest_configure(config):
