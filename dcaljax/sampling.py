@@ -18,7 +18,7 @@ import numpy as np
 
 from .checks import positive_int
 from .robot import G0
-from .scenarios import DELAY_MAX, HW_FIELDS, Scenario, scenario
+from .scenarios import DELAY_MAX, HW_FIELDS, HW_OFF, SENSING_FIELDS, Scenario, scenario
 from .trajectory import default_geometry, min_accel_for
 
 # Default sampling ranges (lo, hi), each drawn uniformly and independently per run (and per
@@ -205,3 +205,34 @@ def _sample(key, n, ranges, saturate, vel_tau, m_hat0, dtype, hw_fixed=None):
         return sc
 
     return jax.vmap(one)(jnp.arange(n))
+
+
+def draws_around(sc: Scenario, key, n: int, bandwidth: bool = True, **ranges) -> Scenario:
+    """n hardware Monte Carlo draws (`sample_scenarios(hw=True)`, batched) centred on scenario sc's
+    hardware fields: joint stiffness +-30 % and delay +-1 sample (within 0..DELAY_MAX) about sc's,
+    the current loop's bandwidth +-30 % about sc's when `bandwidth` (and finite), sc's encoder,
+    joint damping, rotor reading and sensing; a field sc lacks takes the ideal plant's value
+    (HW_OFF). The other fields (payloads, a_max, I_arm error, noise, Gamma_d) are the usual draws,
+    from `ranges` where given (names of RANGES)."""
+    hw = {f: (HW_OFF[f] if getattr(sc, f) is None else float(np.asarray(getattr(sc, f)))) for f in HW_FIELDS}
+    d = round(hw["delay_steps"])
+    about = {"delay_steps": (max(0, d - 1), min(DELAY_MAX, d + 1))}
+    k, bw = hw["joint_stiffness"], hw["torque_bw_hz"]
+    if np.isfinite(k):
+        about["joint_stiffness"] = (0.7 * k, 1.3 * k)
+    if bandwidth and np.isfinite(bw):
+        about["torque_bw_hz"] = (0.7 * bw, 1.3 * bw)
+    bad = set(ranges) - set(RANGES)
+    if bad:
+        raise ValueError(f"draws_around takes ranges of {', '.join(RANGES)}; not {', '.join(sorted(bad))}")
+    out = sample_scenarios(key, n, hw=True, **ranges, **about)
+    fixed = {f: v for f, v in hw.items() if f not in about}
+    rep = {f: jnp.full((n,), v, dtype=getattr(out, f).dtype) for f, v in fixed.items()}
+    rep.update(
+        {
+            f: jnp.broadcast_to(jnp.asarray(getattr(sc, f)), (n,) + np.shape(getattr(sc, f)))
+            for f in SENSING_FIELDS
+            if getattr(sc, f) is not None
+        }
+    )  # its sensing, as it is
+    return out._replace(**rep)

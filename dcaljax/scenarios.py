@@ -171,6 +171,11 @@ def scenario(name: str, **overrides) -> Scenario:
     return make_scenario(**{**_NAMED[name], **overrides})
 
 
+def is_hardware(sc: Scenario) -> bool:
+    """Whether sc has a hardware field (a two-mass, delayed, ... plant: `HW_FIELDS`)."""
+    return any(getattr(sc, f) is not None for f in HW_FIELDS)
+
+
 def hw_value(sc: Scenario, name: str):
     """The value of hardware field `name` of sc: its off value (`HW_OFF`) when absent."""
     v = getattr(sc, name)

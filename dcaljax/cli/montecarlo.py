@@ -40,7 +40,8 @@ class Config:
     """One study: n runs per law of `controllers` with `gains` ({law: {gain: value}}, Table 2
     where no file was given), scenarios drawn from `ranges` ({name: (lo, hi)}) with `seed`,
     `chunk` runs per vmapped call on `devices` devices, task horizon `n_steps` (None: full);
-    `hw`: the hardware plant of S1-hw, joint stiffness and delay drawn from `ranges` too."""
+    `hw`: the hardware plant of S1-hw, joint stiffness and delay drawn from `ranges` too;
+    `scenario_file`: the runs drawn around that file's scenario on its robot (`draws_around`)."""
 
     n: int
     controllers: tuple[str, ...]
@@ -54,6 +55,7 @@ class Config:
     plots: bool
     devices: int
     hw: bool = False
+    scenario_file: Optional[str] = None
 
     def check(self):
         from .. import controllers as ctl
@@ -72,6 +74,8 @@ class Config:
         for c in self.controllers:
             ctl.validate_gains(c, self.gains[c])
         check_ranges(hw=self.hw, **{k: tuple(v) for k, v in self.ranges.items()})
+        if self.scenario_file is not None and self.hw:
+            raise ValueError("--scenario-file brings its own plant; it cannot be combined with --hw")
 
 
 def _parser():
@@ -142,6 +146,15 @@ def _parser():
             help=f"with --hw: range of {name} (default {lo:g} {hi:g}"
             + (" N m/rad; inf inf: rigid joints)" if name == "joint_stiffness" else ", integers)"),
         )
+    p.add_argument(
+        "--scenario-file",
+        type=cli.non_empty,
+        default=None,
+        metavar="FILE",
+        help="draw the runs around the scenario of FILE (python -m tune.identify, dcaljax.save_scenario), "
+        "on its robot: its stiffness +-30 %%, delay +-1 sample, its encoder, damping and sensing; "
+        "payloads, a_max, ... as usual (the range options above apply); not with --hw",
+    )
     return p
 
 
@@ -177,6 +190,14 @@ def config_from_args(a) -> Config:
         gains[c] = (path, g)
     used = {c: gains_to_json(gains[c][1] if c in gains else ctl.paper_gains(c)) for c in names}
     ranges = {k: tuple(getattr(a, k)) for k in (*RANGES, *HW_RANGES) if getattr(a, k) is not None}
+    if a.scenario_file is not None:
+        hw_given = [k for k in ("hw", *HW_RANGES) if getattr(a, k) not in (None, False)]
+        if hw_given:
+            raise cli.UsageError(
+                "--scenario-file brings its own plant (its stiffness +-30 %, delay +-1 sample); it "
+                f"cannot be combined with {', '.join('--' + k.replace('_', '-') for k in hw_given)}"
+            )
+        _scenario_file(a.scenario_file)  # refused here, before any work, if unreadable
     try:
         full = check_ranges(hw=bool(a.hw), **ranges)
     except ValueError as e:
@@ -195,9 +216,40 @@ def config_from_args(a) -> Config:
         plots=not a.no_plots,
         devices=1,
         hw=bool(a.hw),
+        scenario_file=a.scenario_file,
     )
     cfg.check()
     return cfg
+
+
+def _scenario_file(path):
+    """(Scenario, robot) of a scenario file; UsageError naming it if it cannot be read."""
+    from ..scenario_io import load_robot, load_scenario
+
+    try:
+        return load_scenario(path), load_robot(path)
+    except ValueError as e:
+        raise cli.UsageError(f"--scenario-file: {' '.join(str(e).split())}") from None
+
+
+def draw(cfg, key):
+    """(batched Scenario, robot or None) of a study: `sample_scenarios` from cfg.ranges, or with
+    cfg.scenario_file `draws_around` its scenario (the current loop's bandwidth held, as the
+    tuner's validation does) on its robot; a file without hardware fields: the usual draws."""
+    import jax.numpy as jnp
+
+    from ..montecarlo import sample_scenarios
+    from ..sampling import RANGES, draws_around
+    from ..scenarios import is_hardware
+
+    if cfg.scenario_file is None:
+        return sample_scenarios(key, cfg.n, saturate=cfg.saturate, hw=cfg.hw, **cfg.ranges), None
+    sc0, robot = _scenario_file(cfg.scenario_file)
+    if not is_hardware(sc0):
+        return sample_scenarios(key, cfg.n, saturate=cfg.saturate, **cfg.ranges), robot
+    ops = {k: v for k, v in cfg.ranges.items() if k in RANGES}
+    sc = draws_around(sc0, key, cfg.n, bandwidth=False, **ops)
+    return (sc._replace(saturate=jnp.ones_like(sc.saturate)) if cfg.saturate else sc), robot
 
 
 def _resume_devices(a, doc, dist):
@@ -261,13 +313,13 @@ def _main(argv) -> int:
         return 0
     import jax
 
-    from ..montecarlo import check_scenarios, sample_scenarios
+    from ..montecarlo import check_scenarios
 
     root = jax.random.key(cfg.seed)
-    sc = sample_scenarios(jax.random.fold_in(root, 0), cfg.n, saturate=cfg.saturate, hw=cfg.hw, **cfg.ranges)
+    sc, robot = draw(cfg, jax.random.fold_in(root, 0))
     check_scenarios(sc)
     with cli.Stop(NAME) as stop:
-        res = _run(a, out, cfg, nd, target, sc, jax.random.fold_in(root, 1), stop)
+        res = _run(a, out, cfg, nd, target, sc, jax.random.fold_in(root, 1), stop, robot)
     if res is None:
         return 0
     if stop.requested:
@@ -286,7 +338,7 @@ def _main(argv) -> int:
     return 0
 
 
-def _run(a, out, cfg, nd, target, sc, key, stop):
+def _run(a, out, cfg, nd, target, sc, key, stop, robot=None):
     """The study inside `stop`: OUT.partial, the chunks (each kept as it finishes), the files;
     the MonteCarlo result (None in a process other than 0)."""
     import jax
@@ -339,6 +391,7 @@ def _run(a, out, cfg, nd, target, sc, key, stop):
         key,
         cfg.chunk,
         n_steps=cfg.n_steps,
+        robot=robot,
         progress=progress,
         done=done,
         on_chunk=on_chunk,
@@ -346,7 +399,7 @@ def _run(a, out, cfg, nd, target, sc, key, stop):
     if not lead:
         print(f"process {jax.process_index()} of {n_proc}: ran its share of the runs; process 0 writes {target}")
         return None
-    files.write_outputs(out, cfg, sc, res, jax.__version__, jax.devices()[0].platform, n_proc)
+    files.write_outputs(out, cfg, sc, res, jax.__version__, jax.devices()[0].platform, n_proc, robot)
     out.forget(STATE)
     out.commit()
     return res

@@ -91,9 +91,10 @@ def diverged(m) -> np.ndarray:
     return bad
 
 
-def write_outputs(out: cli.OutputFolder, cfg, sc, res, jax_version, platform, processes: int = 1) -> None:
+def write_outputs(out: cli.OutputFolder, cfg, sc, res, jax_version, platform, processes: int = 1, robot=None) -> None:
     """results.json, samples.csv and the figures of a finished study into OUT.partial
-    (`processes`: how many ran it; `res.devices` are those of all of them)."""
+    (`processes`: how many ran it; `res.devices` are those of all of them; `robot`: the study's,
+    default T3KR())."""
     results = {
         "config": dict(
             n=cfg.n,
@@ -109,9 +110,10 @@ def write_outputs(out: cli.OutputFolder, cfg, sc, res, jax_version, platform, pr
             processes=processes,
             jax=jax_version,
             platform=platform,
-            tau_max_Nm=float(T3KR().tau_max),
+            tau_max_Nm=float((robot or T3KR()).tau_max),
             hw=cfg.hw,
             **(dict(hw_fixed=hw_fixed()) if cfg.hw else {}),
+            **({"scenario_file": cfg.scenario_file} if cfg.scenario_file else {}),
         ),
         "summary": res.summary,
         "timing": res.timing,
