@@ -169,3 +169,23 @@ def test_sampler_bandwidth_draws_are_opt_in_and_leave_the_default_draws():
     assert np.all(np.asarray(base.torque_bw_hz) == float(dj.scenario("S1-hw").torque_bw_hz))
     with pytest.raises(ValueError, match="hardware"):
         sample_scenarios(k, 2, torque_bw_hz=(700.0, 1300.0))
+
+
+def test_training_corner_is_the_unfavourable_end_of_every_range():
+    """corner(S2-hw): the training ranges' ends (delay 2 = HW_RANGES' top, stiffness 3.5e4 = its
+    bottom, 700 Hz = TRAIN_RANGES' bottom, I_arm_error -0.2 = RANGES' bottom), the rest S2-hw's."""
+    from dcaljax.sampling import HW_RANGES, RANGES
+    from tune import plant
+
+    s2 = dj.scenario("S2-hw")
+    c = plant.corner(s2)
+    assert int(c.delay_steps) == HW_RANGES["delay_steps"][1] == 2
+    assert float(c.joint_stiffness) == pytest.approx(HW_RANGES["joint_stiffness"][0])
+    assert float(c.torque_bw_hz) == pytest.approx(plant.TRAIN_RANGES["torque_bw_hz"][0])
+    assert float(c.I_arm_error) == pytest.approx(RANGES["I_arm_error"][0])
+    for f in ("a_max", "payloads", "noise_std", "tau_dist", "encoder_counts", "joint_damping"):
+        np.testing.assert_array_equal(np.asarray(getattr(c, f)), np.asarray(getattr(s2, f)), err_msg=f)
+    assert int(plant.corner(dj.scenario("S1-hw", delay_steps=8)).delay_steps) == 8  # the buffer's length
+    dj.scenarios.validate(c)
+    with pytest.raises(ValueError, match="hardware"):
+        plant.corner(dj.scenario("S2"))

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
+from dcaljax import cli
 from tune import Objective, from_params, loop, make_space, to_params
 from tune import optimize as opt
 from tune import plant
@@ -29,10 +30,11 @@ def _config(*args):
 def test_the_default_is_the_hardware_family_with_its_risk_constraint_and_validation():
     c = _config()
     assert c.plant == "hw" and c.scenarios == ("S1-hw", "S2-hw") and c.draws == plant.N_DRAWS
-    assert c.risk != "mean" and c.constrain_torque and c.validate >= 256
+    assert c.risk != "mean" and c.constrain_torque and c.validate >= 256 and c.corners
     r = _config("--plant", "rigid")
     assert r.scenarios == ("S1", "S2") and r.draws == 0 and r.risk == "mean" and not r.constrain_torque
-    assert r.validate == 0
+    assert r.validate == 0 and not r.corners
+    assert not _config("--no-corners").corners
     e = _config("--scenarios", "S1,S2")
     assert (e.scenarios, e.draws, e.risk, e.constrain_torque, e.validate) == (
         r.scenarios,
@@ -96,3 +98,19 @@ def test_a_short_hw_run_reports_its_validation_and_margins(tmp_path):
     assert set(v["margins"]["tuned"]) >= {"delay", "stiffness", "alpha_lo", "alpha_hi"}
     md = (out / "report.md").read_text()
     assert "Held-out hardware Monte Carlo" in md and "Margins" in md
+
+
+def test_the_default_trains_on_the_nominal_draws_and_corners():
+    """Names and order of the default training family: S1-hw, S2-hw, the draws, the two corners
+    (each the unfavourable end of the ranges about its scenario); --no-corners drops them."""
+    from tune import robust
+
+    scs, names = robust.training(_config())
+    assert names == ("S1-hw", "S2-hw", *(f"hw{i}" for i in range(plant.N_DRAWS)), "S1-hw-corner", "S2-hw-corner")
+    for sc, n in zip(scs[-2:], ("S1-hw", "S2-hw")):
+        want = plant.corner(dj.scenario(n))
+        for f in ("delay_steps", "joint_stiffness", "torque_bw_hz", "I_arm_error", "a_max"):
+            assert float(getattr(sc, f)) == float(getattr(want, f)), (n, f)
+    assert robust.training(_config("--no-corners"))[1] == names[:-2]
+    with pytest.raises(cli.UsageError, match="corners"):
+        _config("--corners", "--plant", "rigid")

@@ -52,7 +52,11 @@ def test_scenario_file_tunes_around_its_plant_and_names_it(tmp_path, capsys):
     assert cfg["constrain_torque"] and cfg["risk"] != "mean"
     res = json.loads((out / "results.json").read_text())
     assert list(res["after"]) == ["identified.json"]  # the held-out report runs on the file's scenario
-    assert "identified.json" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert (
+        "RMSE_Tc reduced by >= 30 % in identified.json:" in report
+        and "torque within 28.9 N m in identified.json" in report
+    )
     law, g = dj.load_gains(out / "gains.json")
     assert law == "rdcal_ag" and "k_hat" not in g
     capsys.readouterr()
@@ -109,3 +113,18 @@ def test_deflection_from_init_gains_adds_k_hat(tmp_path):
     dj.save_gains(p, "dcal", dj.paper_gains("dcal"))
     cfg = opt.config_from_args(opt.parser().parse_args(["--deflection", "--init", str(p)]), 1)
     assert cfg.controllers == ("dcal_defl",) and cfg.init_gains == {**dj.paper_gains("dcal"), "k_hat": K_HAT0}
+
+
+def test_deflection_on_a_scenario_file_starts_k_hat_at_its_stiffness(tmp_path):
+    """An identified plant supplies k_hat: the start is the file's joint stiffness (4e4), the
+    other gains the hardware start (Table 2, K x 0.1); without the file, K_HAT0."""
+    from tune.config import space_of
+
+    path, _ = _identified(tmp_path)
+    a = opt.parser().parse_args(["--deflection", "--scenario-file", str(path)])
+    cfg = opt.config_from_args(a, 1)
+    base = space_of(cfg, cfg.controller).base_gains()
+    k01 = plant.start_gains("rdcal_ag_defl", "hw")
+    assert float(base["k_hat"]) == 4.0e4 and float(base["K"]) == pytest.approx(float(k01["K"]))
+    cfg0 = opt.config_from_args(opt.parser().parse_args(["--deflection"]), 1)
+    assert float(space_of(cfg0, cfg0.controller).base_gains()["k_hat"]) == K_HAT0

@@ -8,6 +8,8 @@ import math
 import os
 from typing import Optional
 
+import numpy as np
+
 from dcaljax import cli
 from dcaljax import controllers as ctl
 from dcaljax.scenarios import NAMES as SCENARIOS
@@ -65,11 +67,12 @@ PLANTS = {
         risk=RISK_HW,
         constrain_torque=True,
         validate=VALIDATE,
+        corners=True,
         popsize=8,
         steps={**STEPS, "lm": 8},
     ),
-    "rigid": dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validate=0),
-    None: dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validate=0),
+    "rigid": dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validate=0, corners=False),
+    None: dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validate=0, corners=False),
 }
 
 
@@ -91,7 +94,8 @@ class Config:
     on `devices` host devices (a resumed run must use as many). `plant` ("hw", "rigid" or None:
     the named scenarios alone) and what follows from it unless given: `draws` hardware training
     draws besides the scenarios, the `risk` over them, `constrain_torque` (the limit on every
-    training scenario), `validate` held-out hardware Monte Carlo draws and the margins (0: none).
+    training scenario), `validate` held-out hardware Monte Carlo draws and the margins (0: none),
+    `corners`: the training corner (`plant.corner`) of every named or file scenario trained on too.
     `scenario_file`: train on the scenario (and robot) of this file instead of `scenarios` (then
     empty), with `draws` hardware draws around it (`plant.training_around`). `deflection`: the laws
     are the deflection-compensated `<law>_defl` (`controller` names it; with 'all', `controllers`
@@ -133,6 +137,7 @@ class Config:
     validate: int = 0
     scenario_file: Optional[str] = None
     deflection: bool = False
+    corners: bool = False
 
     def check(self):
         """ValueError naming the option of the first bad field."""
@@ -184,6 +189,9 @@ def _check_robust(c: Config):
         v = getattr(c, k)
         _need(isinstance(v, int) and not isinstance(v, bool) and v >= 0, k, "a non-negative integer", v)
     _need(isinstance(c.constrain_torque, bool), "no_torque_constraint", "a flag", c.constrain_torque)
+    _need(isinstance(c.corners, bool), "corners", "a flag", c.corners)
+    if c.corners and (c.monte_carlo or (c.scenario_file is None and not all(s.endswith("-hw") for s in c.scenarios))):
+        raise ValueError("--corners needs hardware training scenarios (S1-hw, S2-hw or a hardware scenario file)")
     try:
         parse_risk(c.risk)
     except (ValueError, TypeError):
@@ -237,7 +245,7 @@ def _check_names(c: Config):
 
 
 def plant_fields(a) -> tuple[dict, dict]:
-    """(PLANTS entry, Config fields plant, draws, risk, constrain_torque, validate) of parsed options
+    """(PLANTS entry, Config fields plant, draws, risk, constrain_torque, validate, corners) of parsed options
     `a`: --plant, else hw unless --scenarios or --monte-carlo name the training set (then None);
     with --scenario-file (a.scenario_file_hw: whether its scenario has hardware fields) hw or None;
     explicit --draws, --risk, --validate, --no-torque-constraint win; named --scenarios draw nothing."""
@@ -253,13 +261,23 @@ def plant_fields(a) -> tuple[dict, dict]:
         risk=pick("risk"),
         constrain_torque=P["constrain_torque"] and not a.no_torque_constraint,
         validate=pick("validate"),
+        corners=pick("corners"),
     )
 
 
 def space_of(cfg: Config, name: str):
     """The GainSpace of law `name` under cfg (start gains, tuned names, box, per joint, schedule).
-    Start gains: --init, else Table 2, on the hardware plant Table 2 with K x 0.1 (`plant.start_gains`)."""
+    Start gains: --init, else Table 2, on the hardware plant Table 2 with K x 0.1 (`plant.start_gains`);
+    a deflection-compensated law tuned on a scenario file starts from k_hat = the file's joint
+    stiffness (an identified plant supplies it)."""
     base = cfg.init_gains if cfg.init_gains is not None or cfg.plant != "hw" else start_gains(name, "hw")
+    if name.endswith("_defl") and cfg.init_gains is None and cfg.scenario_file is not None:
+        from dcaljax.scenario_io import load_scenario
+        from dcaljax.scenarios import hw_value
+
+        k = float(np.asarray(hw_value(load_scenario(cfg.scenario_file), "joint_stiffness")))
+        if math.isfinite(k):
+            base = {**(base if base is not None else ctl.paper_gains(name)), "k_hat": k}
     return make_space(
         name,
         base=base,

@@ -45,10 +45,13 @@ def train_names(cfg) -> list:
         from . import plant, robust
 
         around = draws and plant.is_hardware(robust.file_scenario(cfg))
-        return [f"{robust.file_label(cfg)} (scenario file {cfg.scenario_file})"] + (
-            [f"{draws} hardware Monte Carlo training draws around it"] if around else []
+        return (
+            [f"{robust.file_label(cfg)} (scenario file {cfg.scenario_file})"]
+            + ([f"{draws} hardware Monte Carlo training draws around it"] if around else [])
+            + (["its unfavourable corner"] if getattr(cfg, "corners", False) else [])
         )
-    return list(cfg.scenarios) + ([f"{draws} hardware Monte Carlo training draws"] if draws else [])
+    corners = [f"the corners of {', '.join(cfg.scenarios)}"] if getattr(cfg, "corners", False) else []
+    return list(cfg.scenarios) + ([f"{draws} hardware Monte Carlo training draws"] if draws else []) + corners
 
 
 def mc_scenarios(cfg):

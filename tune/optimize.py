@@ -5,10 +5,11 @@
                             [--scenarios S1,S2] [--steps N] [--time-limit S] [--per-joint]
                             [--init gains.json] [--out DIR] [--resume DIR] [--seed N]
                             [--grad forward|reverse] [--lr X] [--monte-carlo N] [--devices N]
-                            [--scenario-file FILE] [--deflection]
+                            [--scenario-file FILE] [--deflection] [--corners | --no-corners]
 
-Training scenarios (tune/plant.py): by default S1-hw, S2-hw and --draws draws of the hardware Monte
-Carlo; `--plant rigid` or explicit `--scenarios` tune on the named scenarios alone (S1, S2: the
+Training scenarios (tune/plant.py): by default S1-hw, S2-hw, --draws draws of the hardware Monte
+Carlo and the two scenarios' unfavourable corners (--corners: delay + 1, stiffness and current-loop
+bandwidth x 0.7, I_arm error -0.2); `--plant rigid` or explicit `--scenarios` tune on the named scenarios alone (S1, S2: the
 ideal-plant study). `--scenario-file FILE` trains on the scenario and robot of FILE (written by
 `python -m tune.identify` or `dcaljax.save_scenario`, e.g. an identified plant) instead: when it
 has hardware fields, with the hardware plant's settings and --draws hardware draws around it

@@ -46,6 +46,7 @@ RUN_OPTIONS = (
     "draws",
     "validate",
     "scenario_file",
+    "corners",
 )  # --steps, --time-limit, --no-plots may change
 METHOD_ONLY = {
     "lr": ("adam",),
@@ -184,7 +185,7 @@ def _plant_options(p, D=DEFAULTS):
         "--plant",
         default=None,
         choices=("hw", "rigid"),
-        help="hw (default): S1-hw, S2-hw and hardware training draws, risk, torque constraint, "
+        help="hw (default): S1-hw, S2-hw, hardware training draws and corners, risk, torque constraint, "
         "held-out validation; rigid: S1, S2, the ideal-plant study (also the default with --scenarios)",
     )
     p.add_argument(
@@ -221,6 +222,13 @@ def _plant_options(p, D=DEFAULTS):
         action="store_true",
         help="tune the deflection-compensated law <controller>_defl: the start gains plus "
         "k_hat = 5e4 N m/rad, k_hat tuned with the others",
+    )
+    p.add_argument(
+        "--corners",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="also train on each hardware scenario's unfavourable corner: delay + 1, stiffness and "
+        f"current-loop bandwidth x 0.7, I_arm error -0.2 (default: hw {'on' if PLANTS['hw']['corners'] else 'off'})",
     )
     p.add_argument(
         "--no-torque-constraint",

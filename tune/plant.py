@@ -3,7 +3,8 @@
     plant "hw" (default): S1-hw and S2-hw nominal, plus `n_draws` training draws of the hardware
         Monte Carlo (`dcaljax.montecarlo.sample_scenarios(hw=True)`: delay 0-2 samples, joint
         stiffness +-30 %, and section 6's payloads, a_max, I_arm error, noise and Gamma_d), with
-        the current loop's bandwidth drawn too (TRAIN_RANGES).
+        the current loop's bandwidth drawn too (TRAIN_RANGES); the tuner adds the nominal
+        scenarios' unfavourable corners (`corner`, its --corners).
     plant "rigid": S1 and S2, the ideal plant.
 
     a scenario file (`--scenario-file`, e.g. an identified plant): that scenario, plus hardware
@@ -23,7 +24,8 @@ import numpy as np
 
 import dcaljax as dj
 from dcaljax.montecarlo import sample_scenarios
-from dcaljax.scenarios import DELAY_MAX, HW_FIELDS, HW_OFF, SENSING_FIELDS
+from dcaljax.sampling import draws_around  # noqa: F401 -- the tuner's draws about a scenario file
+from dcaljax.scenarios import DELAY_MAX, is_hardware  # noqa: F401
 
 from .validate import k01
 
@@ -32,6 +34,31 @@ NOMINAL = {"hw": ("S1-hw", "S2-hw"), "rigid": ("S1", "S2")}
 TRAIN_RANGES = {"torque_bw_hz": (700.0, 1300.0)}  # Hz: S1-hw's 1 kHz current loop +- 30 %
 N_DRAWS = 6  # default training draws besides the two nominal scenarios
 TRAIN_SALT, VALIDATE_SALT = 7_001, 9_002
+
+
+# The unfavourable end of each hardware range for a training corner (`corner`): one more sample of
+# delay, the stiffness and the current loop's bandwidth 30 % low, I_hat 20 % below I_arm. Measured
+# (docs/RESULTS.md section 5): every held-out failure of gains trained on draws alone had delay 2,
+# most with a soft joint and an under-estimated I_arm.
+CORNER = dict(delay_steps=1, joint_stiffness=0.7, torque_bw_hz=0.7, I_arm_error=-0.2)
+
+
+def corner(sc):
+    """Scenario sc at the unfavourable corner of the ranges about it (CORNER): one more sample of
+    delay (at most DELAY_MAX), joint stiffness and current-loop bandwidth x 0.7, I_arm_error -0.2;
+    sc's payloads, a_max, noise, Gamma_d and the rest. For S1-hw / S2-hw these are the ends of the
+    training ranges (delay 2, 3.5e4 N m/rad, 700 Hz, -0.2). ValueError for a scenario without
+    hardware fields."""
+    if not is_hardware(sc):
+        raise ValueError("a training corner needs a hardware scenario (delay, stiffness, current loop)")
+    v = lambda f: float(np.asarray(dj.scenarios.hw_value(sc, f)))
+    dt = jnp.asarray(sc.I_arm_error).dtype
+    return sc._replace(
+        delay_steps=jnp.asarray(min(DELAY_MAX, round(v("delay_steps")) + CORNER["delay_steps"]), jnp.int32),
+        joint_stiffness=jnp.asarray(CORNER["joint_stiffness"] * v("joint_stiffness"), dt),
+        torque_bw_hz=jnp.asarray(CORNER["torque_bw_hz"] * v("torque_bw_hz"), dt),
+        I_arm_error=jnp.asarray(CORNER["I_arm_error"], dt),
+    )
 
 
 def start_gains(controller: str, plant: str) -> dict | None:
@@ -62,38 +89,6 @@ def validation_draws(seed: int, n: int, **ranges):
     hardware ranges (`sample_scenarios(hw=True)`), a stream training never uses."""
     k = jax.random.fold_in(jax.random.key(seed), VALIDATE_SALT)
     return sample_scenarios(jax.random.fold_in(k, 0), n, hw=True, **ranges), jax.random.fold_in(k, 1)
-
-
-def is_hardware(sc) -> bool:
-    """Whether Scenario sc has a hardware field (a two-mass, delayed... plant)."""
-    return any(getattr(sc, f) is not None for f in HW_FIELDS)
-
-
-def draws_around(sc, key, n: int, bandwidth: bool = True):
-    """n hardware Monte Carlo draws (`sample_scenarios(hw=True)`, batched) centred on scenario sc's
-    hardware fields: joint stiffness +-30 % and delay +-1 sample (within 0..DELAY_MAX) about sc's,
-    the current loop's bandwidth +-30 % about sc's when `bandwidth` (and finite), sc's encoder,
-    joint damping, rotor reading and sensing; a field sc lacks takes the ideal plant's value (HW_OFF). The
-    other fields (payloads, a_max, I_arm error, noise, Gamma_d) are the usual draws."""
-    hw = {f: (HW_OFF[f] if getattr(sc, f) is None else float(np.asarray(getattr(sc, f)))) for f in HW_FIELDS}
-    d = round(hw["delay_steps"])
-    ranges = {"delay_steps": (max(0, d - 1), min(DELAY_MAX, d + 1))}
-    k, bw = hw["joint_stiffness"], hw["torque_bw_hz"]
-    if np.isfinite(k):
-        ranges["joint_stiffness"] = (0.7 * k, 1.3 * k)
-    if bandwidth and np.isfinite(bw):
-        ranges["torque_bw_hz"] = (0.7 * bw, 1.3 * bw)
-    out = sample_scenarios(key, n, hw=True, **ranges)
-    fixed = {f: v for f, v in hw.items() if f not in ranges}
-    rep = {f: jnp.full((n,), v, dtype=getattr(out, f).dtype) for f, v in fixed.items()}
-    rep.update(
-        {
-            f: jnp.broadcast_to(jnp.asarray(getattr(sc, f)), (n,) + np.shape(getattr(sc, f)))
-            for f in SENSING_FIELDS
-            if getattr(sc, f) is not None
-        }
-    )  # its sensing, as it is
-    return out._replace(**rep)
 
 
 def training_around(sc, seed: int, n_draws: int, label: str) -> tuple[list, tuple]:

@@ -15,8 +15,8 @@ from .evaluate import eval_names, gain_pct
 
 
 def _and(names) -> str:
-    """'S1 and S2', 'S1, S2, S1-hw and S2-hw'."""
-    return ", ".join(names[:-1]) + " and " + names[-1]
+    """'S1 and S2', 'S1, S2, S1-hw and S2-hw'; a single name alone."""
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
 
 def _fmt(v, nd=4):
@@ -77,7 +77,7 @@ def method_text(cfg) -> str:
 def _report_md(cfg, r, train_names) -> str:
     L = _summary_md(cfg, r, train_names) + _before_after_md(cfg, r) + _monte_carlo_md(r)
     if r.get("validation"):
-        L += _validation_md(r["validation"], r["targets"], r["tau_max"])
+        L += _validation_md(r["validation"], r["targets"], r["tau_max"], list(r["before"]))
     return "\n".join(L + _gains_md(cfg, r))
 
 
@@ -120,7 +120,7 @@ def _before_after_md(cfg, r) -> list:
     sb, sa, tm = r["before"], r["after"], r["tau_max"]
     L = []
     names = list(sb)  # the held-out scenarios (`eval_names`)
-    both = "both" if len(names) == 2 else "all"
+    both = "both" if len(names) == 2 else "all" if len(names) > 2 else ""
     cols = (
         [f"RMSE_Tc {s} (mm)" for s in names]
         + [f"RMSE_J {s} (deg)" for s in names]
@@ -137,7 +137,8 @@ def _before_after_md(cfg, r) -> list:
         "| gains | " + " | ".join(cols) + " |",
         "|---" * (len(cols) + 1) + "|",
     ]
-    for lab, st in (("Table 2" if not cfg.init else "--init", sb), ("tuned", sa)):
+    start = "--init" if cfg.init else ("start (Table 2, K x 0.1)" if cfg.plant == "hw" else "Table 2")
+    for lab, st in ((start, sb), ("tuned", sa)):
         L.append(
             f"| {lab} | "
             + " | ".join(
@@ -164,8 +165,9 @@ def _before_after_md(cfg, r) -> list:
     ok30 = all(v is not None and v >= 30 for v in imp.values())
     L += [
         "",
-        f"RMSE_Tc reduced by >= 30 % in {both} {_and(names)}: **{'yes' if ok30 else 'no'}**; tuned peak motor "
-        f"torque within {tm:g} N m in {both}: **{'yes' if r['within_limit'] else 'no'}**.",
+        f"RMSE_Tc reduced by >= 30 % in {f'{both} ' if both else ''}{_and(names)}: **{'yes' if ok30 else 'no'}**; "
+        f"tuned peak motor torque within {tm:g} N m in {both or names[0]}: "
+        f"**{'yes' if r['within_limit'] else 'no'}**.",
     ]
     return L
 
@@ -218,15 +220,16 @@ def _risk_text(cfg) -> str:
     return "mean" if r == "mean" else "max" if r == "max" else f"CVaR (mean of the worst {r.split(':')[1]} fraction)"
 
 
-def _validation_md(v, targets, tm) -> list:
-    """The held-out hardware Monte Carlo and margins table of report.md."""
+def _validation_md(v, targets, tm, nominal) -> list:
+    """The held-out hardware Monte Carlo and margins table of report.md (margins about the
+    `nominal` scenarios: S1-hw and S2-hw, or a scenario file's)."""
     f = lambda x, d=4: "n/a" if x is None else f"{x:.{d}g}"
     L = [
         "",
         f"## Held-out hardware Monte Carlo ({v['n']} draws, seed {v['seed']}, a stream training never sees)",
         "",
         "RMSE_Tc over the draws that did not diverge; within the limit: draws stable with the peak motor torque "
-        f"<= {tm:g} N m. Margins by bisection on S1-hw and S2-hw, one change at a time: the largest delay "
+        f"<= {tm:g} N m. Margins by bisection on {_and(nominal)}, one change at a time: the largest delay "
         "(samples, nominal 1), the lowest joint-stiffness ratio, the scale interval of every feedback gain "
         "(0.05, 1/16 and 16 are the ends of the search: stable there).",
         "",

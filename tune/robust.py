@@ -45,14 +45,24 @@ def robot(cfg):
 
 def training(cfg) -> tuple[list, tuple]:
     """(scenarios, names): cfg.scenarios by name, plus cfg.draws hardware training draws; with a
-    scenario file, its scenario plus cfg.draws hardware draws around it (`plant.training_around`)."""
+    scenario file, its scenario plus cfg.draws hardware draws around it (`plant.training_around`);
+    with cfg.corners, the training corner (`plant.corner`) of each named or file scenario last."""
+    corners = getattr(cfg, "corners", False)
     if getattr(cfg, "scenario_file", None) is not None:
-        return plant.training_around(file_scenario(cfg), cfg.seed, cfg.draws, file_label(cfg))
+        sc, label = file_scenario(cfg), file_label(cfg)
+        scs, names = plant.training_around(sc, cfg.seed, cfg.draws, label)
+        return (scs + [plant.corner(sc)], names + (f"{label}-corner",)) if corners else (scs, names)
     names = list(cfg.scenarios)
-    if not getattr(cfg, "draws", 0):
-        return names, tuple(names)
-    scs, drawn = plant.training_set("hw", cfg.seed, cfg.draws)
-    return [dj.scenario(s) for s in names] + scs[2:], tuple(names) + drawn[2:]
+    scs = [dj.scenario(s) for s in names] if getattr(cfg, "draws", 0) or corners else names
+    if getattr(cfg, "draws", 0):
+        drawn, dnames = plant.training_set("hw", cfg.seed, cfg.draws)
+        scs, names = scs + drawn[2:], names + list(dnames[2:])
+    if corners:
+        scs, names = (
+            scs + [plant.corner(dj.scenario(s)) for s in cfg.scenarios],
+            names + [f"{s}-corner" for s in cfg.scenarios],
+        )
+    return scs, tuple(names)
 
 
 def _sets(name, start, best) -> dict:
