@@ -1,6 +1,7 @@
 """Deflection feedforward and link-side sensing on the hardware plant (docs/RESULTS.md, section 9).
 
-    python -m benchmarks.deflection [--n 64] [--seed 1] [--json FILE]
+    python -m benchmarks.deflection [--n 64] [--seed 1] [--sets robust,dcal,rdcal] [--gains FILE,...]
+                                    [--only VARIANTS] [--json FILE]
 
 Every row runs on the same held-out hardware Monte Carlo draws (`sample_scenarios(hw=True)`,
 joint stiffness 3.5e4..6.5e4 N m/rad, delay 0..2 samples) with the same noise keys: each gains
@@ -46,6 +47,7 @@ def gains_sets():
     return {
         "robust": ("RDCAL-AG, hw-robust", "rdcal_ag", robust),
         "dcal": ("DCAL, Table 2 K x 0.1", "dcal", k01("dcal")),
+        "arise": ("ARISE, Table 2 K x 0.1", "arise", k01("arise")),
         "rdcal": ("RDCAL-AG, Table 2 K x 0.1", "rdcal_ag", k01("rdcal_ag")),
     }
 
@@ -81,9 +83,14 @@ def main(argv=None):
     p.add_argument("--n", type=int, default=64)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", default=None)
-    p.add_argument("--sets", default="robust,dcal,rdcal", help="gains sets, in order: robust, dcal, rdcal")
+    p.add_argument("--sets", default="robust,dcal,rdcal", help="gains sets, in order: robust, dcal, arise, rdcal")
     p.add_argument("--only", default=None, help="run only the variants whose name starts with one of these (comma)")
-    p.add_argument("--gains", default=None, help="a gains file of a <law>_defl law: its rows (feedforward) too")
+    p.add_argument(
+        "--gains",
+        default=None,
+        help="gains files, comma-separated: their rows too (a <law>_defl file with its own k_hat, "
+        "a plain law's with k_hat = 5e4)",
+    )
     a = p.parse_args(argv)
     dj.use_x64()
     dj.use_cpu_devices()
@@ -98,16 +105,22 @@ def main(argv=None):
     print("|---|---|---|---|---|---|")
     sets = gains_sets()
     todo = [sets[k] for k in a.sets.split(",") if k]
-    if a.gains:
-        law, g = dj.load_gains(a.gains)
-        todo.append(
-            (
-                f"tuned with k_hat ({os.path.basename(os.path.dirname(a.gains))})",
-                law[: -len("_defl")],
-                {k: v for k, v in g.items() if k != "k_hat"},
-                g["k_hat"],
+    for path in (a.gains or "").split(","):
+        if not path:
+            continue
+        law, g = dj.load_gains(path)
+        where = os.path.basename(os.path.dirname(os.path.abspath(path)))
+        if law.endswith("_defl"):
+            todo.append(
+                (
+                    f"{law[: -len('_defl')]} tuned with k_hat ({where})",
+                    law[: -len("_defl")],
+                    {k: v for k, v in g.items() if k != "k_hat"},
+                    g["k_hat"],
+                )
             )
-        )
+        else:
+            todo.append((f"{law} tuned ({where})", law, g, K_HAT0))
     for label, law, g, *k_hat in todo:
         for label, variant, name, gv, s in rows(label, law, g, sc, *k_hat):
             if a.only and not variant.startswith(tuple(a.only.split(","))):

@@ -78,7 +78,8 @@ VARIANTS = {"lm-nowarmup": ("lm", {"warmup": 0})}  # the default lm without its 
 
 
 def run_one(obj, label, u0, seconds, seed):
-    """One timed run of method `label` (a method or a VARIANTS name) from u0: (trace dict, best u)."""
+    """One timed run of method `label` (a method or a VARIANTS name) from u0: (trace dict, best u,
+    snapshots: (elapsed s, best u so far) after every step, the first at step 0)."""
     from tune import loop
     from tune.methods import get
 
@@ -89,21 +90,27 @@ def run_one(obj, label, u0, seconds, seed):
         opts["seed"] = seed
     compile_s = _compile(obj, name, opts, u0)
     st = loop.start(name, m, obj, u0, opts, log=lambda s: None)
-    st = loop.run(m, obj, st, 10**6, opts=opts, log=lambda s: None, time_limit=seconds)
+    snaps = [(0.0, np.asarray(st["best_u"], float))]
+    keep = lambda s: snaps.append((s["elapsed_s"], np.asarray(s["best_u"], float)))
+    st = loop.run(m, obj, st, 10**6, opts=opts, log=lambda s: None, time_limit=seconds, save=keep)
     h = st["history"]
     loss = np.array([r["loss"] for r in h], float)
     best = np.minimum.accumulate(np.where(np.isfinite(loss), loss, np.inf))
     t = np.array([r["elapsed_s"] for r in h], float)
-    return dict(
-        method=label,
-        t=t.tolist(),
-        best=best.tolist(),
-        rollouts=[r["rollouts"] for r in h],
-        steps=st["step"],
-        compile_s=compile_s,
-        init_s=st["compile_s"],
-        final=float(best[-1]),
-    ), np.asarray(st["best_u"])
+    return (
+        dict(
+            method=label,
+            t=t.tolist(),
+            best=best.tolist(),
+            rollouts=[r["rollouts"] for r in h],
+            steps=st["step"],
+            compile_s=compile_s,
+            init_s=st["compile_s"],
+            final=float(best[-1]),
+        ),
+        np.asarray(st["best_u"]),
+        snaps,
+    )
 
 
 def main(argv=None) -> int:
@@ -132,6 +139,12 @@ def main(argv=None) -> int:
     )
     p.add_argument("--draws", type=int, default=None, help="hw: training draws besides S1-hw, S2-hw (default 6)")
     p.add_argument("--risk", default=None, help="hw: mean, cvar:ALPHA or max (default: the tuner's)")
+    p.add_argument(
+        "--corners",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="hw: train on the corners of S1-hw, S2-hw too (default: the tuner's)",
+    )
     p.add_argument("--validate", type=int, default=64, help="hw: held-out Monte Carlo draws per final (default 64)")
     p.add_argument("--json", default=None, help="write every trace to this JSON file")
     p.add_argument("--fig", default=os.path.join(HERE, "figures", "tuning.png"))
@@ -176,13 +189,15 @@ def main(argv=None) -> int:
         ]
         for sname, u0 in starts:
             for m in methods:
-                tr, ub = run_one(obj, m, u0, seconds, a.seed)
+                tr, ub, snaps = run_one(obj, m, u0, seconds, a.seed)
                 if a.plant == "hw":
                     tr.update(size=size, start=sname, seconds=seconds, **_validate(a, space, ub))
+                    tr["heldout_t"] = _held_out_trace(a, space, snaps, seconds, tr["validation"])
                     results.append(tr)
                     log(
                         f"{size} gains, {sname}, {m}: best loss {tr['final']:.5g} after {tr['steps']} steps in "
-                        f"{tr['t'][-1]:.0f} s (compile {tr['compile_s']:.0f} s); validation {tr['validation']}"
+                        f"{tr['t'][-1]:.0f} s (compile {tr['compile_s']:.0f} s); validation {tr['validation']}; "
+                        f"held out over time {tr['heldout_t']}"
                     )
                     continue
                 e = ev.evaluate(from_params(space, ub), keys)
@@ -232,10 +247,20 @@ def _problem(a, size, D):
             tau_margin=D["tau_margin"],
         )
         return obj, Objective(space, ["S1", "S2"], n_steps=a.n_steps, seed=a.seed), space
-    from tune.robust import RISK_HW
+    from types import SimpleNamespace
+
+    from tune import robust
 
     space = make_space(law, base=plant.start_gains(law, "hw"), tune=opt.default_tuned(law), **SIZES[size])
-    scs, names = plant.training_set("hw", a.seed, plant.N_DRAWS if a.draws is None else a.draws)
+    P = opt.PLANTS["hw"]
+    scs, names = robust.training(
+        SimpleNamespace(
+            scenarios=plant.NOMINAL["hw"],
+            draws=P["draws"] if a.draws is None else a.draws,
+            seed=a.seed,
+            corners=P["corners"] if a.corners is None else a.corners,
+        )
+    )
     obj = Objective(
         space,
         scs,
@@ -245,7 +270,7 @@ def _problem(a, size, D):
         w_tau=D["w_tau"],
         w_tv=D["w_tv"],
         tau_margin=D["tau_margin"],
-        risk=a.risk or RISK_HW,
+        risk=a.risk or robust.RISK_HW,
         constrain_torque=True,
     )
     return obj, None, space
@@ -267,6 +292,32 @@ def _validate(a, space, u):
         peak_motor=s["peak_motor_max"] or float("nan"),
         chatter=[float("nan")] * 2,
     )
+
+
+FRACTIONS = (0.1, 0.25, 0.5, 0.75)  # of a run's time, where its best-so-far gains are also validated
+
+
+def _held_out_trace(a, space, snaps, seconds, final):
+    """[(t, mean RMSE_Tc, diverged)] of the best-so-far gains at FRACTIONS of the run's time and
+    at its end (`final`, already validated), on the same held-out draws; a point whose gains did
+    not change since the previous one reuses its result."""
+    out, last_u, last = [], None, None
+    for f in FRACTIONS:
+        t, u = [(t, u) for t, u in snaps if t <= f * seconds][-1]
+        if last_u is None or not np.array_equal(u, last_u):
+            v = _validate(a, space, u)["validation"]
+            last_u, last = u, (v["rmse_tc_mean"], v["n_diverged"])
+        out.append((f * seconds, *last))
+    return out + [(seconds, final["rmse_tc_mean"], final["n_diverged"])]
+
+
+def reaching_held_out(trace, target):
+    """First time of a held-out trace at which the gains are at least as good as target
+    (mean RMSE_Tc, diverged): no more draws diverged and a mean no higher (None if never)."""
+    for t, mean, div in trace:
+        if mean is not None and div <= target[1] and mean <= target[0] * (1 + 1e-12):
+            return t
+    return None
 
 
 def _plot(results, sizes, path):
@@ -309,6 +360,7 @@ def _markdown(results, sizes, methods, a, jax):
         f"`python -m benchmarks.tuning --time {a.time} --methods {a.methods} --starts {a.starts} --sizes {a.sizes}`"
         + (f" (task truncated to {a.n_steps} samples)" if a.n_steps else "")
         + f" --plant {a.plant}"
+        + ("" if a.corners is None else (" --corners" if a.corners else " --no-corners"))
         + (
             f" — RDCAL-AG, the robust problem of `tune.optimize` (S1-hw, S2-hw + hardware draws, risk "
             f"{a.risk or 'default'}, torque constraint), {jax.devices()[0].platform.upper()}, "
@@ -328,8 +380,9 @@ def _markdown(results, sizes, methods, a, jax):
         L += (
             [
                 "| start | method | steps | best training loss | time to CMA-ES's best loss (s) | held-out MC RMSE_Tc "
-                "mean / p95 (mm) | diverged | within the torque limit | compile (s) |",
-                "|---|---|---:|---:|---:|---|---:|---:|---:|",
+                "mean / p95 (mm) | diverged | within the torque limit | time to CMA-ES's held-out result (s) "
+                "| compile (s) |",
+                "|---|---|---:|---:|---:|---|---:|---:|---:|---:|",
             ]
             if a.plant == "hw"
             else [
@@ -342,16 +395,24 @@ def _markdown(results, sizes, methods, a, jax):
             grp = [r for r in rs if r["start"] == start]
             cm = [r for r in grp if r["method"] == "cmaes"]
             target = cm[0]["final"] if cm else None
+            held = (
+                (cm[0]["validation"]["rmse_tc_mean"], cm[0]["validation"]["n_diverged"])
+                if cm and "validation" in cm[0]
+                else None
+            )
             for r in grp:
                 reach = first_reaching(r["t"], r["best"], target) if target is not None else None
                 r["reach_cmaes_best_s"] = reach
+                if held is not None:
+                    r["reach_cmaes_heldout_s"] = reaching_held_out(r["heldout_t"], held)
                 h = r["heldout_rmse_tc"]
                 if "validation" in r:  # the hardware plant: judged on the held-out Monte Carlo
                     v = r["validation"]
                     L.append(
                         f"| {start} | {r['method']} | {r['steps']} | {r['final']:.5g} | {fmt(reach, 3)} "
                         f"| {fmt(v['rmse_tc_mean'])} / {fmt(v['rmse_tc_p95'])} | {v['n_diverged']}/{v['n']} "
-                        f"| {100 * v['within_limit']:.1f} % | {r['compile_s']:.0f} |"
+                        f"| {100 * v['within_limit']:.1f} % | {fmt(r.get('reach_cmaes_heldout_s'), 3)} "
+                        f"| {r['compile_s']:.0f} |"
                     )
                     continue
                 L.append(
@@ -377,6 +438,22 @@ def _markdown(results, sizes, methods, a, jax):
                         else ""
                     )
                     + "."
+                )
+            if m != "cmaes" and a.plant == "hw":
+                hr = []
+                for start in dict.fromkeys(r["start"] for r in rs):
+                    g = {r["method"]: r for r in rs if r["start"] == start}
+                    if m in g and "cmaes" in g and g[m].get("reach_cmaes_heldout_s") is not None:
+                        hr.append(g[m]["reach_cmaes_heldout_s"] / max(g["cmaes"]["reach_cmaes_heldout_s"], 1e-9))
+                L.append(
+                    f"- {m}: reached CMA-ES's final held-out result (mean RMSE_Tc, no more diverged) from "
+                    f"{len(hr)}/{n_start} starts"
+                    + (
+                        f", in {np.median(hr):.2f}x CMA-ES's time to it (median; {min(hr):.2f}-{max(hr):.2f})"
+                        if hr
+                        else ""
+                    )
+                    + f" (held out at {', '.join(f'{f:g}' for f in FRACTIONS)} and 1 of the run's time)."
                 )
         L.append("")
     L += [f"![tuning]({os.path.relpath(a.fig, HERE)})", ""]
