@@ -207,13 +207,13 @@ def _sample(key, n, ranges, saturate, vel_tau, m_hat0, dtype, hw_fixed=None):
     return jax.vmap(one)(jnp.arange(n))
 
 
-def draws_around(sc: Scenario, key, n: int, bandwidth: bool = True, **ranges) -> Scenario:
+def draws_around(sc: Scenario, key, n: int, bandwidth: bool = True, saturate: bool = False, **ranges) -> Scenario:
     """n hardware Monte Carlo draws (`sample_scenarios(hw=True)`, batched) centred on scenario sc's
     hardware fields: joint stiffness +-30 % and delay +-1 sample (within 0..DELAY_MAX) about sc's,
     the current loop's bandwidth +-30 % about sc's when `bandwidth` (and finite), sc's encoder,
     joint damping, rotor reading and sensing; a field sc lacks takes the ideal plant's value
     (HW_OFF). The other fields (payloads, a_max, I_arm error, noise, Gamma_d) are the usual draws,
-    from `ranges` where given (names of RANGES)."""
+    from `ranges` where given (names of RANGES); `saturate` as in `sample_scenarios`."""
     hw = {f: (HW_OFF[f] if getattr(sc, f) is None else float(np.asarray(getattr(sc, f)))) for f in HW_FIELDS}
     d = round(hw["delay_steps"])
     about = {"delay_steps": (max(0, d - 1), min(DELAY_MAX, d + 1))}
@@ -225,7 +225,7 @@ def draws_around(sc: Scenario, key, n: int, bandwidth: bool = True, **ranges) ->
     bad = set(ranges) - set(RANGES)
     if bad:
         raise ValueError(f"draws_around takes ranges of {', '.join(RANGES)}; not {', '.join(sorted(bad))}")
-    out = sample_scenarios(key, n, hw=True, **ranges, **about)
+    out = sample_scenarios(key, n, saturate=saturate, hw=True, **ranges, **about)
     fixed = {f: v for f, v in hw.items() if f not in about}
     rep = {f: jnp.full((n,), v, dtype=getattr(out, f).dtype) for f, v in fixed.items()}
     rep.update(

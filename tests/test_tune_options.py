@@ -73,7 +73,10 @@ def test_bad_scenario_file_and_conflicts_are_refused_in_one_line(tmp_path, capsy
     path, _ = _identified(tmp_path)
     bad = tmp_path / "bad.json"
     bad.write_text('{"format": "something else"}')
+    rigid = tmp_path / "rigid.json"
+    dj.save_scenario(rigid, dj.scenario("S1"))
     for args in (
+        ("--scenario-file", str(rigid), "--corners"),  # no hardware: no corner to train on
         ("--scenario-file", str(tmp_path / "missing.json")),
         ("--scenario-file", str(bad)),
         ("--scenario-file", str(path), "--scenarios", "S1"),

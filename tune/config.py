@@ -190,7 +190,7 @@ def _check_robust(c: Config):
         _need(isinstance(v, int) and not isinstance(v, bool) and v >= 0, k, "a non-negative integer", v)
     _need(isinstance(c.constrain_torque, bool), "no_torque_constraint", "a flag", c.constrain_torque)
     _need(isinstance(c.corners, bool), "corners", "a flag", c.corners)
-    if c.corners and (c.monte_carlo or (c.scenario_file is None and not all(s.endswith("-hw") for s in c.scenarios))):
+    if c.corners and (c.monte_carlo or not _hardware_training(c)):
         raise ValueError("--corners needs hardware training scenarios (S1-hw, S2-hw or a hardware scenario file)")
     try:
         parse_risk(c.risk)
@@ -200,6 +200,16 @@ def _check_robust(c: Config):
         raise ValueError(
             "--monte-carlo samples its own training scenarios; it cannot be combined with --draws or --plant hw"
         )
+
+
+def _hardware_training(c: Config) -> bool:
+    """Whether every named training scenario, or the scenario file's, has hardware fields."""
+    if c.scenario_file is None:
+        return all(s.endswith("-hw") for s in c.scenarios)
+    from dcaljax.scenario_io import load_scenario
+    from dcaljax.scenarios import is_hardware
+
+    return is_hardware(load_scenario(c.scenario_file))
 
 
 def all_laws(deflection: bool) -> tuple:

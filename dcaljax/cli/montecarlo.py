@@ -236,8 +236,6 @@ def draw(cfg, key):
     """(batched Scenario, robot or None) of a study: `sample_scenarios` from cfg.ranges, or with
     cfg.scenario_file `draws_around` its scenario (the current loop's bandwidth held, as the
     tuner's validation does) on its robot; a file without hardware fields: the usual draws."""
-    import jax.numpy as jnp
-
     from ..montecarlo import sample_scenarios
     from ..sampling import RANGES, draws_around
     from ..scenarios import is_hardware
@@ -248,8 +246,7 @@ def draw(cfg, key):
     if not is_hardware(sc0):
         return sample_scenarios(key, cfg.n, saturate=cfg.saturate, **cfg.ranges), robot
     ops = {k: v for k, v in cfg.ranges.items() if k in RANGES}
-    sc = draws_around(sc0, key, cfg.n, bandwidth=False, **ops)
-    return (sc._replace(saturate=jnp.ones_like(sc.saturate)) if cfg.saturate else sc), robot
+    return draws_around(sc0, key, cfg.n, bandwidth=False, saturate=cfg.saturate, **ops), robot
 
 
 def _resume_devices(a, doc, dist):
