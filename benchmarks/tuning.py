@@ -311,13 +311,38 @@ def _held_out_trace(a, space, snaps, seconds, final):
     return out + [(seconds, final["rmse_tc_mean"], final["n_diverged"])]
 
 
-def reaching_held_out(trace, target):
+def reaching_held_out(trace, target, tol: float = 1e-12):
     """First time of a held-out trace at which the gains are at least as good as target
-    (mean RMSE_Tc, diverged): no more draws diverged and a mean no higher (None if never)."""
+    (mean RMSE_Tc, diverged): no more draws diverged and a mean no higher than target x (1 + tol)
+    (None if never)."""
     for t, mean, div in trace:
-        if mean is not None and div <= target[1] and mean <= target[0] * (1 + 1e-12):
+        if mean is not None and div <= target[1] and mean <= target[0] * (1 + tol):
             return t
     return None
+
+
+HELD_OUT_TOL = ((1e-12, ""), (0.01, " within 1 %"))  # the held-out criterion: strict, and a mean 1 % higher
+
+
+def _held_out_ratios(rs, m, n_start, tol, what) -> str:
+    """The summary line of method m: from how many starts, and how soon against CMA-ES, it
+    reached CMA-ES's final held-out result (`reaching_held_out` at tolerance tol)."""
+    hr = []
+    for start in dict.fromkeys(r["start"] for r in rs):
+        g = {r["method"]: r for r in rs if r["start"] == start}
+        if m not in g or "cmaes" not in g:
+            continue
+        c = g["cmaes"]["validation"]
+        target = (c["rmse_tc_mean"], c["n_diverged"])
+        t_m, t_c = (reaching_held_out(g[k]["heldout_t"], target, tol) for k in (m, "cmaes"))
+        if t_m is not None:
+            hr.append(t_m / max(t_c, 1e-9))
+    return (
+        f"- {m}: reached CMA-ES's final held-out result{what} (mean RMSE_Tc, no more diverged) from "
+        f"{len(hr)}/{n_start} starts"
+        + (f", in {np.median(hr):.2f}x CMA-ES's time to it (median; {min(hr):.2f}-{max(hr):.2f})" if hr else "")
+        + f" (held out at {', '.join(f'{f:g}' for f in FRACTIONS)} and 1 of the run's time)."
+    )
 
 
 def _plot(results, sizes, path):
@@ -440,21 +465,7 @@ def _markdown(results, sizes, methods, a, jax):
                     + "."
                 )
             if m != "cmaes" and a.plant == "hw":
-                hr = []
-                for start in dict.fromkeys(r["start"] for r in rs):
-                    g = {r["method"]: r for r in rs if r["start"] == start}
-                    if m in g and "cmaes" in g and g[m].get("reach_cmaes_heldout_s") is not None:
-                        hr.append(g[m]["reach_cmaes_heldout_s"] / max(g["cmaes"]["reach_cmaes_heldout_s"], 1e-9))
-                L.append(
-                    f"- {m}: reached CMA-ES's final held-out result (mean RMSE_Tc, no more diverged) from "
-                    f"{len(hr)}/{n_start} starts"
-                    + (
-                        f", in {np.median(hr):.2f}x CMA-ES's time to it (median; {min(hr):.2f}-{max(hr):.2f})"
-                        if hr
-                        else ""
-                    )
-                    + f" (held out at {', '.join(f'{f:g}' for f in FRACTIONS)} and 1 of the run's time)."
-                )
+                L += [_held_out_ratios(rs, m, n_start, tol, what) for tol, what in HELD_OUT_TOL]
         L.append("")
     L += [f"![tuning]({os.path.relpath(a.fig, HERE)})", ""]
     return "\n".join(L)
