@@ -14,7 +14,7 @@ import jax
 
 import dcaljax as dj
 from dcaljax import cli
-from dcaljax.trajectory import DT, default_horizon
+from dcaljax.model.trajectory import DT, default_horizon
 
 from . import output
 
@@ -40,7 +40,7 @@ def _main(argv) -> int:
     task = dj.pick_and_throw(s1.a_max, robot, n_steps=default_horizon())
     perfect = dj.make_scenario(s1.a_max, payloads=0.0, I_arm_error=0.0, noise_std=0.0, m_hat0=robot.m_ip0)
     print("1. perfect model, K = 0, S1 (RMSE_Tc):")
-    for law in dj.controllers.PAPER:
+    for law in dj.sim.controllers.PAPER:
         print(f"   {law:13s} {rmse(robot, law, {**dj.paper_gains(law), 'K': 0.0}, perfect, task)}")
     print("2. DCAL, Table 2, S1, key 1000:")
     for dt in (DT, DT / 4):

@@ -25,8 +25,8 @@ import numpy as np
 
 import dcaljax as dj
 from dcaljax import cli
-from dcaljax.dynamics import cartesian_regressor, mass_matrix
-from dcaljax.trajectory import default_horizon
+from dcaljax.model.dynamics import cartesian_regressor, mass_matrix
+from dcaljax.model.trajectory import default_horizon
 
 from . import output
 
@@ -82,7 +82,7 @@ def _main(argv) -> int:
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for sn in ("S1", "S2"):
         w2, m_eff = mode(robot, dj.scenario(sn))
-        for law in dj.controllers.PAPER:
+        for law in dj.sim.controllers.PAPER:
             g = dj.paper_gains(law)
             for f in scales:
                 k, c = f * g["K"], damping(law, g)

@@ -23,7 +23,8 @@ import jax
 import jax.numpy as jnp
 
 import dcaljax as dj
-from dcaljax import cli, simulation
+from dcaljax import cli
+from dcaljax.sim import simulation
 
 from . import output
 from .timing import machine, rate, s1_task, stats, timed
@@ -90,7 +91,7 @@ def main(argv=None) -> int:
 
 def _main(argv) -> int:
     p = output.parser(PROG, __doc__)
-    p.add_argument("--steps", type=cli.positive_int, default=dj.trajectory.default_horizon())
+    p.add_argument("--steps", type=cli.positive_int, default=dj.model.trajectory.default_horizon())
     p.add_argument("--chunks", default="0,4,8,16,32,64")
     p.add_argument("--repeats", type=cli.positive_int, default=5)
     p.add_argument("--grad-steps", type=cli.positive_int, default=2000)

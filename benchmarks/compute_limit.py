@@ -47,7 +47,7 @@ def program_cost(n_steps, law="dcal", unroll=1):
 def cost_per_step(n_steps=2000, law="dcal"):
     """One loop step = cost(unroll=2) - cost(unroll=1); cross-check (cost(4) - cost(2)) / 2;
     precomputation = cost(unroll=1) - one step. n_steps must be a multiple of CHUNK (no tail loop)."""
-    from dcaljax.simulation import CHUNK
+    from dcaljax.sim.simulation import CHUNK
 
     if n_steps % CHUNK:
         raise ValueError(f"n_steps must be a multiple of {CHUNK} (no tail loop), got {n_steps}")

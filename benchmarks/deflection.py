@@ -23,8 +23,8 @@ import jax
 import numpy as np
 
 import dcaljax as dj
-from dcaljax.controllers.deflection import K_HAT0
-from dcaljax.montecarlo import monte_carlo
+from dcaljax.sim.controllers.deflection import K_HAT0
+from dcaljax.studies.montecarlo import monte_carlo
 
 # RDCAL-AG tuned on S1-hw + S2-hw, nominal and perturbed (docs/RESULTS.md section 7, `tune --robust`):
 # its multipliers of Table 2 as printed there.

@@ -1,4 +1,4 @@
-"""Cost of the tuning gradient: value_and_grad of the S1+S2 loss (tune/objective.py) vs one forward pass.
+"""Cost of the tuning gradient: value_and_grad of the S1+S2 loss (dcaljax/tuning/objective.py) vs one forward pass.
 
     python -m benchmarks.gradients [--controller rdcal_ag] [--n-steps N] [--repeats 5] [--json FILE]
 
@@ -42,8 +42,8 @@ def run_variant(variant, controller, n_steps, repeats):
     import jax
     import numpy as np
 
-    from tune.objective import Objective
-    from tune.parameterization import make_space, to_params
+    from dcaljax.tuning.objective import Objective
+    from dcaljax.tuning.parameterization import make_space, to_params
 
     space = make_space(controller)
     obj = Objective(space, ("S1", "S2"), n_steps=n_steps)
@@ -92,7 +92,7 @@ def main(argv=None) -> int:
 
 def _main(argv) -> int:
     p = output.parser(PROG, __doc__)
-    p.add_argument("--controller", default="rdcal_ag", choices=dj.controllers.NAMES)
+    p.add_argument("--controller", default="rdcal_ag", choices=dj.sim.controllers.NAMES)
     p.add_argument("--n-steps", type=cli.positive_int, default=None, help="truncate the tasks (default: full horizon)")
     p.add_argument("--repeats", type=cli.positive_int, default=5)
     p.add_argument("--variants", default=",".join(VARIANTS))

@@ -3,7 +3,7 @@
     python -m benchmarks.heldout_failures --results out/tuned/results.json [--set tuned]
 
 Reads the per-draw validation of a `tune.optimize` run (results.json: diverged, peak motor
-torque) and redraws its held-out scenarios (`tune.plant.validation_draws`, the run's seed and
+torque) and redraws its held-out scenarios (`dcaljax.tuning.families.validation_draws`, the run's seed and
 count; no simulation), then prints the failed draws (diverged, or a peak motor torque over the
 limit) by delay, and within the largest delay by thirds of joint stiffness, I_arm error, a_max.
 A run trained on a scenario file is refused: its draws are not the default validation's.
@@ -43,7 +43,7 @@ def _main(argv) -> int:
         raise cli.UsageError(f"{a.results} has no held-out validation of gain set {a.set!r}")
     if r.get("provenance", {}).get("config", {}).get("scenario_file"):
         raise cli.UsageError(f"{a.results} was trained on a scenario file; its draws are not the default validation's")
-    from tune import plant
+    from dcaljax.tuning import families as plant
 
     runs, tau_max = v["runs"][a.set], float(r["tau_max"])
     scs, _ = plant.validation_draws(int(v["seed"]), int(v["n"]))

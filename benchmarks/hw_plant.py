@@ -8,7 +8,7 @@
 
 evaluate always includes Table 2 and Table 2 with K x 0.1 (the law of each file is read from
 it; rdcal_ag for the built-in ones). Gains for the hardware plant are tuned by the tuner itself:
-`python -m tune.optimize` (its default plant is S1-hw / S2-hw with training draws, tune/plant.py).
+`python -m tune.optimize` (its default plant is S1-hw / S2-hw with training draws, dcaljax/tuning/families.py).
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ import numpy as np
 
 import dcaljax as dj
 from dcaljax import cli
-from dcaljax.scenarios import hardware
-from dcaljax.simulation import OMEGA_H, substeps_for
-from dcaljax.trajectory import DT, default_horizon
+from dcaljax.sim.scenarios import hardware
+from dcaljax.sim.simulation import OMEGA_H, substeps_for
+from dcaljax.model.trajectory import DT, default_horizon
 
 from .timing import machine, rate, fmt_rate
 
@@ -76,7 +76,7 @@ def joint_modes(robot, sc, X, m_tp):
 
 def cmd_modes(a):
     robot = dj.T3KR()
-    task = dj.pick_and_throw(4.2 * dj.robot.G0, robot, n_steps=default_horizon())
+    task = dj.pick_and_throw(4.2 * dj.model.robot.G0, robot, n_steps=default_horizon())
     idx = np.flatnonzero(np.asarray(task.mask))[::100]
     m_tp = robot.m_ip0 + np.where(
         np.asarray(task.obj) >= 0, np.asarray(dj.scenario("S1").payloads)[np.maximum(np.asarray(task.obj), 0)], 0.0
@@ -121,7 +121,7 @@ def cmd_modes(a):
 def cmd_speed(a):
     robot = dj.T3KR()
     law, g = "rdcal_ag", _gains_k01("rdcal_ag")
-    task = dj.pick_and_throw(4.2 * dj.robot.G0, robot, n_steps=default_horizon())
+    task = dj.pick_and_throw(4.2 * dj.model.robot.G0, robot, n_steps=default_horizon())
     n = int(task.t.shape[0])
     hw = hardware()
     cases = {

@@ -19,8 +19,8 @@ def draw(seed: int):
     import jax.numpy as jnp
 
     import dcaljax as dj
-    from dcaljax import identify as idf
-    from dcaljax.closed_loop import controller_inertia
+    from dcaljax.studies import identification as idf
+    from dcaljax.studies.closed_loop import controller_inertia
 
     rng = np.random.default_rng(seed)
     rb, sc = dj.T3KR(), dj.scenario("S1-hw")
@@ -39,7 +39,7 @@ def draw(seed: int):
     I_hat = float(controller_inertia(rb, sc))
     rbt, sct = idf.plant(rb, sc, {k: jnp.asarray(v) for k, v in p.items()}, delay)
     # the scenario's I_arm_error expresses the unchanged controller model on the drawn plant
-    from dcaljax.closed_loop import plant_inertia
+    from dcaljax.studies.closed_loop import plant_inertia
 
     sct = sct._replace(I_arm_error=jnp.asarray(I_hat / float(plant_inertia(rbt, sct)) - 1))
     return rbt.replace(I_r=float(rbt.I_r)), sct

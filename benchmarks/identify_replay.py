@@ -17,10 +17,10 @@ import numpy as np
 
 
 def replay(robot, sc, task, tau_cmd, n_sub=1):
-    """True joints q (N, 4) of simulate's plant (dcaljax.plant) driven open loop by tau_cmd (N, 4)."""
-    from dcaljax.dynamics import platform_mass
-    from dcaljax.kinematics import chain_angles, chain_constants, chain_state
-    from dcaljax.plant import make_plant, plant_init, plant_step
+    """True joints q (N, 4) of simulate's plant (dcaljax.sim.plant) driven open loop by tau_cmd (N, 4)."""
+    from dcaljax.model.dynamics import platform_mass
+    from dcaljax.model.kinematics import chain_angles, chain_constants, chain_state
+    from dcaljax.sim.plant import make_plant, plant_init, plant_step
 
     dtype = task.dt.dtype
     ch = chain_constants(robot, dtype)
@@ -47,8 +47,8 @@ def main(argv=None):
     from dcaljax import cli
 
     cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
-    from dcaljax.closed_loop import closed_loop
-    from dcaljax.trajectory import pick_and_throw
+    from dcaljax.studies.closed_loop import closed_loop
+    from dcaljax.model.trajectory import pick_and_throw
 
     log = dj.load_log(a.log)
     rb, sc = dj.load_robot(a.plant), dj.load_scenario(a.plant)

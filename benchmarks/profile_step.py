@@ -23,9 +23,9 @@ import jax.numpy as jnp
 
 import dcaljax as dj
 from dcaljax import cli
-from dcaljax.dynamics import cartesian_regressor
-from dcaljax.plant import rk4 as _rk4
-from dcaljax.simulation import CHUNK
+from dcaljax.model.dynamics import cartesian_regressor
+from dcaljax.sim.plant import rk4 as _rk4
+from dcaljax.sim.simulation import CHUNK
 
 from . import output
 from .timing import machine, s1_task, stats, timed
@@ -98,7 +98,7 @@ def main(argv=None) -> int:
 def _main(argv) -> int:
     p = output.parser(PROG, __doc__)
     p.add_argument("--law", default="dcal")
-    p.add_argument("--steps", type=cli.positive_int, default=dj.trajectory.default_horizon())
+    p.add_argument("--steps", type=cli.positive_int, default=dj.model.trajectory.default_horizon())
     p.add_argument("--repeats", type=cli.positive_int, default=5)
     a = p.parse_args(argv)
     json_path = output.check_json(a, PROG)

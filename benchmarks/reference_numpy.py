@@ -7,7 +7,7 @@ torque and torque saturation of the scenario,
 the same plant (eq. 1/9 on the platform state, RK4 under zero-order-hold torque), the same
 noisy sensor (white noise on q, backward-difference error derivative, optional first-order
 filter) and the same ZOH-compensated feedforward (model terms averaged over samples k, k+1).
-The kinematics are derived independently of dcaljax/kinematics.py: the loop-closure
+The kinematics are derived independently of dcaljax/model/kinematics.py: the loop-closure
 constraint |u_i|^2 = l^2 with u_i = C_i - E_i (forearm vector) differentiated geometrically,
 K_i = u_i^T dC_i/dX / (u_i . dE_i/dq_i). Inputs are plain arrays (the Task, the Scenario and
 the noise samples drawn by dcaljax, so both see the same numbers).
@@ -238,7 +238,7 @@ def _main(argv) -> int:
     import jax
 
     import dcaljax as dj
-    from dcaljax.trajectory import default_horizon
+    from dcaljax.model.trajectory import default_horizon
 
     robot, sc = dj.T3KR(), dj.scenario("S1")
     task = dj.pick_and_throw(sc.a_max, robot, n_steps=default_horizon())

@@ -26,7 +26,7 @@ from .timing import machine, s1_task
 PROG = "python -m benchmarks.roundoff"
 
 
-LAWS = dj.controllers.PAPER
+LAWS = dj.sim.controllers.PAPER
 
 
 def sensitivity(law, perturb):

@@ -35,8 +35,8 @@ nd, B, n_mc, chunk, repeats, streamed = (int(v) for v in sys.argv[1:7])
 dj.use_cpu_devices(nd)
 import jax, jax.numpy as jnp, numpy as np
 from benchmarks.timing import compile_time, rate, stats, timed
-from dcaljax import montecarlo as mc
-from dcaljax.trajectory import default_horizon, pick_and_throw, task_plan
+from dcaljax.studies import montecarlo as mc
+from dcaljax.model.trajectory import default_horizon, pick_and_throw, task_plan
 r, g, N = dj.T3KR(), dj.paper_gains("rdcal_ag"), default_horizon()
 keys = jax.random.split(jax.random.key(0), B)
 t0 = time.perf_counter(); first = dj.simulate_batch(r, "rdcal_ag", g, dj.scenario("S1"), keys)
@@ -51,7 +51,7 @@ out["mc"] = dict(n=n_mc, chunk=res.chunk, compile_s=t["compile_s"], run_s=t["run
                  env_steps_per_s=n_mc * N / t["run_s"], rmse=res.runs["rdcal_ag"]["rmse_cartesian"].tolist(),
                  peak=res.runs["rdcal_ag"]["peak_torque"].ravel().tolist())
 if streamed:
-    from dcaljax.simulation import simulate
+    from dcaljax.sim.simulation import simulate
     c = res.chunk
     sub = jax.tree_util.tree_map(lambda a: dj.shard_batch(jnp.asarray(a[:c]), c), sc)
     gj = {k: jnp.asarray(v, float) for k, v in g.items()}

@@ -46,7 +46,7 @@ def _main(argv) -> int:
     import jax
     import jax.numpy as jnp
 
-    from tune import Objective, make_space, to_params
+    from dcaljax.tuning import Objective, make_space, to_params
     from tune import optimize as opt
 
     from . import timing

@@ -133,7 +133,7 @@ import json, sys, time, statistics
 import jax
 jax.config.update("jax_enable_x64", True)  # the programs' precision (either tree)
 import dcaljax as dj
-from dcaljax import trajectory as tr
+from dcaljax.model import trajectory as tr
 rb = dj.T3KR(); sc = dj.scenario("S1")
 task = dj.pick_and_throw(sc.a_max, rb, n_steps=tr.default_horizon())
 g = dj.paper_gains(sys.argv[1]); rec = sys.argv[2] == "1"

@@ -13,7 +13,7 @@ import jax
 
 import dcaljax as dj
 from dcaljax import cli
-from dcaljax import trajectory as tr
+from dcaljax.model import trajectory as tr
 
 
 def timed(fn, *args, repeats=5):

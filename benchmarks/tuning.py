@@ -6,14 +6,14 @@
 RDCAL-AG, a problem of `python -m tune.optimize` (`--plant hw`, its default: S1-hw, S2-hw and
 `--draws` hardware training draws, risk `--risk`, the torque limit as a constraint on every
 training scenario; `--plant rigid`, this benchmark's default: the S1+S2 loss, its mean, no constraint), every method run by the same
-loop (tune/loop.py) in this one process on the same cores, each for the same wall time
+loop (dcaljax/tuning/loop.py) in this one process on the same cores, each for the same wall time
 (`--time`: seconds per run, one value per size). Problems (`--sizes`): the 8 shared log-gains,
 the 32 per-joint ones (`--per-joint`), and each scheduled over the task's two phases
 (`--schedule carry`: 16 and 64). Starts: the tuner's default start (Table 2; on the hardware
 plant Table 2 with K x 0.1, where Table 2 diverges) and `--starts - 1` others, that start scaled by
 log-normal factors (sigma 0.5 in log-gain units, seeds 1, 2, ...). Judged held out: on the
 hardware plant the final gains of each run on `--validate` draws of the held-out hardware Monte
-Carlo (tune/validate.py: mean RMSE_Tc, diverged, fraction within the torque limit); on the rigid
+Carlo (dcaljax/tuning/validation.py: mean RMSE_Tc, diverged, fraction within the torque limit); on the rigid
 plant on `--eval-seeds` noise seeds of S1 and S2. Every jitted function a method
 uses is compiled before its timed run (compilation is reported separately). Wall time
 counts everything the method does after that: its rollouts, Jacobians and bookkeeping.
@@ -80,8 +80,8 @@ VARIANTS = {"lm-nowarmup": ("lm", {"warmup": 0})}  # the default lm without its 
 def run_one(obj, label, u0, seconds, seed):
     """One timed run of method `label` (a method or a VARIANTS name) from u0: (trace dict, best u,
     snapshots: (elapsed s, best u so far) after every step, the first at step 0)."""
-    from tune import loop
-    from tune.methods import get
+    from dcaljax.tuning import loop
+    from dcaljax.tuning.methods import get
 
     name, extra = VARIANTS.get(label, (label, {}))
     m = get(name)
@@ -121,7 +121,7 @@ def main(argv=None) -> int:
     p.add_argument(
         "--methods",
         default="lm,adam,cmaes,random",
-        help="methods of tune.methods, and lm-nowarmup (lm without its warm-up)",
+        help="methods of dcaljax.tuning.methods, and lm-nowarmup (lm without its warm-up)",
     )
     p.add_argument("--starts", type=int, default=4, help="Table 2 and STARTS-1 perturbed starts (default 4)")
     p.add_argument(
@@ -169,9 +169,9 @@ def main(argv=None) -> int:
         p.error("--starts >= 1; --sizes from 8, 16, 32, 64; --time positive, one value or one per size")
 
     import jax
-    from tune import eval_keys, from_params, to_params
+    from dcaljax.tuning import eval_keys, from_params, to_params
     from tune import optimize as opt
-    from tune.methods import NAMES
+    from dcaljax.tuning.methods import NAMES
 
     bad = [m for m in methods if m not in NAMES and m not in VARIANTS]
     if bad:
@@ -230,9 +230,9 @@ def main(argv=None) -> int:
 
 def _problem(a, size, D):
     """(training Objective, held-out Objective or None, GainSpace) of --plant at `size` parameters."""
-    from tune import Objective, make_space
+    from dcaljax.tuning import Objective, make_space
     from tune import optimize as opt
-    from tune import plant
+    from dcaljax.tuning import families as plant
 
     law = "rdcal_ag"
     if a.plant == "rigid":
@@ -249,7 +249,7 @@ def _problem(a, size, D):
         return obj, Objective(space, ["S1", "S2"], n_steps=a.n_steps, seed=a.seed), space
     from types import SimpleNamespace
 
-    from tune import robust
+    from dcaljax.tuning import robust
 
     space = make_space(law, base=plant.start_gains(law, "hw"), tune=opt.default_tuned(law), **SIZES[size])
     P = opt.PLANTS["hw"]
@@ -277,9 +277,11 @@ def _problem(a, size, D):
 
 
 def _validate(a, space, u):
-    """The held-out hardware Monte Carlo summary of the gains at u (tune/validate.py)."""
+    """The held-out hardware Monte Carlo summary of the gains at u (dcaljax/tuning/validation.py)."""
     import dcaljax as dj
-    from tune import from_params, plant, validate
+    from dcaljax.tuning import from_params
+    from dcaljax.tuning import families as plant
+    from dcaljax.tuning import validation as validate
 
     scs, key = plant.validation_draws(a.seed, a.validate)
     g = {k: np.asarray(v, float) for k, v in from_params(space, u).items()}

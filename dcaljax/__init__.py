@@ -11,8 +11,8 @@ from importlib.util import find_spec as _find_spec
 
 _EXPORTS = {
     "precision": ("use_x64", "x64"),
-    "robot": ("T3KR",),
-    "kinematics": (
+    "model.robot": ("T3KR",),
+    "model.kinematics": (
         "inverse_kinematics",
         "forward_kinematics",
         "jacobian",
@@ -21,7 +21,7 @@ _EXPORTS = {
         "ik_derivatives",
         "reachable",
     ),
-    "dynamics": (
+    "model.dynamics": (
         "forward_dynamics",
         "inverse_dynamics",
         "total_energy",
@@ -31,12 +31,20 @@ _EXPORTS = {
         "cartesian_energy",
         "cartesian_regressor",
     ),
-    "trajectory": ("Task", "TaskPlan", "pick_and_throw", "task_plan", "scurve", "scurve_eval", "ballistic_flight"),
-    "scenarios": ("Scenario", "scenario", "make_scenario"),
-    "controllers": ("paper_gains", "validate_gains"),
-    "simulation": ("Rollout", "Summary", "simulate"),
-    "batch": ("simulate_batch",),
-    "metrics": (
+    "model.trajectory": (
+        "Task",
+        "TaskPlan",
+        "pick_and_throw",
+        "task_plan",
+        "scurve",
+        "scurve_eval",
+        "ballistic_flight",
+    ),
+    "sim.scenarios": ("Scenario", "scenario", "make_scenario"),
+    "sim.controllers": ("paper_gains", "validate_gains"),
+    "sim.simulation": ("Rollout", "Summary", "simulate"),
+    "studies.batch": ("simulate_batch",),
+    "sim.metrics": (
         "rmse_cartesian",
         "rmse_joint",
         "peak_torque",
@@ -44,12 +52,12 @@ _EXPORTS = {
         "landing_error",
         "landing_points",
     ),
-    "gainsio": ("load_gains", "load_schedule", "save_gains"),
+    "files.gains_file": ("load_gains", "load_schedule", "save_gains"),
     "devices": ("use_cpu_devices", "shard_batch"),
-    "calibrated": ("PaperFit", "paper_fit"),
-    "logs": ("Log", "load_log", "save_log"),
-    "scenario_io": ("load_robot", "load_scenario", "save_scenario"),
-    "montecarlo": ("sample_scenarios", "monte_carlo"),
+    "studies.paper_fit": ("PaperFit", "paper_fit"),
+    "files.log_file": ("Log", "load_log", "save_log"),
+    "files.scenario_file": ("load_robot", "load_scenario", "save_scenario"),
+    "studies.montecarlo": ("sample_scenarios", "monte_carlo"),
 }
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
 __all__ = ["__version__", *_WHERE]

@@ -60,7 +60,7 @@ def sample_states(robot, n, seed=0):
 
 def short_task(n, a_max=4.2 * 9.81):
     """The first n samples of the P&T task, all inside the mask."""
-    full = dj.pick_and_throw(a_max, n_steps=dj.trajectory.default_horizon())
+    full = dj.pick_and_throw(a_max, n_steps=dj.model.trajectory.default_horizon())
     cut = jax.tree_util.tree_map(lambda a: a[:n] if a.ndim and a.shape[0] == full.t.shape[0] else a, full)
     return cut._replace(mask=jnp.ones(n))
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from tune import Objective, make_space
+from dcaljax.tuning import Objective, make_space
 
 N = 2600  # 1.04 s of S1: two throws (release samples 1139 and 2531), six releases outside the window
 # Sums of N float64 terms accumulated in another order than NumPy's: round-off ~1e-13 relative.
@@ -80,7 +80,7 @@ def test_summary_equals_numpy_recomputation(recorded):
 
 @pytest.mark.slow
 def test_loss_terms_equal_numpy_recomputation(recorded):
-    """tune/objective.py: RMSE_Tc + w_tau over2 / (lim^2 n dt) + w_tv tv / (lim n), from the
+    """dcaljax/tuning/objective.py: RMSE_Tc + w_tau over2 / (lim^2 n dt) + w_tv tv / (lim n), from the
     NumPy sums of the recorded rollout."""
     robot, obj, task, out, lean = recorded
     ref = numpy_summary(robot, task, out)

@@ -9,7 +9,7 @@ import pytest
 
 import dcaljax as dj
 from conftest import short_task
-from dcaljax.sampling import A_MAX_G_MAX, check_ranges
+from dcaljax.studies.sampling import A_MAX_G_MAX, check_ranges
 
 
 @pytest.fixture(scope="module")

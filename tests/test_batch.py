@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax.montecarlo import sample_scenarios
+from dcaljax.studies.montecarlo import sample_scenarios
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 N = 400
@@ -19,7 +19,7 @@ import json, sys
 import dcaljax as dj
 dj.use_cpu_devices(int(sys.argv[1]))
 import jax, numpy as np
-from dcaljax.montecarlo import sample_scenarios
+from dcaljax.studies.montecarlo import sample_scenarios
 r, g = dj.T3KR(), dj.paper_gains("rdcal_ag")
 sc = sample_scenarios(jax.random.key(1), 7)  # 7 runs: padded on 2 and 4 devices
 s = dj.simulate_batch(r, "rdcal_ag", g, sc, jax.random.key(2), n_steps=400)

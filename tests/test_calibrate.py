@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax import controllers as ctl
+from dcaljax.sim import controllers as ctl
 
 DT = 4e-4
 G = {"alpha1": 150.0, "alpha2": 0.3, "Ks": 22.0, "beta": 2.5, "K": 180.0, "eps": 0.05}
@@ -140,7 +140,7 @@ def test_objective_gradient_matches_finite_differences():
     """Where the loss is smooth (a short task: rest, then the start of the first move), the
     forward-mode derivative of the calibration loss along a direction of the six parameters
     matches central differences."""
-    from tune import calibration as cal
+    from dcaljax.studies import calibration as cal
 
     rd = cal.Reading("joint", "+10 %", "unclipped", "kg")
     keys = jax.random.split(jax.random.key(0), 1)
@@ -156,8 +156,8 @@ def test_objective_gradient_matches_finite_differences():
 
 def test_bounds_are_admissible_and_reach_the_task():
     """Every corner of the (R, r) bounds reaches every waypoint; the default lies inside the bounds."""
-    from dcaljax.trajectory import check_geometry, default_geometry
-    from tune import calibration as cal
+    from dcaljax.model.trajectory import check_geometry, default_geometry
+    from dcaljax.studies import calibration as cal
 
     u = cal.unit(cal.DEFAULT)
     assert np.all((u >= 0) & (u <= 1))
@@ -170,7 +170,7 @@ def test_bounds_are_admissible_and_reach_the_task():
 
 @pytest.mark.slow
 def test_paper_fit_is_the_calibrated_model_and_leaves_the_default_alone():
-    from tune import calibration as cal
+    from dcaljax.studies import calibration as cal
 
     fit = dj.paper_fit()
     assert set(fit.scenarios) == {"S1", "S2"} and set(fit.laws) == set(fit.gains) == {"dcal", "arise", "rdcal_ag"}
@@ -181,7 +181,8 @@ def test_paper_fit_is_the_calibrated_model_and_leaves_the_default_alone():
             k: v for k, v in table2.items() if k != "eps"
         }
     # The same model as the calibration's at the fitted point.
-    F = dj.calibrated.FIT
+    from dcaljax.studies.paper_fit import FIT as F
+
     units = "normalised" if F["units"] else "kg"
     rd = cal.Reading(
         "motor" if F["I_act_factor"] > 1 else "joint",
@@ -234,7 +235,7 @@ def test_cli_bad_input_exits_2_with_one_line(capsys, tmp_path, args, msg):
 
 def test_missing_cma_is_a_clear_error(monkeypatch):
     import sys
-    from tune.methods.cmaes import require_cma
+    from dcaljax.tuning.methods.cmaes import require_cma
 
     monkeypatch.setitem(sys.modules, "cma", None)  # import cma raises ImportError
     with pytest.raises(ValueError, match=r"pip install -e \".\[bench\]\""):
@@ -251,7 +252,8 @@ def test_ctrl_c_checkpoints_and_resume_finishes(tmp_path, monkeypatch):
     import signal
     import subprocess
     import sys
-    from tune import calibrate, calibration
+    from tune import calibrate
+    from dcaljax.studies import calibration
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     out = tmp_path / "cal"

@@ -19,12 +19,12 @@ import pytest
 
 import dcaljax as dj
 from dcaljax import cli
-from dcaljax import montecarlo as mc
-from dcaljax.gainsio import load_gains, write_json
+from dcaljax.studies import montecarlo as mc
+from dcaljax.files.gains_file import load_gains, write_json
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-MC = ["-m", "dcaljax.montecarlo"]
-PAPER = ["-m", "dcaljax.paper"]
+MC = ["-m", "dcaljax.cli.montecarlo"]
+PAPER = ["-m", "dcaljax.cli.paper"]
 SMALL = ["--controllers", "rdcal_ag", "--n-steps", "600", "--no-plots"]
 
 
@@ -237,7 +237,7 @@ def test_load_gains_too_large_an_integer(tmp_path):
 
 
 def test_gains_file_per_joint_round_trip(tmp_path):
-    from dcaljax.gainsio import save_gains
+    from dcaljax.files.gains_file import save_gains
 
     g = {**dj.paper_gains("dcal"), "K": np.array([100.0, 200.0, 300.0, 400.0])}
     save_gains(tmp_path / "g.json", "dcal", g)
@@ -462,7 +462,7 @@ def test_paper_interrupt_leaves_usable_partial(tmp_path):
     assert "--overwrite" in err.strip().splitlines()[-1]
     doc = json.loads((tmp_path / "paper.partial" / "table3.json").read_text())
     assert doc["interrupted"] and 1 <= len(doc["results"]) < 3 and doc["results"]["dcal"]["S1"]["rmse_tc_mm"]
-    assert doc["program"] == "python -m dcaljax.paper" and doc["provenance"]["dcaljax"] == dj.__version__
+    assert doc["program"] == "python -m dcaljax.cli.paper" and doc["provenance"]["dcaljax"] == dj.__version__
     assert doc["provenance"]["jax"] and doc["provenance"]["config"]["seeds"] == 1
     assert not out.exists()
     assert "interrupted run left" in _one_line_error(_run(PAPER + ["--out", str(out)]))

@@ -1,7 +1,7 @@
 """Happy paths of every command line, each on a small problem, and the numbers they report
 checked against a direct `dj.simulate` of the same run.
 
-`python -m dcaljax.paper` has no horizon option: it runs one law on S1 with one noise seed on
+`python -m dcaljax.cli.paper` has no horizon option: it runs one law on S1 with one noise seed on
 the full task. The tuner runs on its hidden short horizon (--n-steps, as tests/test_tune.py).
 The commands start together (one fixture) so that their imports and compilations overlap.
 """
@@ -18,14 +18,14 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax import montecarlo as mc
-from dcaljax import paper
-from dcaljax.gainsio import load_gains, save_gains
-from dcaljax.trajectory import default_horizon
-from tune import Objective, make_space, to_params
-from tune import loop
-from tune.methods import get
-from tune.objective import training_keys, truncate_task
+from dcaljax.studies import montecarlo as mc
+from dcaljax.studies import paper
+from dcaljax.files.gains_file import load_gains, save_gains
+from dcaljax.model.trajectory import default_horizon
+from dcaljax.tuning import Objective, make_space, to_params
+from dcaljax.tuning import loop
+from dcaljax.tuning.methods import get
+from dcaljax.tuning.objective import training_keys, truncate_task
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 N_TUNE, N_MC = 400, 600
@@ -40,7 +40,7 @@ def _commands(tmp):
     return {
         "paper": [
             "-m",
-            "dcaljax.paper",
+            "dcaljax.cli.paper",
             "--scenarios",
             "S1",
             "--controllers",
@@ -53,7 +53,7 @@ def _commands(tmp):
         ],
         "mc": [
             "-m",
-            "dcaljax.montecarlo",
+            "dcaljax.cli.montecarlo",
             "--n",
             "2",
             "--controllers",
@@ -195,7 +195,7 @@ def test_tuner_init_tune_box(runs, robot):
 @pytest.mark.slow
 def test_tuner_controller_all(tmp_path, monkeypatch):
     """--controller all, in this process with the list of laws cut to two (every law of
-    dcaljax.controllers.NAMES, 11 with the RISE variants, would take minutes): one folder per law
+    dcaljax.sim.controllers.NAMES, 11 with the RISE variants, would take minutes): one folder per law
     with its gains, and the comparison."""
     from tune import optimize as opt
 
@@ -224,7 +224,7 @@ def test_tuner_controller_all(tmp_path, monkeypatch):
     )
     for law in laws:
         name, g = load_gains(out / law / "gains.json")
-        assert name == law and set(g) == set(dj.controllers.gain_names(law))
+        assert name == law and set(g) == set(dj.sim.controllers.gain_names(law))
         assert all(np.isfinite(v).all() for v in map(np.asarray, g.values()))
     assert (out / "comparison.md").stat().st_size > 100
 

@@ -9,9 +9,9 @@ import pytest
 
 import dcaljax as dj
 from dcaljax import cli
-from dcaljax.io import strict, write_json
+from dcaljax.files.json_file import strict, write_json
 
-MC, PAPER = "python -m dcaljax.montecarlo", "python -m dcaljax.paper"
+MC, PAPER = "python -m dcaljax.cli.montecarlo", "python -m dcaljax.cli.paper"
 
 
 def _strict_load(path):
@@ -168,7 +168,7 @@ def test_config_with_infinite_range_round_trips():
 def test_chunk_with_a_nan_metric_counts_as_diverged(tmp_path):
     from dcaljax.cli import montecarlo_files as files
     from dcaljax.cli.montecarlo import Config
-    from dcaljax.montecarlo import summarize
+    from dcaljax.studies.montecarlo import summarize
 
     cfg = Config(
         n=3,
@@ -230,6 +230,6 @@ def test_scheduled_gains_file(tmp_path, capsys):
     dj.save_gains(f, "dcal", g, schedule="carry")
     assert main(["--gains", str(f), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert "scheduled" in err and "dcaljax.paper --gains" in err and len(err.strip().splitlines()) == 1
+    assert "scheduled" in err and "dcaljax.cli.paper --gains" in err and len(err.strip().splitlines()) == 1
     cfg, gains = cli_paper.config_from_args(cli_paper._parser().parse_args(["--gains", str(f)]))
     assert cfg.schedules == {"dcal": "carry"} and np.shape(gains["dcal"]["K"]) == (2,)

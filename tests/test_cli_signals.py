@@ -60,9 +60,9 @@ def _signal_at(args, sig, delay):
 @pytest.mark.parametrize(
     "module, sig, delay, code",
     [
-        ("dcaljax.montecarlo", signal.SIGINT, 0.3, 130),
-        ("dcaljax.montecarlo", signal.SIGINT, 1.0, 130),
-        ("dcaljax.montecarlo", signal.SIGTERM, 1.0, 143),
+        ("dcaljax.cli.montecarlo", signal.SIGINT, 0.3, 130),
+        ("dcaljax.cli.montecarlo", signal.SIGINT, 1.0, 130),
+        ("dcaljax.cli.montecarlo", signal.SIGTERM, 1.0, 143),
         ("benchmarks.ablations", signal.SIGINT, 0.3, 130),
     ],
 )
@@ -168,7 +168,7 @@ def test_program_refuses_a_closed_coordinator_port(tmp_path):
         [
             sys.executable,
             "-m",
-            "dcaljax.montecarlo",
+            "dcaljax.cli.montecarlo",
             "--n",
             "4",
             "--out",

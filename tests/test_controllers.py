@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dcaljax import controllers as ctl
+from dcaljax.sim import controllers as ctl
 
 DT = 4e-4
 RTOL = 1e-12  # round-off of a few dozen float64 operations; any formula error is >= 1e-6 relative

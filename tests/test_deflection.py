@@ -14,9 +14,9 @@ import pytest
 
 import dcaljax as dj
 from conftest import short_task
-from dcaljax.controllers import validate_gains
-from dcaljax.plant import PlantState, make_plant, read
-from dcaljax.kinematics import chain_constants
+from dcaljax.sim.controllers import validate_gains
+from dcaljax.sim.plant import PlantState, make_plant, read
+from dcaljax.model.kinematics import chain_constants
 
 K = 5e4
 
@@ -92,7 +92,7 @@ def test_gradient_wrt_k_hat_matches_central_differences(robot):
     def loss(k_hat):
         g = {**dj.paper_gains("dcal"), "k_hat": k_hat}
         out = dj.simulate(robot, "dcal_defl", g, sc, jax.random.key(0), task, record=False)
-        return dj.metrics.summary_rmse(out.summary)[0]
+        return dj.sim.metrics.summary_rmse(out.summary)[0]
 
     k0, h = 4e4, 40.0
     grad = float(jax.grad(loss)(k0))

@@ -15,7 +15,7 @@ import json, sys
 import dcaljax as dj
 n = dj.use_cpu_devices(int(sys.argv[1]))
 import jax, numpy as np
-from tune import Objective, make_space, to_params
+from dcaljax.tuning import Objective, make_space, to_params
 space = make_space("rdcal_ag")
 obj = Objective(space, ("S1", "S2"), n_steps=300, tau_margin=0.7, w_tv=0.1)
 u = to_params(space, space.base_gains())

@@ -18,7 +18,7 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 STUDY = [
     "-m",
-    "dcaljax.montecarlo",
+    "dcaljax.cli.montecarlo",
     "--n",
     "8",
     "--chunk",
@@ -139,7 +139,7 @@ def test_bad_multiprocess_options(tmp_path, args, msg):
     args = [a.format(taken=taken.getsockname()[1]) for a in args]
     with taken:
         p = subprocess.run(
-            [sys.executable, "-m", "dcaljax.montecarlo", "--n", "2", "--out", str(tmp_path / "o"), *args],
+            [sys.executable, "-m", "dcaljax.cli.montecarlo", "--n", "2", "--out", str(tmp_path / "o"), *args],
             cwd=ROOT,
             env=_env(),
             capture_output=True,

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax import trajectory as tr
+from dcaljax.model import trajectory as tr
 
 LAW = "rdcal_ag"
 

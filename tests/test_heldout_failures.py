@@ -5,7 +5,7 @@ import json
 import numpy as np
 
 from benchmarks import heldout_failures as hf
-from tune import plant
+from dcaljax.tuning import families as plant
 
 
 def test_failures_by_delay_match_a_hand_count(tmp_path, capsys):

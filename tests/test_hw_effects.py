@@ -1,5 +1,5 @@
 """The size of each hardware effect, pinned by a hand computation on the simulator's own plant
-(`dcaljax.plant`): each test fails when its effect is wrong or missing.
+(`dcaljax.sim.plant`): each test fails when its effect is wrong or missing.
 
 Encoder: the measurement sits on the grid of one count of the motor encoder seen behind the
 gear ratio, 2 pi / (counts N). Joint damping: over one step the energy of the free two-mass
@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax.dynamics import platform_mass, two_mass_energy
-from dcaljax.kinematics import chain_constants, chain_rates, chain_state
-from dcaljax.plant import PlantState, make_plant, measure, plant_init, plant_step
-from dcaljax.scenarios import DELAY_MAX, HW_OFF
+from dcaljax.model.dynamics import platform_mass, two_mass_energy
+from dcaljax.model.kinematics import chain_constants, chain_rates, chain_state
+from dcaljax.sim.plant import PlantState, make_plant, measure, plant_init, plant_step
+from dcaljax.sim.scenarios import DELAY_MAX, HW_OFF
 
 M_TP = 7.28
 

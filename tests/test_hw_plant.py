@@ -12,11 +12,11 @@ import pytest
 
 import dcaljax as dj
 from conftest import short_task
-from dcaljax.dynamics import platform_mass, friction, two_mass_acceleration, two_mass_energy
-from dcaljax.kinematics import chain_constants, chain_rates, chain_state
-from dcaljax.scenarios import DELAY_MAX, HW_FIELDS, HW_OFF, hardware, stack
-from dcaljax.plant import rk4_t as _rk4_t
-from dcaljax.simulation import substeps_for
+from dcaljax.model.dynamics import platform_mass, friction, two_mass_acceleration, two_mass_energy
+from dcaljax.model.kinematics import chain_constants, chain_rates, chain_state
+from dcaljax.sim.scenarios import DELAY_MAX, HW_FIELDS, HW_OFF, hardware, stack
+from dcaljax.sim.plant import rk4_t as _rk4_t
+from dcaljax.sim.simulation import substeps_for
 
 
 @pytest.fixture(scope="module")
@@ -339,7 +339,7 @@ def test_bad_hardware_input_names_the_field(robot, task, field, value):
     with pytest.raises(ValueError, match=field):
         run(robot, sc, task)
     with pytest.raises(ValueError, match=field):
-        dj.scenarios.validate(dj.scenario("S1-hw", **{field: value}))
+        dj.sim.scenarios.validate(dj.scenario("S1-hw", **{field: value}))
 
 
 def test_damping_needs_stiffness(robot, task):

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax import identify as idf
-from dcaljax import identify_stats as st
-from dcaljax.closed_loop import closed_loop, controller_inertia
-from dcaljax.trajectory import pick_and_throw
+from dcaljax.studies import identification as idf
+from dcaljax.studies import identification_stats as st
+from dcaljax.studies.closed_loop import closed_loop, controller_inertia
+from dcaljax.model.trajectory import pick_and_throw
 
 N = 900  # the first object is carried from sample 727: payloads[1:] never are
 NAMES = ["payloads", "I_arm", "tau_dist", "joint_stiffness"]

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax.plant import rk4 as _rk4
+from dcaljax.sim.plant import rk4 as _rk4
 
 X0 = jnp.array([0.05, -0.04, -0.80, 0.0])  # inside the workspace
 XD0 = jnp.array([0.1, 0.05, 1.8, -0.2])  # tossed upward: stays inside for 0.3 s (test_dynamics.py)
@@ -84,7 +84,7 @@ def test_friction_dissipates_what_the_power_balance_says(robot, m_tp, workspace)
         ys = jnp.concatenate([jnp.concatenate([X0, XD0])[None], jax.lax.scan(step, (X0, XD0), None, length=n)[1]])
         E = jax.vmap(lambda y: dj.cartesian_energy(robot, y[:4], y[4:], m_tp))(ys)
         qd = jax.vmap(lambda y: dj.ik_derivatives(robot, y[:4], y[4:])[1])(ys)
-        return ys, E, jnp.sum(qd * dj.dynamics.friction(qd, visc, coul), -1)
+        return ys, E, jnp.sum(qd * dj.model.dynamics.friction(qd, visc, coul), -1)
 
     ys, E, P = (np.asarray(a) for a in run())
     assert np.all(workspace(ys[:, :4]))

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax.closed_loop import closed_loop, controller_inertia
-from dcaljax.logs import header_path
-from dcaljax.trajectory import pick_and_throw
+from dcaljax.studies.closed_loop import closed_loop, controller_inertia
+from dcaljax.files.log_file import header_path
+from dcaljax.model.trajectory import pick_and_throw
 
 N = 120
 
@@ -129,7 +129,7 @@ def test_scenario_file_round_trip(tmp_path):
     for k, a, b in zip(sc._fields, sc, back):
         assert (a is None and b is None) or np.array_equal(np.asarray(a), np.asarray(b)), k
     assert dj.load_robot(p).I_r == 0.18 and dj.load_robot(p).L == rb.L
-    assert dj.scenario_io.load_scenario(p).delay_steps.dtype.kind == "i"
+    assert dj.load_scenario(p).delay_steps.dtype.kind == "i"
     with open(p, "w") as f:
         json.dump({"format": "other"}, f)
     with pytest.raises(ValueError, match="not a dcaljax-scenario file"):
@@ -151,8 +151,8 @@ def test_record_cli(tmp_path, capsys):
 @pytest.mark.slow
 def test_loaded_scenario_runs_in_simulate_and_monte_carlo(tmp_path):
     """A scenario file's Scenario is an ordinary one: simulate and monte_carlo (stacked) take it."""
-    from dcaljax.montecarlo import monte_carlo
-    from dcaljax.scenarios import stack
+    from dcaljax.studies.montecarlo import monte_carlo
+    from dcaljax.sim.scenarios import stack
 
     sc, rb = dj.scenario("S1-hw", payloads=0.12, tau_dist=0.3), dj.T3KR(I_r=0.18)
     p = str(tmp_path / "sc.json")

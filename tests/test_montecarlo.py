@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax import montecarlo as mc
+from dcaljax.studies import montecarlo as mc
 
 N_STEPS = 1000
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -132,7 +132,7 @@ def test_diverged_run_is_flagged_and_left_out():
 def test_same_numbers_on_4_devices_and_any_chunk(tmp_path):
     script = textwrap.dedent(f"""
         import jax, numpy as np
-        from dcaljax import montecarlo as mc
+        from dcaljax.studies import montecarlo as mc
         assert len(jax.devices()) == 4, jax.devices()
         sc = mc.sample_scenarios(jax.random.key(0), 10)
         k = jax.random.key(1)
@@ -161,7 +161,7 @@ def test_cli_writes_outputs(tmp_path):
     p = _run(
         [
             "-m",
-            "dcaljax.montecarlo",
+            "dcaljax.cli.montecarlo",
             "--n",
             "3",
             "--controllers",
@@ -210,7 +210,7 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
         ["--gains", str(tmp_path / "none.json")],
         ["--n", "ten"],
     ]
-    p = _run(["-m", "dcaljax.montecarlo", *cases[0], "--out", str(tmp_path / "o")])
+    p = _run(["-m", "dcaljax.cli.montecarlo", *cases[0], "--out", str(tmp_path / "o")])
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, p.stderr
     for args in cases[1:]:
         capsys.readouterr()
@@ -219,7 +219,7 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
         assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, (args, err)
     assert not (tmp_path / "o").exists()
     (tmp_path / "file").write_text("x")  # an --out below a file: refused before any run
-    p = _run(["-m", "dcaljax.montecarlo", "--n", "2", "--out", str(tmp_path / "file" / "sub")])
+    p = _run(["-m", "dcaljax.cli.montecarlo", "--n", "2", "--out", str(tmp_path / "file" / "sub")])
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "not writable" in p.stderr
 
 
@@ -248,7 +248,7 @@ def test_hw_sampling_is_opt_in_and_pairs_the_rigid_draws():
     key = jax.random.key(11)
     rigid, off = mc.sample_scenarios(key, 64), mc.sample_scenarios(key, 64, hw=False)
     hw = mc.sample_scenarios(key, 64, hw=True)
-    for name in dj.scenarios.HW_FIELDS:  # default: the hardware fields are absent, the graph is today's
+    for name in dj.sim.scenarios.HW_FIELDS:  # default: the hardware fields are absent, the graph is today's
         assert getattr(rigid, name) is None and getattr(off, name) is None
     for name in dj.Scenario._fields[:10]:  # the same rigid draws with and without hw (paired studies)
         np.testing.assert_array_equal(getattr(rigid, name), getattr(off, name))
@@ -262,7 +262,7 @@ def test_hw_sampling_is_opt_in_and_pairs_the_rigid_draws():
         np.testing.assert_array_equal(getattr(hw, name), np.full(64, float(getattr(ref, name))))
     # fixed at S1-hw's own values, a sampled run is S1-hw's plant; inf inf keeps rigid joints
     one = mc.sample_scenarios(key, 3, hw=True, joint_stiffness=float(ref.joint_stiffness), delay_steps=1)
-    for name in dj.scenarios.HW_FIELDS:
+    for name in dj.sim.scenarios.HW_FIELDS:
         np.testing.assert_array_equal(getattr(one, name), np.full(3, getattr(ref, name)))
     stiff = mc.sample_scenarios(key, 3, hw=True, joint_stiffness=(np.inf, np.inf))
     assert np.all(np.isinf(np.asarray(stiff.joint_stiffness)))
@@ -332,7 +332,7 @@ def test_hw_monte_carlo_resolves_a_stiffness_one_rk4_step_cannot():
     Monte Carlo integrates the batch with the substeps of its stiffest run, as simulate does."""
     k = 1.2e6
     sc = mc.sample_scenarios(jax.random.key(5), 2, hw=True, joint_stiffness=(0.6 * k, k))
-    n_sub = dj.simulation.substeps_for(dj.T3KR(), sc)
+    n_sub = dj.sim.simulation.substeps_for(dj.T3KR(), sc)
     assert n_sub > 1
     key = jax.random.key(6)
     r = mc.monte_carlo("rdcal_ag", _k01(), sc, key, n_steps=300).runs["rdcal_ag"]
@@ -371,7 +371,7 @@ def test_cli_hw_flag_and_bad_hw_ranges(tmp_path):
     p = _run(
         [
             "-m",
-            "dcaljax.montecarlo",
+            "dcaljax.cli.montecarlo",
             "--n",
             "3",
             "--controllers",
@@ -425,7 +425,7 @@ def test_cli_hw_flag_and_bad_hw_ranges(tmp_path):
         ["--hw", "--joint-stiffness", "-1", "6e4"],
         ["--hw", "--joint-stiffness", "nan", "6e4"],
     ):
-        p = _run(["-m", "dcaljax.montecarlo", "--n", "2", *args, "--out", str(tmp_path / "o")])
+        p = _run(["-m", "dcaljax.cli.montecarlo", "--n", "2", *args, "--out", str(tmp_path / "o")])
         assert p.returncode == 2, (args, p.stderr)
         err = p.stderr.strip().splitlines()
         named = err[0].replace("-", "_") if err else ""  # the range, or the option (NaN: refused by its type)

@@ -1,4 +1,4 @@
-"""`python -m dcaljax.montecarlo --scenario-file`: a robustness study around a scenario file's
+"""`python -m dcaljax.cli.montecarlo --scenario-file`: a robustness study around a scenario file's
 plant (an identified robot), on its robot: the draws centred on its hardware, its robot used."""
 
 import dataclasses

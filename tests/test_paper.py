@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from dcaljax import paper
+from dcaljax.studies import paper
 
 
 @pytest.mark.parametrize(
@@ -20,7 +20,9 @@ from dcaljax import paper
 @pytest.mark.slow
 def test_bad_input_exits_2(tmp_path, args, msg):
     r = subprocess.run(
-        [sys.executable, "-m", "dcaljax.paper", "--out", str(tmp_path / "o"), *args], capture_output=True, text=True
+        [sys.executable, "-m", "dcaljax.cli.paper", "--out", str(tmp_path / "o"), *args],
+        capture_output=True,
+        text=True,
     )
     assert r.returncode == 2
     assert msg in r.stderr and "Traceback" not in r.stderr

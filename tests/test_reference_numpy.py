@@ -8,7 +8,7 @@ import pytest
 
 import dcaljax as dj
 from benchmarks import reference_numpy as ref
-from dcaljax import trajectory as tr
+from dcaljax.model import trajectory as tr
 
 N = 1500  # 0.6 s of the S1 task: rest, move to the first pick, grip, start of the first throw
 

@@ -6,12 +6,14 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax.montecarlo import sample_scenarios
-from tune import Objective, loop, make_space, to_params
-from tune import margins as mg
+from dcaljax.studies.montecarlo import sample_scenarios
+from dcaljax.tuning import Objective, make_space, to_params
+from dcaljax.tuning import loop
+from dcaljax.tuning import margins as mg
 from tune import optimize as opt
-from tune import risk, validate
-from tune.methods import get
+from dcaljax.tuning import risk
+from dcaljax.tuning import validation as validate
+from dcaljax.tuning.methods import get
 
 N_SHORT = 400  # task samples: short rollouts, as tests/test_tune.py
 
@@ -174,8 +176,8 @@ def test_sampler_bandwidth_draws_are_opt_in_and_leave_the_default_draws():
 def test_training_corner_is_the_unfavourable_end_of_every_range():
     """corner(S2-hw): the training ranges' ends (delay 2 = HW_RANGES' top, stiffness 3.5e4 = its
     bottom, 700 Hz = TRAIN_RANGES' bottom, I_arm_error -0.2 = RANGES' bottom), the rest S2-hw's."""
-    from dcaljax.sampling import HW_RANGES, RANGES
-    from tune import plant
+    from dcaljax.studies.sampling import HW_RANGES, RANGES
+    from dcaljax.tuning import families as plant
 
     s2 = dj.scenario("S2-hw")
     c = plant.corner(s2)
@@ -186,6 +188,6 @@ def test_training_corner_is_the_unfavourable_end_of_every_range():
     for f in ("a_max", "payloads", "noise_std", "tau_dist", "encoder_counts", "joint_damping"):
         np.testing.assert_array_equal(np.asarray(getattr(c, f)), np.asarray(getattr(s2, f)), err_msg=f)
     assert int(plant.corner(dj.scenario("S1-hw", delay_steps=8)).delay_steps) == 8  # the buffer's length
-    dj.scenarios.validate(c)
+    dj.sim.scenarios.validate(c)
     with pytest.raises(ValueError, match="hardware"):
         plant.corner(dj.scenario("S2"))

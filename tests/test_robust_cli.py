@@ -8,11 +8,12 @@ import pytest
 
 import dcaljax as dj
 from dcaljax import cli
-from tune import Objective, from_params, loop, make_space, to_params
+from dcaljax.tuning import Objective, from_params, make_space, to_params
+from dcaljax.tuning import loop
 from tune import optimize as opt
-from tune import plant
+from dcaljax.tuning import families as plant
 from tune.config import DEFAULTS, default_tuned
-from tune.methods import get
+from dcaljax.tuning.methods import get
 
 N_SHORT = 400
 SHORT = ("--n-steps", str(N_SHORT), "--eval-seeds", "1", "--no-plots")
@@ -103,7 +104,7 @@ def test_a_short_hw_run_reports_its_validation_and_margins(tmp_path):
 def test_the_default_trains_on_the_nominal_draws_and_corners():
     """Names and order of the default training family: S1-hw, S2-hw, the draws, the two corners
     (each the unfavourable end of the ranges about its scenario); --no-corners drops them."""
-    from tune import robust
+    from dcaljax.tuning import robust
 
     scs, names = robust.training(_config())
     assert names == ("S1-hw", "S2-hw", *(f"hw{i}" for i in range(plant.N_DRAWS)), "S1-hw-corner", "S2-hw-corner")

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax.gainsio import load_gains, load_schedule, save_gains
-from tune import Objective, make_space, to_params
-from tune.parameterization import from_params
+from dcaljax.files.gains_file import load_gains, load_schedule, save_gains
+from dcaljax.tuning import Objective, make_space, to_params
+from dcaljax.tuning.parameterization import from_params
 
 N = 1000
 

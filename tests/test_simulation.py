@@ -7,7 +7,7 @@ import pytest
 
 import dcaljax as dj
 from conftest import short_task
-from dcaljax import trajectory as tr
+from dcaljax.model import trajectory as tr
 
 LAWS = ("dcal", "arise", "rdcal_ag", "dcal_sliding")
 
@@ -226,7 +226,7 @@ def test_vmap_over_scenarios_equals_separate_calls(robot, task1k):
     scs = [dj.scenario("S1", I_arm_error=e, noise_std=s) for e, s in ((0.1, 1e-5), (-0.1, 2e-5), (0.0, 0.0))]
     g = dj.paper_gains("dcal_sliding")
     run = lambda sc: dj.simulate(robot, "dcal_sliding", g, sc, jax.random.key(7), task1k, record=False)
-    batched = jax.vmap(run)(dj.scenarios.stack(scs))
+    batched = jax.vmap(run)(dj.sim.scenarios.stack(scs))
     for i, sc in enumerate(scs):
         one = run(sc)
         assert float(batched.summary.se_cart[i]) == pytest.approx(float(one.summary.se_cart), rel=1e-10)
@@ -301,7 +301,7 @@ def test_unknown_scenario():
 def test_chunked_scan_equals_scan():
     """The simulator's two-level time loop gives lax.scan's carry and outputs, for n below,
     at and off a multiple of the chunk."""
-    from dcaljax.simulation import CHUNK, chunked_scan
+    from dcaljax.sim.simulation import CHUNK, chunked_scan
 
     body = lambda c, x: (0.9 * c + jnp.sin(x[0]) * x[1], c * x[1])
     for n in (CHUNK - 3, 2 * CHUNK, 5 * CHUNK + 7):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax.trajectory import plan_at, sample_plan, task_plan
+from dcaljax.model.trajectory import plan_at, sample_plan, task_plan
 
 G = 9.81
 N = 1500  # samples: through the first pick dwell, the first throw and its release
@@ -34,7 +34,7 @@ def test_sample_plan_is_pick_and_throw_and_plan_at_matches_every_sample():
         X, Xd, Xdd, carried = jax.vmap(lambda t: plan_at(plan, t))(task.t[k])  # one time at a time, as the loop
         np.testing.assert_allclose(X, task.X[k], rtol=0, atol=1e-15)
         np.testing.assert_allclose(Xdd, task.Xdd[k], rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(dj.trajectory.carried_object(carried), task.obj[k])
+        np.testing.assert_array_equal(dj.model.trajectory.carried_object(carried), task.obj[k])
 
 
 @pytest.mark.slow

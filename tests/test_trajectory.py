@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax import trajectory as tr
+from dcaljax.model import trajectory as tr
 
 G = 9.81
 S1, S2 = 4.2 * G, 9.0 * G
@@ -426,7 +426,7 @@ def test_waypoint_outside_workspace_raises(robot):
 
 @pytest.mark.slow
 def test_plot_task_writes_png(tasks, tmp_path):
-    from dcaljax.plots import plot_task
+    from dcaljax.studies.plots import plot_task
 
     path = tmp_path / "fig2.png"
     plot_task(tasks["S1"], path)

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax.gainsio import load_gains, save_gains
-from dcaljax.scenarios import stack
-from tune import Objective, make_space, to_params
+from dcaljax.files.gains_file import load_gains, save_gains
+from dcaljax.sim.scenarios import stack
+from dcaljax.tuning import Objective, make_space, to_params
 from tune import optimize as opt
 
 N_SHORT = 400  # task samples (0.16 s): short enough for tests, long enough to leave the dwell at P0
@@ -80,8 +80,8 @@ class _Quadratic:
 
 
 def _adam_run(obj, steps, save=None, log=None):
-    from tune import loop
-    from tune.methods import get
+    from dcaljax.tuning import loop
+    from dcaljax.tuning.methods import get
 
     m = get("adam")
     opts = {**m.defaults, "lr": 0.4, "clip": 10.0}
@@ -143,7 +143,7 @@ def test_gauss_newton_gradient_equals_loss_gradient(smooth_objective):
 
 @pytest.mark.slow
 def test_least_squares_step_decreases_the_loss(smooth_objective):
-    from tune.methods import get
+    from dcaljax.tuning.methods import get
 
     obj, u = smooth_objective
     m = get("lm")
@@ -164,8 +164,8 @@ def test_per_joint_equal_gains_give_the_shared_rollout():
     """Per-joint gains equal on all joints: the same rollout as the shared gains, for each law
     (to round-off: K W^T s and W^T (K s) differ in the last bits, which RDCAL-AG's rollout
     amplifies to ~1e-9; a wrong joint index would change the RMSE at the 1e-2 level)."""
-    from tune import from_params
-    from tune.objective import build_tasks
+    from dcaljax.tuning import from_params
+    from dcaljax.tuning.objective import build_tasks
 
     sc, key = dj.scenario("S2"), jax.random.key(3)
     task = jax.tree_util.tree_map(lambda a: a[0], build_tasks(dj.T3KR(), stack([sc]), 1500))

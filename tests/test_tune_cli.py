@@ -15,7 +15,7 @@ import sys
 import pytest
 
 from dcaljax import cli
-from dcaljax.gainsio import load_gains
+from dcaljax.files.gains_file import load_gains
 from tune import optimize as opt
 
 N_SHORT = 400
@@ -309,7 +309,7 @@ def test_tuned_on_the_hw_plant_is_evaluated_on_it(tmp_path):
     numbers those of a direct simulate of the hardware plant on the held-out keys."""
     import numpy as np
     import dcaljax as dj
-    from tune.objective import eval_keys, truncate_task
+    from dcaljax.tuning.objective import eval_keys, truncate_task
 
     g = dict(dj.paper_gains("rdcal_ag"))
     dj.save_gains(tmp_path / "k01.json", "rdcal_ag", {**g, "K": 0.1 * g["K"]})  # stable on S1-hw, S2-hw
@@ -338,7 +338,7 @@ def test_tuned_on_the_hw_plant_is_evaluated_on_it(tmp_path):
     for lab, gains in (("before", load_gains(tmp_path / "k01.json")[1]), ("after", load_gains(out / "gains.json")[1])):
         for i, s in enumerate(("S1-hw", "S2-hw")):
             sc = dj.scenario(s)
-            task = truncate_task(dj.pick_and_throw(sc.a_max, n_steps=dj.trajectory.default_horizon()), N_SHORT)
+            task = truncate_task(dj.pick_and_throw(sc.a_max, n_steps=dj.model.trajectory.default_horizon()), N_SHORT)
             run = lambda sc: float(
                 dj.rmse_cartesian(dj.simulate(dj.T3KR(), "rdcal_ag", gains, sc, keys[0, i], task, record=False))
             )

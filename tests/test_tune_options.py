@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax.controllers.deflection import K_HAT0
+from dcaljax.sim.controllers.deflection import K_HAT0
 from tune import optimize as opt
-from tune import plant
+from dcaljax.tuning import families as plant
 
 N_SHORT = 200
 SHORT = (

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
-from dcaljax.gainsio import load_schedule
-from tune import loop
+from dcaljax.files.gains_file import load_schedule
+from dcaljax.tuning import loop
 from tune import optimize as opt
-from tune.methods import get
+from dcaljax.tuning.methods import get
 
 SHORT = ("--plant", "rigid", "--n-steps", "400", "--eval-seeds", "1", "--no-plots", "--method", "adam")  # ideal plant
 

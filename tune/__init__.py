@@ -1,4 +1,3 @@
-"""Automatic gain tuning: differentiate tracking RMSE through the closed-loop rollout (python -m tune.optimize)."""
-
-from .parameterization import GainSpace, make_space, to_params, from_params  # noqa: F401
-from .objective import Objective, METRICS, GRAD_MODES, build_tasks, truncate_task, training_keys, eval_keys  # noqa: F401
+"""The gain tuner's programs: `python -m tune.optimize` (tuning), `python -m tune.calibrate` (the
+model against Table 3) and `python -m tune.identify` (a plant from run logs). Their library is
+`dcaljax.tuning`; these modules parse options, write files and report."""

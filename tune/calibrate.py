@@ -5,15 +5,15 @@
     python -m tune.calibrate --resume DIR
 
 Fits the model, not the gains: every gain is Table 2's (the smooth-sign width eps, which the
-paper does not print, is a model parameter here); the objective is tune/calibration.py's.
+paper does not print, is a model parameter here); the objective is dcaljax/studies/calibration.py's.
 
 Stages: (1) screen every discrete reading (I_act side, adaptation-law units, I_arm error
-sign, torque-limit reading) at the default continuous point; (2) CMA-ES (tune/methods/cmaes.py
+sign, torque-limit reading) at the default continuous point; (2) CMA-ES (dcaljax/tuning/methods/cmaes.py
 in [0, 1]^6) over the continuous parameters from the best readings (several starts, a
-shortened horizon, one training noise seed); (3) gradient steps (tune/methods/gd.py, forward
+shortened horizon, one training noise seed); (3) gradient steps (dcaljax/tuning/methods/gd.py, forward
 mode) from the best point where the loss is smooth; (4) the final candidates on the full task
 on held-out noise seeds, and the frozen-time Routh-Hurwitz bound on K at the fit. Stages 2 and 3
-run in tune/loop.py. The run works in DIR.partial (dcaljax.cli: a manifest of its files;
+run in dcaljax/tuning/loop.py. The run works in DIR.partial (dcaljax.cli: a manifest of its files;
 --overwrite replaces only a folder of this program): bounds.json before fitting, then
 screen.json, cma.json, final.json and result.json (docs/RESULTS.md section 8), with the loop
 checkpoints cma-K.checkpoint.json and grad.checkpoint.json; Ctrl-C or SIGTERM stops at the next
@@ -36,12 +36,13 @@ import dcaljax as dj
 
 from dcaljax import cli
 
-from dcaljax.trajectory import default_horizon
+from dcaljax.model.trajectory import default_horizon
 
-from . import calibration as C
-from . import checkpoint, loop
-from .methods import get
-from .methods.cmaes import require_cma
+from dcaljax.studies import calibration as C
+from . import checkpoint
+from dcaljax.tuning import loop
+from dcaljax.tuning.methods import get
+from dcaljax.tuning.methods.cmaes import require_cma
 
 _LOG = logging.getLogger(__name__)  # progress lines; the programs pass their own `log`
 

@@ -11,17 +11,17 @@ from typing import Optional
 import numpy as np
 
 from dcaljax import cli
-from dcaljax import controllers as ctl
-from dcaljax.scenarios import NAMES as SCENARIOS
-from dcaljax.simulation import schedule_phases
-from dcaljax.trajectory import default_horizon
+from dcaljax.sim import controllers as ctl
+from dcaljax.sim.scenarios import NAMES as SCENARIOS
+from dcaljax.sim.simulation import schedule_phases
+from dcaljax.model.trajectory import default_horizon
 
-from .methods import NAMES as METHODS
-from .methods import get
-from .parameterization import make_space
-from .plant import N_DRAWS, start_gains
-from .risk import parse as parse_risk
-from .robust import RISK_HW
+from dcaljax.tuning.methods import NAMES as METHODS
+from dcaljax.tuning.methods import get
+from dcaljax.tuning.parameterization import make_space
+from dcaljax.tuning.families import N_DRAWS, start_gains
+from dcaljax.tuning.risk import parse as parse_risk
+from dcaljax.tuning.robust import RISK_HW
 
 DEFAULTS = dict(
     controller="rdcal_ag",
@@ -206,8 +206,8 @@ def _hardware_training(c: Config) -> bool:
     """Whether every named training scenario, or the scenario file's, has hardware fields."""
     if c.scenario_file is None:
         return all(s.endswith("-hw") for s in c.scenarios)
-    from dcaljax.scenario_io import load_scenario
-    from dcaljax.scenarios import is_hardware
+    from dcaljax.files.scenario_file import load_scenario
+    from dcaljax.sim.scenarios import is_hardware
 
     return is_hardware(load_scenario(c.scenario_file))
 
@@ -282,8 +282,8 @@ def space_of(cfg: Config, name: str):
     stiffness (an identified plant supplies it)."""
     base = cfg.init_gains if cfg.init_gains is not None or cfg.plant != "hw" else start_gains(name, "hw")
     if name.endswith("_defl") and cfg.init_gains is None and cfg.scenario_file is not None:
-        from dcaljax.scenario_io import load_scenario
-        from dcaljax.scenarios import hw_value
+        from dcaljax.files.scenario_file import load_scenario
+        from dcaljax.sim.scenarios import hw_value
 
         k = float(np.asarray(hw_value(load_scenario(cfg.scenario_file), "joint_stiffness")))
         if math.isfinite(k):

@@ -11,11 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import dcaljax as dj
-from dcaljax.montecarlo import monte_carlo, sample_scenarios
-from dcaljax.scenarios import HW_FIELDS
+from dcaljax.studies.montecarlo import monte_carlo, sample_scenarios
+from dcaljax.sim.scenarios import HW_FIELDS
 
-from .objective import Objective, eval_keys
-from .parameterization import to_floats
+from dcaljax.tuning.objective import Objective, eval_keys
+from dcaljax.tuning.parameterization import to_floats
 
 _LOG = logging.getLogger(__name__)  # progress lines; the programs pass their own `log`
 
@@ -29,7 +29,7 @@ def eval_names(cfg) -> tuple:
     if cfg.monte_carlo:
         return EVAL
     if getattr(cfg, "scenario_file", None) is not None:
-        from .robust import file_label
+        from dcaljax.tuning.robust import file_label
 
         return (file_label(cfg),)
     hw = {any(getattr(dj.scenario(s), f) is not None for f in HW_FIELDS) for s in cfg.scenarios}
@@ -42,7 +42,8 @@ def train_names(cfg) -> list:
         return [f"{cfg.monte_carlo} Monte Carlo scenarios"]
     draws = getattr(cfg, "draws", 0)
     if getattr(cfg, "scenario_file", None) is not None:
-        from . import plant, robust
+        from dcaljax.tuning import families as plant
+        from dcaljax.tuning import robust
 
         around = draws and plant.is_hardware(robust.file_scenario(cfg))
         return (
@@ -124,7 +125,7 @@ def held_out(cfg, space, obj):
     """(scenario names, Objective, keys, starting gains) of the held-out evaluation."""
     names = eval_names(cfg)
     if getattr(cfg, "scenario_file", None) is not None:  # the file's scenario on its robot
-        from . import robust
+        from dcaljax.tuning import robust
 
         scs, rb = [robust.file_scenario(cfg)], robust.robot(cfg)
     else:
@@ -155,7 +156,7 @@ def record_kw(cfg) -> dict:
     """The `recorded` keywords of a run's held-out scenarios (its scenario file's scenario and robot)."""
     if getattr(cfg, "scenario_file", None) is None:
         return {}
-    from . import robust
+    from dcaljax.tuning import robust
 
     return dict(robot=robust.robot(cfg), scenarios=[robust.file_scenario(cfg)])
 
@@ -165,7 +166,7 @@ def finish(cfg, name, space, obj, start, best, state, log=_LOG.info, should_stop
     and S2, or S1-hw and S2-hw when trained on those (`eval_names`), and on held-out Monte Carlo
     scenarios with --monte-carlo; return the results of law `name`. None when should_stop()
     turns true between two evaluations."""
-    from . import robust
+    from dcaljax.tuning import robust
 
     names, ev, keys, before = held_out(cfg, space, obj)
     log(f"evaluating on {cfg.eval_seeds} held-out noise seeds x {', '.join(names)}")

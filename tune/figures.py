@@ -74,7 +74,7 @@ def draw(cfg, name, state, before, after, ev_obj, keys, files, tau_max, train_na
 
 def validation(v: dict, path: str, tau_max: float) -> None:
     """validation.png: held-out hardware Monte Carlo RMSE_Tc (histogram, margins in the legend) and
-    peak motor torque against RMSE_Tc per gain set (`tune.robust.validation`)."""
+    peak motor torque against RMSE_Tc per gain set (`dcaljax.tuning.robust.validation`)."""
     fig = Figure(figsize=(11, 4))
     axs = fig.subplots(1, 2)
     f = lambda x: "n/a" if x is None else f"{x:.2f}"

@@ -5,7 +5,7 @@
 
 Fits payload masses, I_arm, viscous and Coulomb friction and tau_dist per joint and, where the
 logs' plant has them, joint stiffness, damping and current-loop bandwidth, by Levenberg-Marquardt
-through the closed loop (dcaljax/identify.py); enumerates the delay; estimates the noise level.
+through the closed loop (dcaljax/studies/identification.py); enumerates the delay; estimates the noise level.
 Writes DIR/scenario.json (`dj.load_scenario`, `dj.load_robot`), DIR/results.json and
 DIR/report.md (each parameter with its 95 % interval from the Gauss-Newton covariance, or "not
 identified"; the correlations; the residual against the noise floor), working in DIR.partial.
@@ -39,10 +39,10 @@ def _parser():
 
 def read_logs(paths):
     """[(path, Log)] checked together: one line naming the file and the problem (UsageError)."""
-    from dcaljax import controllers as ctl
-    from dcaljax.logs import load_log
-    from dcaljax.scenario_io import scenario_from_json
-    from dcaljax.scenarios import HW_FIELDS
+    from dcaljax.sim import controllers as ctl
+    from dcaljax.files.log_file import load_log
+    from dcaljax.files.scenario_file import scenario_from_json
+    from dcaljax.sim.scenarios import HW_FIELDS
 
     logs, structure = [], None
     for p in paths:
@@ -68,7 +68,7 @@ def read_logs(paths):
 
 
 def _delays(text):
-    from dcaljax.scenarios import DELAY_MAX
+    from dcaljax.sim.scenarios import DELAY_MAX
 
     if text is None:
         return None
@@ -82,10 +82,10 @@ def _delays(text):
 
 
 def problems_of(logs):
-    """dcaljax.identify Problems of the logs; UsageError when a log's reference is not the P&T
+    """dcaljax.studies.identification Problems of the logs; UsageError when a log's reference is not the P&T
     task at its header's a_max (the reference the fit regenerates)."""
-    from dcaljax import identify as idf
-    from dcaljax.scenario_io import robot_from_json
+    from dcaljax.studies import identification as idf
+    from dcaljax.files.scenario_file import robot_from_json
 
     out = []
     for p, log, sc in logs:
@@ -109,8 +109,8 @@ def _main(argv):
     logs = read_logs(a.log)
     out = cli.OutputFolder(a.out, NAME, overwrite=a.overwrite)
     cli.compile_cache()  # a program run again loads what it compiled
-    from dcaljax import identify as idf
-    from dcaljax import identify_stats as st
+    from dcaljax.studies import identification as idf
+    from dcaljax.studies import identification_stats as st
 
     from .identify_report import forward_time, outputs
 

@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from dcaljax import identify as idf
+from dcaljax.studies import identification as idf
 
 CORR_SHOWN = 0.9  # report.md lists the pairs correlated beyond this (results.json has the whole matrix)
 
@@ -37,7 +37,7 @@ def identified_plant(logs, prs, fit, names, stats):
     `simulate` runs the log's controller model on it; noise_std the estimated level."""
     import jax.numpy as jnp
 
-    from dcaljax.closed_loop import plant_inertia
+    from dcaljax.studies.closed_loop import plant_inertia
 
     pf = {k: np.array(v) for k, v in idf.from_x(fit.x, names).items()}
     nominal = idf.initial(names)
@@ -119,7 +119,7 @@ def report_md(logs, fit, profile, times, stats, lost) -> str:
 
 def outputs(out, a, logs, prs, fit, names, profile, times, stats) -> str:
     """Write scenario.json, results.json, report.md into the output folder; return report.md's text."""
-    from dcaljax.scenario_io import save_scenario
+    from dcaljax.files.scenario_file import save_scenario
 
     robot, sc, lost = identified_plant(logs, prs, fit, names, stats)
     save_scenario(

@@ -7,26 +7,26 @@
                             [--grad forward|reverse] [--lr X] [--monte-carlo N] [--devices N]
                             [--scenario-file FILE] [--deflection] [--corners | --no-corners]
 
-Training scenarios (tune/plant.py): by default S1-hw, S2-hw, --draws draws of the hardware Monte
+Training scenarios (dcaljax/tuning/families.py): by default S1-hw, S2-hw, --draws draws of the hardware Monte
 Carlo and the two scenarios' unfavourable corners (--corners: delay + 1, stiffness and current-loop
 bandwidth x 0.7, I_arm error -0.2); `--plant rigid` or explicit `--scenarios` tune on the named scenarios alone (S1, S2: the
 ideal-plant study). `--scenario-file FILE` trains on the scenario and robot of FILE (written by
 `python -m tune.identify` or `dcaljax.save_scenario`, e.g. an identified plant) instead: when it
 has hardware fields, with the hardware plant's settings and --draws hardware draws around it
 (its joint stiffness +-30 %, delay +-1 sample, bandwidth +-30 %, its encoder, damping and rotor
-reading: tune/plant.py `draws_around`), validated on held-out draws around it; the held-out report
+reading: dcaljax/tuning/families.py `draws_around`), validated on held-out draws around it; the held-out report
 runs on it. `--deflection` tunes the deflection-compensated law `<controller>_defl` (dcaljax/
-controllers/deflection.py; with `all`, each law's) from the usual start gains plus k_hat = K_HAT0,
-k_hat a log-gain tuned with the others; gains.json names that law. Loss (tune/objective.py): the
---risk (tune/risk.py) over the scenarios of RMSE_Tc + a torque-over-limit penalty + a chattering
+dcaljax/sim/controllers/deflection.py; with `all`, each law's) from the usual start gains plus k_hat = K_HAT0,
+k_hat a log-gain tuned with the others; gains.json names that law. Loss (dcaljax/tuning/objective.py): the
+--risk (dcaljax/tuning/risk.py) over the scenarios of RMSE_Tc + a torque-over-limit penalty + a chattering
 penalty (--w-tv; 0 disables it), each with a fixed training noise key (common random numbers); on
 the hardware plant the torque limit is a
 constraint on every training scenario, and the run ends with a held-out hardware Monte Carlo
-(--validate) and stability margins (tune/robust.py) in report.md, results.json, validation.png. Methods (tune/methods/): `lm` (default) Levenberg-Marquardt
+(--validate) and stability margins (dcaljax/tuning/robust.py) in report.md, results.json, validation.png. Methods (dcaljax/tuning/methods/): `lm` (default) Levenberg-Marquardt
 with Gauss-Newton curvature from forward-mode Jacobians after a short batched random warm-up;
 `adam` gradient descent with clipped gradients; `cmaes` CMA-ES (needs the bench extra);
 `random` random search. A step whose loss is not finite, or blows up, is never applied
-(tune/loop.py). The run works in DIR.partial (checkpointed atomically; Ctrl-C or SIGTERM
+(dcaljax/tuning/loop.py). The run works in DIR.partial (checkpointed atomically; Ctrl-C or SIGTERM
 checkpoints at the next step and stops, so `--resume DIR` continues an interrupted or killed run
 and ends with the same gains) and becomes DIR when finished: gains.json, history.csv, report.md
 (before/after on held-out noise seeds in S1 and S2, or in S1-hw and S2-hw when trained on those,

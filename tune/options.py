@@ -8,10 +8,10 @@ import argparse
 import numpy as np
 
 from dcaljax import cli
-from dcaljax import controllers as ctl
-from dcaljax.gainsio import load_schedule
-from dcaljax.scenarios import NAMES as SCENARIOS
-from dcaljax.simulation import schedule_phases
+from dcaljax.sim import controllers as ctl
+from dcaljax.files.gains_file import load_schedule
+from dcaljax.sim.scenarios import NAMES as SCENARIOS
+from dcaljax.sim.simulation import schedule_phases
 
 from .config import DEFAULTS, PLANTS, STEPS, Config, all_laws, plant_fields
 
@@ -70,7 +70,7 @@ def _method_options(p, D=DEFAULTS):
         "--method",
         default=None,
         choices=("lm", "adam", "cmaes", "random"),
-        help=f"tuning method (default {D['method']}; see tune/methods/)",
+        help=f"tuning method (default {D['method']}; see dcaljax/tuning/methods/)",
     )
     p.add_argument(
         "--controller", type=cli.non_empty, default=None, help=f"law to tune, or 'all' (default {D['controller']})"
@@ -139,7 +139,7 @@ def _run_options(p, D=DEFAULTS):
         type=cli.positive_int,
         default=None,
         metavar="N",
-        help="train on N scenarios of dcaljax.montecarlo.sample_scenarios instead of --scenarios",
+        help="train on N scenarios of dcaljax.studies.montecarlo.sample_scenarios instead of --scenarios",
     )
     p.add_argument("--tune", default=None, help="comma-separated gains to tune (default: all but eps)")
     p.add_argument(
@@ -294,8 +294,8 @@ def _check_scenario_file(a) -> None:
                 else "--plant"
             )
             raise UsageError(f"--scenario-file names the training plant; it cannot be combined with {opt}")
-        from dcaljax.scenario_io import load_robot, load_scenario
-        from .plant import is_hardware
+        from dcaljax.files.scenario_file import load_robot, load_scenario
+        from dcaljax.tuning.families import is_hardware
 
         try:
             a.scenario_file_hw = is_hardware(load_scenario(a.scenario_file))

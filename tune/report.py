@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from dcaljax.gainsio import atomic_open, save_gains, write_json
+from dcaljax.files.gains_file import atomic_open, save_gains, write_json
 
 from .evaluate import eval_names, gain_pct
 
@@ -207,7 +207,7 @@ def _gains_md(cfg, r) -> list:
     load = "load_schedule" if getattr(cfg, "schedule", None) else "load_gains"
     L += [
         "",
-        f"Files: gains.json (load with dcaljax.gainsio.{load}), history.csv, results.json"
+        f"Files: gains.json (load with dcaljax.files.gains_file.{load}), history.csv, results.json"
         + (", loss.png, errors.png" if cfg.plots else "")
         + ".",
         "",

@@ -12,12 +12,18 @@ import numpy as np
 from dcaljax import cli
 
 
-from . import evaluate, figures, loop, report, robust
+from . import evaluate, figures, report
+
+
+from dcaljax.tuning import loop
+
+
+from dcaljax.tuning import robust
 from .checkpoint import CHECKPOINT, RESULTS, law_dir, write_history
 from .config import Config, method_options, space_of
-from .methods import get
-from .objective import Objective, training_keys
-from .parameterization import from_params, to_floats, to_params
+from dcaljax.tuning.methods import get
+from dcaljax.tuning.objective import Objective, training_keys
+from dcaljax.tuning.parameterization import from_params, to_floats, to_params
 
 _LOG = logging.getLogger(__name__)  # progress lines; the programs pass their own `log`
 

@@ -26,7 +26,7 @@ Pieces, one module per concern (all re-exported here: `cli.OutputFolder` etc.):
   `run_main`; `output`: `OutputFolder`, `check_output_file`, `MANIFEST`; `config`: `read_json`,
   `config_from_json`, `config_to_json`; `progress`: `Progress`; `runtime`: `use_float64`,
   `use_devices`, `compile_cache`, the distributed options, `provenance`. Atomic writes
-  (`atomic_open`, `write_json`) live in `dcaljax.io`.
+  (`atomic_open`, `write_json`) live in `dcaljax.files.json_file`.
 - `Parser`: argparse with allow_abbrev=False (`--seed` is never `--seeds`) whose errors raise
   `UsageError`; argument types `positive_int`, `non_negative_int`, `finite_float`,
   `positive_float`, `non_empty`, and `names(text, choices, what, kind)` for comma lists (no
@@ -79,7 +79,7 @@ Pieces, one module per concern (all re-exported here: `cli.OutputFolder` etc.):
 
 from __future__ import annotations
 
-from ..io import atomic_open, write_json
+from ..files.json_file import atomic_open, write_json
 from .args import (
     MAX_COUNT,
     MAX_SEED,

@@ -6,11 +6,11 @@ import dataclasses
 import json
 import typing
 
-from .. import io
-from ..io import dumps
+from ..files import json_file as io
+from ..files.json_file import dumps
 from .errors import UsageError
 
-INF = ("inf", "-inf")  # non-finite floats as strict JSON holds them (dcaljax.io.strict)
+INF = ("inf", "-inf")  # non-finite floats as strict JSON holds them (dcaljax.files.json_file.strict)
 
 
 def read_json(path, remedy: str, what: str = "file"):
@@ -46,7 +46,7 @@ def _is(v, tp) -> bool:
 
 def _tupled(v, tp=typing.Any):
     """JSON value `v` of type `tp` as the config holds it: lists as tuples, "inf" / "-inf"
-    (how `dcaljax.io.strict` writes them) as floats where a float is expected or the type is
+    (how `dcaljax.files.json_file.strict` writes them) as floats where a float is expected or the type is
     open (a dict's values)."""
     if isinstance(v, dict):
         return {k: _tupled(x) for k, x in v.items()}

@@ -1,8 +1,8 @@
-"""`python -m dcaljax.montecarlo`: a Monte Carlo robustness study written to a folder.
+"""`python -m dcaljax.cli.montecarlo`: a Monte Carlo robustness study written to a folder.
 
-    python -m dcaljax.montecarlo --n 1000 --controllers dcal,arise,rdcal_ag --seed 0 --out out/mc
-    python -m dcaljax.montecarlo --resume out/mc      # continue an interrupted study
-    python -m dcaljax.montecarlo ... --coordinator HOST:PORT --num-processes N --process-id I   # one of N processes
+    python -m dcaljax.cli.montecarlo --n 1000 --controllers dcal,arise,rdcal_ag --seed 0 --out out/mc
+    python -m dcaljax.cli.montecarlo --resume out/mc      # continue an interrupted study
+    python -m dcaljax.cli.montecarlo ... --coordinator HOST:PORT --num-processes N --process-id I   # one of N processes
 
 Writes OUT/results.json (config, summary, timing, rank correlations), OUT/samples.csv (one
 row per run: its sampled conditions and every law's metrics) and three figures. The study
@@ -28,7 +28,7 @@ from typing import Optional
 
 from .. import cli  # the rest (numpy, JAX, the library) inside the functions: after run_main's signal handler
 
-PROG = "python -m dcaljax.montecarlo"
+PROG = "python -m dcaljax.cli.montecarlo"
 NAME = "montecarlo"
 DEFAULTS = dict(n=100, controllers="dcal,arise,rdcal_ag", seed=0, out=os.path.join("out", "montecarlo"), chunk=128)
 STATE = "resume"  # OUT.partial/resume/: config.json and one .npz per finished chunk (montecarlo_files.STATE)
@@ -58,8 +58,8 @@ class Config:
     scenario_file: Optional[str] = None
 
     def check(self):
-        from .. import controllers as ctl
-        from ..montecarlo import check_ranges
+        from ..sim import controllers as ctl
+        from ..studies.montecarlo import check_ranges
 
         for k in ("n", "chunk", "devices"):
             if getattr(self, k) <= 0:
@@ -79,8 +79,8 @@ class Config:
 
 
 def _parser():
-    from .. import montecarlo
-    from ..montecarlo import HW_RANGES, RANGES
+    from ..studies import montecarlo
+    from ..studies.montecarlo import HW_RANGES, RANGES
 
     p = cli.Parser(prog=PROG, description=montecarlo.__doc__.split("\n\n")[0])
     D = DEFAULTS
@@ -164,9 +164,9 @@ def _study_options(a):
 
 def config_from_args(a) -> Config:
     """The Config of a fresh study (devices filled in later); UsageError on bad input."""
-    from .. import controllers as ctl
-    from ..gainsio import gains_to_json, load_schedule
-    from ..montecarlo import HW_RANGES, RANGES, check_ranges
+    from ..sim import controllers as ctl
+    from ..files.gains_file import gains_to_json, load_schedule
+    from ..studies.montecarlo import HW_RANGES, RANGES, check_ranges
 
     names = cli.names(
         a.controllers if a.controllers is not None else DEFAULTS["controllers"],
@@ -181,7 +181,7 @@ def config_from_args(a) -> Config:
             raise cli.UsageError(
                 f"gains file {path} holds gains scheduled over the task's phases ({schedule!r}); a "
                 "Monte Carlo study runs constant gains: give a file of constant gains, or run the "
-                f"schedule on the paper's scenarios with python -m dcaljax.paper --gains {path}"
+                f"schedule on the paper's scenarios with python -m dcaljax.cli.paper --gains {path}"
             )
         if c not in names:
             raise cli.UsageError(f"gains file {path} is for {c!r}, which is not in --controllers {','.join(names)}")
@@ -224,7 +224,7 @@ def config_from_args(a) -> Config:
 
 def _scenario_file(path):
     """(Scenario, robot) of a scenario file; UsageError naming it if it cannot be read."""
-    from ..scenario_io import load_robot, load_scenario
+    from ..files.scenario_file import load_robot, load_scenario
 
     try:
         return load_scenario(path), load_robot(path)
@@ -236,9 +236,9 @@ def draw(cfg, key):
     """(batched Scenario, robot or None) of a study: `sample_scenarios` from cfg.ranges, or with
     cfg.scenario_file `draws_around` its scenario (the current loop's bandwidth held, as the
     tuner's validation does) on its robot; a file without hardware fields: the usual draws."""
-    from ..montecarlo import sample_scenarios
-    from ..sampling import RANGES, draws_around
-    from ..scenarios import is_hardware
+    from ..studies.montecarlo import sample_scenarios
+    from ..studies.sampling import RANGES, draws_around
+    from ..sim.scenarios import is_hardware
 
     if cfg.scenario_file is None:
         return sample_scenarios(key, cfg.n, saturate=cfg.saturate, hw=cfg.hw, **cfg.ranges), None
@@ -310,7 +310,7 @@ def _main(argv) -> int:
         return 0
     import jax
 
-    from ..montecarlo import check_scenarios
+    from ..studies.montecarlo import check_scenarios
 
     root = jax.random.key(cfg.seed)
     sc, robot = draw(cfg, jax.random.fold_in(root, 0))
@@ -341,7 +341,7 @@ def _run(a, out, cfg, nd, target, sc, key, stop, robot=None):
     import jax
     import numpy as np
 
-    from ..montecarlo import chunk_size, monte_carlo
+    from ..studies.montecarlo import chunk_size, monte_carlo
     from . import montecarlo_files as files
 
     lead, n_proc = jax.process_index() == 0, jax.process_count()

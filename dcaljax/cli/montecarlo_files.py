@@ -1,4 +1,4 @@
-"""The files of a Monte Carlo study (`python -m dcaljax.montecarlo`): its finished chunks
+"""The files of a Monte Carlo study (`python -m dcaljax.cli.montecarlo`): its finished chunks
 (OUT.partial/resume/, read back on --resume) and results.json / samples.csv / the figures."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import os
 import numpy as np
 
 from .. import cli
-from ..montecarlo import METRICS, chunk_size, hw_fixed, rank_correlations
-from ..robot import G0, T3KR
+from ..studies.montecarlo import METRICS, chunk_size, hw_fixed, rank_correlations
+from ..model.robot import G0, T3KR
 
 STATE = "resume"  # OUT.partial/resume/: config.json and one .npz per finished chunk, removed at the end
 RATES = ("rmse_cartesian", "rmse_joint")  # NaN in one: the run diverged (as `monte_carlo` flags a fresh run)
@@ -132,6 +132,6 @@ def write_outputs(out: cli.OutputFolder, cfg, sc, res, jax_version, platform, pr
                 [f"{float(v[i]):.10g}" if np.issubdtype(v.dtype, np.floating) else int(v[i]) for v in cols.values()]
             )
     if cfg.plots:
-        from ..plots import mc_figures
+        from ..studies.plots import mc_figures
 
         mc_figures(sc, res.runs, out.path_of)

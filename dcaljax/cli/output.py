@@ -7,7 +7,7 @@ import os
 import sys
 from contextlib import contextmanager
 
-from ..io import TMP_PREFIX, atomic_open, write_json
+from ..files.json_file import TMP_PREFIX, atomic_open, write_json
 from .errors import UsageError
 
 MANIFEST = ".dcaljax-output.json"  # {"program": PROG, "files": [relative paths it wrote]}
@@ -249,7 +249,7 @@ class OutputFolder:
             yield f
 
     def write_json(self, name, obj, indent=1) -> str:
-        """`obj` as strict JSON (`dcaljax.io.write_json`) in file `name` of PATH.partial."""
+        """`obj` as strict JSON (`dcaljax.files.json_file.write_json`) in file `name` of PATH.partial."""
         write_json(self.path_of(name), obj, indent=indent)
         return os.path.join(self.partial, os.path.normpath(name))
 

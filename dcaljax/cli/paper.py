@@ -1,12 +1,12 @@
-"""`python -m dcaljax.paper`: Table 3 and Figs. 2-11 of the paper, written to a folder.
+"""`python -m dcaljax.cli.paper`: Table 3 and Figs. 2-11 of the paper, written to a folder.
 
-    python -m dcaljax.paper [--scenarios S1,S2] [--controllers ...] [--seeds 3] [--out out/paper] [--devices N]
+    python -m dcaljax.cli.paper [--scenarios S1,S2] [--controllers ...] [--seeds 3] [--out out/paper] [--devices N]
 
 Writes OUT/table3.json (or --json FILE) and the figures, working in OUT.partial. Ctrl-C or
 SIGTERM stops after the current (law, scenario); the finished ones are then written to
 OUT.partial/table3.json (marked "interrupted") and the run can be started again with
 --overwrite. A gains file scheduled over the task's phases (tune.optimize --schedule carry)
-runs with its schedule. Every JSON file it writes says "program": "python -m dcaljax.paper",
+runs with its schedule. Every JSON file it writes says "program": "python -m dcaljax.cli.paper",
 and `--json FILE --overwrite` replaces only such a file.
 """
 
@@ -18,7 +18,7 @@ import sys
 
 from .. import cli  # the rest (numpy, JAX, the library) inside the functions: after run_main's signal handler
 
-PROG = "python -m dcaljax.paper"
+PROG = "python -m dcaljax.cli.paper"
 NAME = "paper"
 
 
@@ -38,7 +38,7 @@ class Config:
 
 
 def _parser():
-    from ..paper import LAWS
+    from ..studies.paper import LAWS
 
     p = cli.Parser(prog=PROG, description="Reproduce the paper's Table 3 and Figs. 2-11")
     p.add_argument("--scenarios", default="S1,S2")
@@ -78,10 +78,10 @@ def _parser():
 
 def config_from_args(a) -> tuple[Config, dict]:
     """(Config, {law: gains}) of the command line; UsageError on bad input."""
-    from .. import controllers as ctl
-    from ..gainsio import load_schedule
-    from ..paper import LAWS
-    from ..scenarios import NAMES as SCENARIOS
+    from ..sim import controllers as ctl
+    from ..files.gains_file import load_schedule
+    from ..studies.paper import LAWS
+    from ..sim.scenarios import NAMES as SCENARIOS
 
     scen = cli.names(a.scenarios, SCENARIOS, "--scenarios", "scenario")
     laws = cli.names(a.controllers, ctl.NAMES, "--controllers", "controller")
@@ -136,8 +136,8 @@ def _main(argv) -> int:
     import jax
     import jax.numpy as jnp
 
-    from ..paper import study_gains
-    from ..robot import T3KR
+    from ..studies.paper import study_gains
+    from ..model.robot import T3KR
 
     robot, kw = T3KR(), {}
     print(
@@ -148,7 +148,7 @@ def _main(argv) -> int:
     )
     g = study_gains(cfg.laws, gains, cfg.k_scale)
     if cfg.model == "fit":
-        from ..calibrated import paper_fit
+        from ..studies.paper_fit import paper_fit
 
         fit = paper_fit()
         robot, g = fit.robot, {law: fit.gains[law] for law in cfg.laws}
@@ -166,8 +166,8 @@ def _main(argv) -> int:
 
 def _run(a, cfg, out, robot, g, kw, nd, json_in_out, json_path, stop) -> list:
     """The study inside `stop`, its Table 3 printed, the files written; their paths in OUT.partial."""
-    from ..gainsio import gains_to_json
-    from ..paper import LABELS, PAPER, run_study, table3, torque_table
+    from ..files.gains_file import gains_to_json
+    from ..studies.paper import LABELS, PAPER, run_study, table3, torque_table
 
     bar = cli.Progress(NAME, len(cfg.laws) * len(cfg.scenarios), "runs")
     out.begin()
@@ -207,9 +207,9 @@ def _run(a, cfg, out, robot, g, kw, nd, json_in_out, json_path, stop) -> list:
     print("\nTable 3 (ours: mean ± std over noise seeds; paper beside)\n" + t3 + "\n\n" + tq)
     written = [out.write_json(json_in_out, doc, indent=2)]
     if cfg.figures:
-        from ..plots import paper_figures
-        from ..scenarios import scenario
-        from ..trajectory import default_horizon, pick_and_throw
+        from ..studies.plots import paper_figures
+        from ..sim.scenarios import scenario
+        from ..model.trajectory import default_horizon, pick_and_throw
 
         task = pick_and_throw(scenario(cfg.scenarios[0]).a_max, robot, n_steps=default_horizon())
         written += paper_figures(robot, task, rollouts, list(cfg.scenarios), list(cfg.laws), LABELS, out.path_of)

@@ -1,6 +1,6 @@
-"""`python -m dcaljax.record`: one closed-loop run written as a log (dcaljax/logs.py, docs/LOGS.md).
+"""`python -m dcaljax.cli.record`: one closed-loop run written as a log (dcaljax/files/log_file.py, docs/LOGS.md).
 
-    python -m dcaljax.record --controller LAW --scenario NAME [--scenario-file FILE] [--gains FILE]
+    python -m dcaljax.cli.record --controller LAW --scenario NAME [--scenario-file FILE] [--gains FILE]
                              [--seed N] [--n-steps N] --out DIR [--overwrite]
 
 Writes DIR/log.csv and DIR/log.json (its header) and the manifest, working in DIR.partial.
@@ -15,14 +15,14 @@ import sys
 from .. import cli
 
 NAME = "record"
-PROG = "python -m dcaljax.record"
+PROG = "python -m dcaljax.cli.record"
 
 
 def _parser():
-    from ..scenarios import NAMES
+    from ..sim.scenarios import NAMES
 
     p = cli.Parser(prog=PROG, description="Record one closed-loop run as a log (CSV + JSON header)")
-    p.add_argument("--controller", required=True, type=cli.non_empty, help="control law (dcaljax.controllers)")
+    p.add_argument("--controller", required=True, type=cli.non_empty, help="control law (dcaljax.sim.controllers)")
     p.add_argument("--scenario", default=None, help=f"named scenario: {', '.join(NAMES)}")
     p.add_argument("--scenario-file", default=None, help="a scenario file instead (dj.load_scenario)")
     p.add_argument("--gains", default=None, help="gains file of the law (default: Table 2)")
@@ -35,11 +35,11 @@ def _parser():
 
 def _inputs(a):
     """(robot, controller, gains, scenario, scenario label) of the command line; UsageError on bad input."""
-    from .. import controllers as ctl
-    from ..gainsio import load_gains
-    from ..robot import T3KR
-    from ..scenario_io import load_robot, load_scenario
-    from ..scenarios import NAMES, scenario
+    from ..sim import controllers as ctl
+    from ..files.gains_file import load_gains
+    from ..model.robot import T3KR
+    from ..files.scenario_file import load_robot, load_scenario
+    from ..sim.scenarios import NAMES, scenario
 
     try:
         ctl.check_name(a.controller)
@@ -57,7 +57,7 @@ def _inputs(a):
         law, gains = load_gains(a.gains)
         if law != a.controller:
             raise cli.UsageError(f"--gains {a.gains} holds gains of {law}, not of --controller {a.controller}")
-    from ..trajectory import default_horizon
+    from ..model.trajectory import default_horizon
 
     if a.n_steps is not None and a.n_steps > default_horizon():
         raise cli.UsageError(f"--n-steps must be at most {default_horizon()} (the task's horizon), got {a.n_steps}")
@@ -74,10 +74,10 @@ def _main(argv):
     cli.compile_cache()  # a program run again loads what it compiled
     import jax
 
-    from ..closed_loop import controller_inertia
-    from ..logs import save_log
-    from ..simulation import simulate
-    from ..trajectory import default_horizon, pick_and_throw
+    from ..studies.closed_loop import controller_inertia
+    from ..files.log_file import save_log
+    from ..sim.simulation import simulate
+    from ..model.trajectory import default_horizon, pick_and_throw
 
     with cli.Stop(PROG) as stop:
         task = pick_and_throw(sc.a_max, robot, n_steps=a.n_steps or default_horizon())
@@ -101,7 +101,7 @@ def _main(argv):
             diverged=bool(roll.diverged),
         )
         out.commit()
-    from ..metrics import summary_rmse
+    from ..sim.metrics import summary_rmse
 
     rmse = float(summary_rmse(roll.summary)[0])
     print(
