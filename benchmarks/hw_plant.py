@@ -24,7 +24,7 @@ import numpy as np
 import dcaljax as dj
 from dcaljax import cli
 from dcaljax.sim.scenarios import hardware
-from dcaljax.sim.simulation import OMEGA_H, substeps_for
+from dcaljax.sim.plant import OMEGA_H, substeps_for
 from dcaljax.model.trajectory import DT, default_horizon
 
 from .timing import machine, rate, fmt_rate

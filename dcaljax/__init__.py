@@ -42,7 +42,9 @@ _EXPORTS = {
     ),
     "sim.scenarios": ("Scenario", "scenario", "make_scenario"),
     "sim.controllers": ("paper_gains", "validate_gains"),
-    "sim.simulation": ("Rollout", "Summary", "simulate"),
+    "sim.simulation": ("simulate",),
+    "sim.rollout": ("Rollout",),
+    "sim.summary": ("Summary",),
     "studies.batch": ("simulate_batch",),
     "sim.metrics": (
         "rmse_cartesian",

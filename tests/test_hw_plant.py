@@ -16,7 +16,7 @@ from dcaljax.model.dynamics import platform_mass, friction, two_mass_acceleratio
 from dcaljax.model.kinematics import chain_constants, chain_rates, chain_state
 from dcaljax.sim.scenarios import DELAY_MAX, HW_FIELDS, HW_OFF, hardware, stack
 from dcaljax.sim.plant import rk4_t as _rk4_t
-from dcaljax.sim.simulation import substeps_for
+from dcaljax.sim.plant import substeps_for
 
 
 @pytest.fixture(scope="module")

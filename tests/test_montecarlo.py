@@ -332,7 +332,7 @@ def test_hw_monte_carlo_resolves_a_stiffness_one_rk4_step_cannot():
     Monte Carlo integrates the batch with the substeps of its stiffest run, as simulate does."""
     k = 1.2e6
     sc = mc.sample_scenarios(jax.random.key(5), 2, hw=True, joint_stiffness=(0.6 * k, k))
-    n_sub = dj.sim.simulation.substeps_for(dj.T3KR(), sc)
+    n_sub = dj.sim.plant.substeps_for(dj.T3KR(), sc)
     assert n_sub > 1
     key = jax.random.key(6)
     r = mc.monte_carlo("rdcal_ag", _k01(), sc, key, n_steps=300).runs["rdcal_ag"]

@@ -48,13 +48,15 @@ class Step(NamedTuple):
 
 class Reference(NamedTuple):
     """A reference source: first (the Step at k = 0), Xd0 the initial velocity, cur0 the carry
-    of a planned reference (() when streamed), xs the scan inputs, at(cur, x) -> (Step, cur)."""
+    of a planned reference (() when streamed), xs the scan inputs, at(cur, x) -> (Step, cur),
+    release_index (8,) the task's release samples."""
 
     first: Step
     Xd0: jax.Array
     cur0: tuple
     xs: tuple
     at: Callable
+    release_index: jax.Array
 
 
 def _planned(task: TaskPlan, mass, ff_of, noise, grav, dtype) -> Reference:
@@ -88,7 +90,9 @@ def _planned(task: TaskPlan, mass, ff_of, noise, grav, dtype) -> Reference:
     k0 = jnp.zeros((), jnp.int32)
     cur0 = sample(k0)
     first, _ = at(cur0, (noise[0], k0))
-    return Reference(first, plan_at(task, jnp.zeros((), dtype))[1], cur0, (noise, jnp.arange(n)), at)
+    return Reference(
+        first, plan_at(task, jnp.zeros((), dtype))[1], cur0, (noise, jnp.arange(n)), at, task.release_index
+    )
 
 
 def _streamed(task: Task, robot, mass, ff_of, noise, schedule) -> Reference:
@@ -102,7 +106,7 @@ def _streamed(task: Task, robot, mass, ff_of, noise, schedule) -> Reference:
         return Step(*x[:6], x[6] if schedule else None), cur
 
     first = at((), jax.tree_util.tree_map(lambda a: a[0], xs))[0]
-    return Reference(first, task.Xd[0], (), xs, at)
+    return Reference(first, task.Xd[0], (), xs, at, task.release_index)
 
 
 def reference(task, robot, model, payloads, noise, grav, schedule: bool) -> Reference:

@@ -17,8 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..model.dynamics import cartesian_regressor, platform_acceleration, two_mass_acceleration
-from ..model.kinematics import chain_rates, chain_state, inverse_kinematics
+from ..model.dynamics import cartesian_regressor, platform_acceleration, platform_mass, two_mass_acceleration
+from ..model.kinematics import chain_angles, chain_rates, chain_state, inverse_kinematics
 from ..model.robot import T3KR
 from .scenarios import DELAY_MAX, Scenario
 from ..model.trajectory import DT
@@ -40,7 +40,7 @@ class PlantState(NamedTuple):
 
 class Plant(NamedTuple):
     """Constants of the plant, hoisted out of the time loop. flex, lag, delay, quant: which
-    effects are in the graph (static); I_plant the rigid-equivalent joint inertia, I_true (4,) per joint; J_m, I_l
+    effects are in the graph (static); I_plant the rigid-equivalent joint inertia, I_true (4,) per joint; lim the joint-side torque limit; J_m, I_l
     rotor and link inertia; k, c, rigid the joint spring, damper and the joints with k = inf;
     w_c, ideal the current loop's corner (rad/s) and where it is infinite; d the delay."""
 
@@ -57,6 +57,7 @@ class Plant(NamedTuple):
     I_true: jax.Array
     g_m_req: jax.Array
     grav: jax.Array
+    lim: jax.Array
     J_m: jax.Array | None = None
     I_l: jax.Array | None = None
     k: jax.Array | None = None
@@ -70,6 +71,37 @@ class Plant(NamedTuple):
     def hw(self) -> bool:
         """Any effect with a state of its own (the measurement alone needs none)."""
         return self.flex or self.lag or self.delay
+
+    # The plant interface of the closed loop's step (`dcaljax.sim.step`).
+    @property
+    def saturate(self):
+        """Whether the drive clips the command at the joint-side limit (the scenario's `saturate`)."""
+        return self.sc.saturate
+
+    def M_ip(self, m_tp):
+        """The platform's Cartesian mass diagonal with m_tp (kg) on it."""
+        return platform_mass(self.robot, m_tp, self.dt.dtype)
+
+    def init(self, X0, Xd0, m_tp0):
+        """(state at t = 0, diverged flag): `plant_init`."""
+        return plant_init(self, X0, Xd0, m_tp0)
+
+    def joints(self, X, s):
+        """(chain state, true joint angles q) at pose X: the closed-form IK."""
+        cs = chain_state(self.ch, X)
+        return cs, chain_angles(cs)
+
+    def read(self, q, s, noise):
+        """(position, velocity source) the encoder reads: `read`."""
+        return read(self, q, s, noise)
+
+    def advance(self, X, Xd, cs, s, tau_app, M_ip):
+        """One control period under the command tau_app: `plant_step`."""
+        return plant_step(self, X, Xd, cs, s, tau_app, M_ip)
+
+    def failed(self, s):
+        """A state the integrator lost (non-finite rotor angles of two-mass joints), or None."""
+        return ~jnp.all(jnp.isfinite(s.theta)) if self.flex else None
 
 
 def rk4(f, X, Xd, dt, a1=None):
@@ -158,6 +190,7 @@ def make_plant(robot, sc: Scenario, ch, dt, n_sub: int) -> Plant:
         I_plant * one,
         robot.g * robot.m_req * one,
         grav,
+        jnp.asarray(robot.tau_limit, dtype),
         **hw,
     )
 

@@ -14,66 +14,20 @@ ideal graph untouched.
 from __future__ import annotations
 
 from functools import partial
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from ..checks import positive_int
-from . import controllers as ctl
-from ..model.dynamics import platform_mass
-from ..model.kinematics import chain_angles, chain_constants, chain_state, inverse_kinematics
-from .metrics import DIVERGENCE_RAD, Summary, summary_init, summary_update  # noqa: F401
-from ..precision import check_dtype
-from .plant import (  # noqa: F401  (OMEGA_H, OMEGA_H_MAX, measure: re-exported, simulation's names before the split)
-    OMEGA_H,
-    OMEGA_H_MAX,
-    PlantState,
-    make_plant,
-    measure,
-    plant_init,
-    plant_step,
-    read,
-    substeps_for,
-)
-from ..model.reference import reference
+from ..model.kinematics import chain_constants
 from ..model.robot import T3KR
-from .scenarios import Scenario, out_of_domain, validate
 from ..model.trajectory import Task, TaskPlan, default_horizon, pick_and_throw, sample_plan
-
-
-class Rollout(NamedTuple):
-    """A simulated run. Trajectory fields (N, ...) are None when simulated with record=False.
-
-    t (N,); q true joints, q_d desired (N, 4); X true pose, X_d desired, Xdot true velocity
-    (N, 4); tau commanded joint torque (N, 4) N m; m_hat (N,) kg; Lambda_p, Lambda_v (N, 4);
-    m_tp (N,) true platform mass; mask (N,); release_times (8,); target (3,); tau_limit ()
-    joint-side limit; gear_ratio (); summary; diverged; tau_applied (N, 4) the torque reaching
-    the joints at t_k (after saturation, delay and the current loop; None with record=False or
-    without delay, current loop and elastic joints); q_m (N, 4) the joint positions the
-    controller read (the encoder: rotor or link side, noise, counts; None with record=False).
-    """
-
-    t: jax.Array | None
-    q: jax.Array | None
-    q_d: jax.Array | None
-    X: jax.Array | None
-    X_d: jax.Array | None
-    Xdot: jax.Array | None
-    tau: jax.Array | None
-    m_hat: jax.Array | None
-    Lambda_p: jax.Array | None
-    Lambda_v: jax.Array | None
-    m_tp: jax.Array | None
-    mask: jax.Array | None
-    release_times: jax.Array
-    target: jax.Array
-    tau_limit: jax.Array
-    gear_ratio: jax.Array
-    summary: Summary
-    diverged: jax.Array
-    tau_applied: jax.Array | None = None
-    q_m: jax.Array | None = None
+from ..precision import check_dtype
+from . import controllers as ctl
+from .plant import make_plant, substeps_for
+from .rollout import Rollout, rollout
+from .scenarios import Scenario, validate
+from .step import init, make_law, step
 
 
 CHUNK = 16  # time steps per inner loop, see `chunked_scan`
@@ -177,117 +131,51 @@ def simulate(
         substeps = substeps_for(robot, scenario, task.dt)
     positive_int(substeps, "substeps")
     return simulate_jit(
-        robot, controller, gains, scenario, key, task, exact_sign, record, checkpoint, unroll, int(substeps), schedule
+        robot,
+        controller,
+        gains,
+        scenario,
+        key,
+        task,
+        exact_sign=exact_sign,
+        record=record,
+        checkpoint=checkpoint,
+        unroll=unroll,
+        substeps=int(substeps),
+        schedule=schedule,
     )
 
 
-class Carry(NamedTuple):
-    """The time loop's carry: platform pose X and velocity Xd, the law's state, the last error
-    e_prev = q_d - q_m, the filtered de/dt, the last commanded torque, the running Summary,
-    the plant's state and the carry of a planned reference (() when streamed)."""
-
-    X: jax.Array
-    Xd: jax.Array
-    law: object
-    e_prev: jax.Array
-    de_f: jax.Array
-    tau_prev: jax.Array
-    summary: Summary
-    plant: PlantState
-    ref: tuple
-
-
-@partial(jax.jit, static_argnums=(1, 6, 7, 8, 9, 10, 11))
+@partial(
+    jax.jit, static_argnames=("controller", "exact_sign", "record", "checkpoint", "unroll", "substeps", "schedule")
+)
 def simulate_jit(
     robot,
-    controller,
+    controller: str,
     gains,
     sc: Scenario,
     key,
     task: Task,
-    exact_sign,
-    record,
-    checkpoint=False,
-    unroll=1,
-    n_sub=1,
-    schedule=None,
-):
-    """The compiled loop behind `simulate` (static arguments by position, no input checks);
-    `simulate_batch` vmaps it."""
-    law = ctl.get(controller, exact_sign)
+    *,
+    exact_sign: bool = False,
+    record: bool = True,
+    checkpoint: bool = False,
+    unroll: int = 1,
+    substeps: int = 1,
+    schedule: str | None = None,
+) -> Rollout:
+    """The compiled loop behind `simulate` (no input checks; static arguments by name):
+    `lax.scan` of `step.step` over the task. `simulate_batch` vmaps it."""
     dtype, dt = task.dt.dtype, task.dt
     n = task.n_steps if isinstance(task, TaskPlan) else task.t.shape[0]
-    one = jnp.ones(4, dtype)
-    ch = chain_constants(robot, dtype)  # plant constants, hoisted out of the time loop
-    P = make_plant(robot, sc, ch, dt, n_sub)
-    model = ctl.Model((1 + sc.I_arm_error) * P.I_plant * one, robot.g * robot.m_req * one, sc.m_hat0)
-    lim = jnp.asarray(robot.tau_limit, dtype)
-    alpha = sc.vel_tau / (sc.vel_tau + dt)
+    P = make_plant(robot, sc, chain_constants(robot, dtype), dt, substeps)  # constants hoisted out of the loop
     noise = sc.noise_std * jax.random.normal(key, (n, 4), dtype)
     if sc.sensing is not None:  # the link encoder's own noise, [rotor, link] per step
         std = 0.0 if sc.link_noise_std is None else sc.link_noise_std
         noise = jnp.concatenate([noise, std * jax.random.normal(jax.random.fold_in(key, 1), (n, 4), dtype)], -1)
-    src = reference(task, robot, model, sc.payloads, noise, P.grav, bool(schedule))
-    X0 = src.first.X
-    p0, div0 = plant_init(P, X0, src.Xd0, src.first.m_tp)
-    div0 = div0 | out_of_domain(sc) | ctl.gains_out_of_domain(gains)  # traced bad input: flagged, not computed
-    e0 = src.first.ref.q - read(P, inverse_kinematics(robot, X0), p0, src.first.noise)[1]
-    # A gain schedule picks each step's gains by phase (static: absent, the graph is unchanged).
-    phase_gains = lambda held: jax.tree_util.tree_map(lambda a: jnp.where(held, a[1], a[0]), gains)
-    carry0 = Carry(
-        X0,
-        src.Xd0,
-        law.init(phase_gains(False) if schedule else gains, model, src.first.ref),
-        e0,
-        jnp.zeros(4, dtype),
-        jnp.zeros(4, dtype),
-        summary_init(dtype, div0),
-        p0,
-        src.cur0,
+    law = make_law(robot, controller, gains, sc, noise, task, P, exact_sign, record, bool(schedule))
+    body = lambda c, x: step(P, law, c, x)
+    end, ys = chunked_scan(
+        jax.checkpoint(body) if checkpoint else body, init(P, law, robot, sc, gains), law.reference.xs, n, unroll
     )
-
-    def body(c: Carry, x):
-        st, cur = src.at(c.ref, x)
-        g = phase_gains(st.held) if schedule else gains
-        log = law.log(g, c.law) if record else None  # state used at this step
-        cs = chain_state(ch, c.X)
-        q = chain_angles(cs)
-        qm, qv = read(P, q, c.plant, st.noise)  # position reading, velocity source (the same one encoder)
-        # de/dt by backward difference of the error signal e = q_d - q_m (optionally low-pass
-        # filtered), as a digital PD differentiates it; meas.qd = qd_d - de/dt.
-        de = alpha * c.de_f + (1 - alpha) * ((st.ref.q - qv) - c.e_prev) / dt
-        tau, law_state = law.step(g, c.law, ctl.Meas(qm, st.ref.qd - de), st.ref, model, dt)
-        tau_app = jnp.where(sc.saturate > 0, jnp.clip(tau, -lim, lim), tau)
-        Xn, Xdn, p, tau_j = plant_step(P, c.X, c.Xd, cs, c.plant, tau_app, platform_mass(robot, st.m_tp, dtype))
-        bad = ~jnp.all(jnp.isfinite(p.theta)) if P.flex else None
-        s = summary_update(
-            c.summary, st.mask, c.X, c.Xd, st.X, q, st.ref.q, tau, c.tau_prev, lim, st.k, task.release_index, dt, bad
-        )
-        out = (q, c.X, c.Xd, tau, log, tau_j if P.hw else None, qm) if record else None
-        return Carry(Xn, Xdn, law_state, st.ref.q - qv, de, tau, s, p, cur), out
-
-    end, ys = chunked_scan(jax.checkpoint(body) if checkpoint else body, carry0, src.xs, n, unroll)
-    return _rollout(robot, task, src, lim, end, ys if record else None)
-
-
-def _rollout(robot, task, src, lim, end: Carry, ys) -> Rollout:
-    """The Rollout of the scan's final carry and its recorded outputs (None: the summary only)."""
-    summ, traj, tau_applied, q_m = end.summary, [None] * 12, None, None
-    if ys is not None:
-        q, X, Xd, tau, lg, tau_applied, q_m = ys
-        traj = [
-            task.t,
-            q,
-            task.q,
-            X,
-            task.X,
-            Xd,
-            tau,
-            lg["m_hat"],
-            lg["Lambda_p"],
-            lg["Lambda_v"],
-            src.xs[3],
-            task.mask,
-        ]
-    gear = jnp.asarray(robot.gear_ratio, lim.dtype)
-    return Rollout(*traj, task.release_times, task.target, lim, gear, summ, summ.diverged, tau_applied, q_m)
+    return rollout(robot, task, law.reference, P.lim, end.summary, ys if record else None)

@@ -24,7 +24,8 @@ from ..devices import batch_sharding, pad_index, put_batch
 from ..model.robot import T3KR
 from ..sim.scenarios import Scenario, validate
 from ..sim.plant import substeps_for
-from ..sim.simulation import Rollout, simulate_jit
+from ..sim.rollout import Rollout
+from ..sim.simulation import simulate_jit
 from ..model.trajectory import Task, TaskPlan, default_horizon, task_plan
 
 
@@ -122,6 +123,6 @@ def simulate_batch(
 def _batched(robot, controller, gains, scenarios, keys, task, per_run, n_steps, exact_sign, n_sub):
     def one(sc, key):
         t = task_plan(sc.a_max, robot, n_steps=n_steps) if task is None else task
-        return simulate_jit(robot, controller, gains, sc, key, t, exact_sign, False, False, 1, n_sub)
+        return simulate_jit(robot, controller, gains, sc, key, t, exact_sign=exact_sign, record=False, substeps=n_sub)
 
     return jax.vmap(one, in_axes=(0 if per_run else None, 0))(scenarios, keys)

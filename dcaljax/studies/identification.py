@@ -22,7 +22,7 @@ import numpy as np
 
 from .closed_loop import closed_loop, controller_inertia
 from ..sim.scenarios import NOISE_STD, Scenario
-from ..sim.simulation import substeps_for
+from ..sim.plant import substeps_for
 from ..model.trajectory import pick_and_throw
 
 CI_Z = 1.959963984540054  # 95 % two-sided normal quantile

@@ -39,7 +39,8 @@ from ..sim.metrics import landing_error, peak_torque, rmse_cartesian, rmse_joint
 from ..model.robot import G0, T3KR
 from .sampling import HW_OPTIONAL, HW_RANGES, RANGES, check_ranges, hw_fixed, min_a_max_g, sample_scenarios  # noqa: F401
 from ..sim.scenarios import Scenario, validate
-from ..sim.simulation import simulate, substeps_for
+from ..sim.plant import substeps_for
+from ..sim.simulation import simulate
 from ..model.trajectory import default_horizon, task_plan
 
 METRICS = ("rmse_cartesian", "rmse_joint", "peak_torque", "saturation_fraction", "landing_error", "diverged")

@@ -71,7 +71,7 @@ def _probe(robot, controller, gains, schedule, n_keys, nominal, n_steps=None):
         )
         return not bool(np.any(runs["diverged"]))
 
-    substeps = dj.sim.simulation.substeps_for(robot, stack(nominal))
+    substeps = dj.sim.plant.substeps_for(robot, stack(nominal))
     return stable
 
 

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import dcaljax as dj
-from dcaljax.sim.simulation import substeps_for
+from dcaljax.sim.plant import substeps_for
 from dcaljax.model.trajectory import default_horizon, task_plan
 
 

@@ -1,0 +1,148 @@
+"""The closed loop's step: one control period of plant + sensor + law, a pure function.
+
+    carry, out = step(plant, law, carry, inputs)
+
+in named stages: `reference` (the desired motion at step k: the law's reference source), the
+sensor (`Plant.read`: what the encoder reads of the plant's state), `control` (the velocity
+estimate and the law's torque), the drive (saturation, then `Plant.advance`: delay, current
+loop) and the integration of one period (`Plant.advance`), and the running `Summary`. `simulate`
+is `lax.scan` over it; any plant with the `Plant` interface (`joints`, `read`, `advance`,
+`failed`, `dt`, `lim`, `M_ip`) runs under the same step: the rigid and hardware plant of
+`dcaljax.sim.plant`, or a plant integrated outside JAX (the MuJoCo robot), whose `advance`
+returns the drive and leaves the integration to its host.
+
+`law` is a `Law` (`make_law`): the controller's functions, gains, model and reference source;
+`plant` a `Plant` (`dcaljax.sim.plant.make_plant`); `carry` a `Carry` (`init`); `inputs` one
+element of `law.reference.xs` (the scan's inputs).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ..model.kinematics import inverse_kinematics
+from ..model.reference import Reference, Step, reference
+from . import controllers as ctl
+from .summary import Summary, summary_init, summary_update
+from .scenarios import out_of_domain
+
+
+class Law(NamedTuple):
+    """The controller side of the loop: controller (init, step, log), gains (each with a leading
+    phase axis when `schedule`), model (what the law knows), reference (the desired motion's
+    source), alpha = vel_tau / (vel_tau + dt) of the velocity estimate's filter, schedule (the
+    gains are picked per step by phase: an object held or not), record (the step outputs the
+    trajectories; static)."""
+
+    controller: ctl.Controller
+    gains: dict
+    model: ctl.Model
+    reference: Reference
+    alpha: jax.Array
+    schedule: bool
+    record: bool
+
+
+class Carry(NamedTuple):
+    """The loop's carry: platform pose X and velocity Xd, the law's state, the last error
+    e_prev = q_d - q_m, the filtered de/dt, the last commanded torque, the running Summary,
+    the plant's state and the carry of a planned reference (() when streamed)."""
+
+    X: jax.Array
+    Xd: jax.Array
+    law: object
+    e_prev: jax.Array
+    de_f: jax.Array
+    tau_prev: jax.Array
+    summary: Summary
+    plant: object
+    ref: tuple
+
+
+class Out(NamedTuple):
+    """What a recorded step outputs: true joints q, pose X, velocity Xd, commanded torque tau,
+    the law's log, the torque at the joints tau_j (None without a drive state) and the reading q_m."""
+
+    q: jax.Array
+    X: jax.Array
+    Xd: jax.Array
+    tau: jax.Array
+    log: dict
+    tau_j: jax.Array | None
+    q_m: jax.Array
+
+
+def make_law(robot, controller: str, gains, sc, noise, task, plant, exact_sign: bool, record: bool, schedule: bool):
+    """The Law of `controller` with `gains` under scenario sc on `plant`: the model the law knows
+    (the plant's rigid-equivalent inertia off by sc.I_arm_error, g m_req, m_hat(0)) and the
+    reference source of `task` (a Task or a TaskPlan) with the sensor's noise (n, 4 or 8)."""
+    one = jnp.ones(4, plant.dt.dtype)
+    model = ctl.Model((1 + sc.I_arm_error) * plant.I_plant * one, robot.g * robot.m_req * one, sc.m_hat0)
+    src = reference(task, robot, model, sc.payloads, noise, plant.grav, schedule)
+    alpha = sc.vel_tau / (sc.vel_tau + plant.dt)
+    return Law(ctl.get(controller, exact_sign), gains, model, src, alpha, schedule, record)
+
+
+def phase_gains(law: Law, held):
+    """The gains of this step: a schedule's phase (held: an object is gripped) or the constant gains."""
+    if not law.schedule:
+        return law.gains
+    return jax.tree_util.tree_map(lambda a: jnp.where(held, a[1], a[0]), law.gains)
+
+
+def init(plant, law: Law, robot, sc, gains) -> Carry:
+    """The carry at t = 0: the platform at the reference's first pose and velocity, the plant at
+    rest under its holding torque (`Plant.init`), the law's initial state, the empty Summary
+    (diverged at once for traced input `validate` would refuse, or a joint mode the integrator
+    cannot resolve)."""
+    dtype = plant.dt.dtype
+    src = law.reference
+    X0 = src.first.X
+    p0, div0 = plant.init(X0, src.Xd0, src.first.m_tp)
+    div0 = div0 | out_of_domain(sc) | ctl.gains_out_of_domain(gains)  # traced bad input: flagged, not computed
+    e0 = src.first.ref.q - plant.read(inverse_kinematics(robot, X0), p0, src.first.noise)[1]
+    zero = jnp.zeros(4, dtype)
+    law0 = law.controller.init(phase_gains(law, False), law.model, src.first.ref)
+    return Carry(X0, src.Xd0, law0, e0, zero, zero, summary_init(dtype, div0), p0, src.cur0)
+
+
+def control(law: Law, g, c: Carry, st: Step, qm, qv, dt):
+    """(de/dt, tau, law state): the error's derivative by backward difference of the error signal
+    e = q_d - q_m (optionally low-pass filtered), as a digital PD differentiates it, then the law's
+    torque with meas.qd = qd_d - de/dt."""
+    de = law.alpha * c.de_f + (1 - law.alpha) * ((st.ref.q - qv) - c.e_prev) / dt
+    tau, state = law.controller.step(g, c.law, ctl.Meas(qm, st.ref.qd - de), st.ref, law.model, dt)
+    return de, tau, state
+
+
+def step(plant, law: Law, c: Carry, inputs):
+    """One control period (module doc): (the next Carry, the step's Out or None unless law.record)."""
+    st, cur = law.reference.at(c.ref, inputs)  # reference
+    g = phase_gains(law, st.held)
+    log = law.controller.log(g, c.law) if law.record else None  # the law's state used at this step
+    cs, q = plant.joints(c.X, c.plant)
+    qm, qv = plant.read(q, c.plant, st.noise)  # sensor: position reading, velocity source
+    de, tau, law_state = control(law, g, c, st, qm, qv, plant.dt)  # law
+    tau_app = jnp.where(plant.saturate > 0, jnp.clip(tau, -plant.lim, plant.lim), tau)  # drive: saturation
+    Xn, Xdn, p, tau_j = plant.advance(c.X, c.Xd, cs, c.plant, tau_app, plant.M_ip(st.m_tp))  # drive, integrate
+    s = summary_update(
+        c.summary,
+        st.mask,
+        c.X,
+        c.Xd,
+        st.X,
+        q,
+        st.ref.q,
+        tau,
+        c.tau_prev,
+        plant.lim,
+        st.k,
+        law.reference.release_index,
+        plant.dt,
+        plant.failed(p),
+    )
+    out = Out(q, c.X, c.Xd, tau, log, tau_j if plant.hw else None, qm) if law.record else None
+    return Carry(Xn, Xdn, law_state, st.ref.q - qv, de, tau, s, p, cur), out
