@@ -170,18 +170,18 @@ def main(argv=None) -> int:
 
     import jax
     from dcaljax.tuning import eval_keys, from_params, to_params
-    from tune import optimize as opt
     from dcaljax.tuning.methods import NAMES
 
     bad = [m for m in methods if m not in NAMES and m not in VARIANTS]
     if bad:
         p.error(f"unknown method(s) {', '.join(bad)}")
-    D = opt.DEFAULTS
     log = lambda s: print(s, file=sys.stderr, flush=True)
     keys = eval_keys(a.seed, a.eval_seeds, 2)
     results = []
     for size, seconds in zip(sizes, times):
-        obj, ev, space = _problem(a, size, D)
+        pb = _problem(a, size)
+        obj, space = pb.objective(), pb.space
+        ev = None if a.plant == "hw" else pb_eval(pb)
         u_t2 = to_params(space, space.base_gains())
         rng = np.random.default_rng(a.seed + 1)
         starts = [("Table 2", u_t2)] + [
@@ -191,8 +191,8 @@ def main(argv=None) -> int:
             for m in methods:
                 tr, ub, snaps = run_one(obj, m, u0, seconds, a.seed)
                 if a.plant == "hw":
-                    tr.update(size=size, start=sname, seconds=seconds, **_validate(a, space, ub))
-                    tr["heldout_t"] = _held_out_trace(a, space, snaps, seconds, tr["validation"])
+                    tr.update(size=size, start=sname, seconds=seconds, **_validate(pb, ub))
+                    tr["heldout_t"] = _held_out_trace(pb, snaps, seconds, tr["validation"])
                     results.append(tr)
                     log(
                         f"{size} gains, {sname}, {m}: best loss {tr['final']:.5g} after {tr['steps']} steps in "
@@ -228,65 +228,44 @@ def main(argv=None) -> int:
     return 0
 
 
-def _problem(a, size, D):
-    """(training Objective, held-out Objective or None, GainSpace) of --plant at `size` parameters."""
-    from dcaljax.tuning import Objective, make_space
+def _problem(a, size):
+    """The tuner's own Problem (`tune.setup.problem`) of --plant at `size` parameters: the
+    options of `python -m tune.optimize` with this benchmark's plant, seed, horizon, draws,
+    corners, risk and held-out draws."""
     from tune import optimize as opt
-    from dcaljax.tuning import families as plant
+    from tune.setup import problem
 
-    law = "rdcal_ag"
-    if a.plant == "rigid":
-        space = make_space(law, tune=opt.default_tuned(law), **SIZES[size])
-        obj = Objective(
-            space,
-            ["S1", "S2"],
-            n_steps=a.n_steps,
-            seed=a.seed,
-            w_tau=D["w_tau"],
-            w_tv=D["w_tv"],
-            tau_margin=D["tau_margin"],
-        )
-        return obj, Objective(space, ["S1", "S2"], n_steps=a.n_steps, seed=a.seed), space
-    from types import SimpleNamespace
-
-    from dcaljax.tuning import robust
-
-    space = make_space(law, base=plant.start_gains(law, "hw"), tune=opt.default_tuned(law), **SIZES[size])
-    P = opt.PLANTS["hw"]
-    scs, names = robust.training(
-        SimpleNamespace(
-            scenarios=plant.NOMINAL["hw"],
-            draws=P["draws"] if a.draws is None else a.draws,
-            seed=a.seed,
-            corners=P["corners"] if a.corners is None else a.corners,
-        )
-    )
-    obj = Objective(
-        space,
-        scs,
-        names=names,
-        n_steps=a.n_steps,
-        seed=a.seed,
-        w_tau=D["w_tau"],
-        w_tv=D["w_tv"],
-        tau_margin=D["tau_margin"],
-        risk=a.risk or robust.RISK_HW,
-        constrain_torque=True,
-    )
-    return obj, None, space
+    k = SIZES[size]
+    argv = ["--plant", a.plant, "--seed", str(a.seed), "--validate", str(a.validate if a.plant == "hw" else 0)]
+    argv += ["--per-joint"] * bool(k.get("per_joint")) + ["--schedule", "carry"] * bool(k.get("phases"))
+    argv += [] if a.n_steps is None else ["--n-steps", str(a.n_steps)]
+    if a.plant == "hw":
+        argv += [] if a.draws is None else ["--draws", str(a.draws)]
+        argv += [] if a.corners is None else ["--corners" if a.corners else "--no-corners"]
+        argv += [] if a.risk is None else ["--risk", a.risk]
+    cfg = opt.config_from_args(opt.parser().parse_args(argv), len(__import__("jax").devices()))
+    return problem(cfg, "rdcal_ag", None)
 
 
-def _validate(a, space, u):
-    """The held-out hardware Monte Carlo summary of the gains at u (dcaljax/tuning/validation.py)."""
-    import dcaljax as dj
+def pb_eval(pb):
+    """The held-out noise seeds' Objective of a rigid-plant Problem (S1, S2, the loss's own terms)."""
+    from dcaljax.tuning import Objective
+
+    h = pb.held_out
+    return Objective(pb.space, list(h.scenarios), names=h.names, n_steps=pb.n_steps, seed=pb.seed)
+
+
+def _validate(pb, u):
+    """The held-out hardware Monte Carlo summary of the gains at u (`dcaljax.tuning.validation`)."""
     from dcaljax.tuning import from_params
-    from dcaljax.tuning import families as plant
-    from dcaljax.tuning import validation as validate
+    from dcaljax.tuning import validation
 
-    scs, key = plant.validation_draws(a.seed, a.validate)
-    g = {k: np.asarray(v, float) for k, v in from_params(space, u).items()}
-    runs = validate.held_out(dj.T3KR(), space.controller, g, scs, key, n_steps=a.n_steps, schedule=space.schedule)
-    s = validate.summarize(runs, float(dj.T3KR().tau_max))
+    v = pb.validation
+    g = {k: np.asarray(v, float) for k, v in from_params(pb.space, u).items()}
+    runs = validation.held_out(
+        pb.robot, pb.controller, g, v.scenarios, v.key, n_steps=pb.n_steps, schedule=pb.space.schedule
+    )
+    s = validation.summarize(runs, float(pb.robot.tau_max))
     return dict(
         validation=s,
         heldout_rmse_tc=[s["rmse_tc_mean"]],
@@ -299,7 +278,7 @@ def _validate(a, space, u):
 FRACTIONS = (0.1, 0.25, 0.5, 0.75)  # of a run's time, where its best-so-far gains are also validated
 
 
-def _held_out_trace(a, space, snaps, seconds, final):
+def _held_out_trace(pb, snaps, seconds, final):
     """[(t, mean RMSE_Tc, diverged)] of the best-so-far gains at FRACTIONS of the run's time and
     at its end (`final`, already validated), on the same held-out draws; a point whose gains did
     not change since the previous one reuses its result."""
@@ -307,7 +286,7 @@ def _held_out_trace(a, space, snaps, seconds, final):
     for f in FRACTIONS:
         t, u = [(t, u) for t, u in snaps if t <= f * seconds][-1]
         if last_u is None or not np.array_equal(u, last_u):
-            v = _validate(a, space, u)["validation"]
+            v = _validate(pb, u)["validation"]
             last_u, last = u, (v["rmse_tc_mean"], v["n_diverged"])
         out.append((f * seconds, *last))
     return out + [(seconds, final["rmse_tc_mean"], final["n_diverged"])]

@@ -31,18 +31,18 @@ def _config(*args):
 def test_the_default_is_the_hardware_family_with_its_risk_constraint_and_validation():
     c = _config()
     assert c.plant == "hw" and c.scenarios == ("S1-hw", "S2-hw") and c.draws == plant.N_DRAWS
-    assert c.risk != "mean" and c.constrain_torque and c.validate >= 256 and c.corners
+    assert c.risk != "mean" and c.constrain_torque and c.validation_draws >= 256 and c.corners
     r = _config("--plant", "rigid")
     assert r.scenarios == ("S1", "S2") and r.draws == 0 and r.risk == "mean" and not r.constrain_torque
-    assert r.validate == 0 and not r.corners
+    assert r.validation_draws == 0 and not r.corners
     assert not _config("--no-corners").corners
     e = _config("--scenarios", "S1,S2")
-    assert (e.scenarios, e.draws, e.risk, e.constrain_torque, e.validate) == (
+    assert (e.scenarios, e.draws, e.risk, e.constrain_torque, e.validation_draws) == (
         r.scenarios,
         r.draws,
         r.risk,
         r.constrain_torque,
-        r.validate,
+        r.validation_draws,
     )
     assert _config("--risk", "max").risk == "max"
 
@@ -104,14 +104,15 @@ def test_a_short_hw_run_reports_its_validation_and_margins(tmp_path):
 def test_the_default_trains_on_the_nominal_draws_and_corners():
     """Names and order of the default training family: S1-hw, S2-hw, the draws, the two corners
     (each the unfavourable end of the ranges about its scenario); --no-corners drops them."""
-    from dcaljax.tuning import robust
+    from tune.setup import problem
 
-    scs, names = robust.training(_config())
+    train = lambda cfg: (lambda pb: (pb.train, pb.train_names))(problem(cfg, cfg.controller, None))
+    scs, names = train(_config())
     assert names == ("S1-hw", "S2-hw", *(f"hw{i}" for i in range(plant.N_DRAWS)), "S1-hw-corner", "S2-hw-corner")
     for sc, n in zip(scs[-2:], ("S1-hw", "S2-hw")):
         want = plant.corner(dj.scenario(n))
         for f in ("delay_steps", "joint_stiffness", "torque_bw_hz", "I_arm_error", "a_max"):
             assert float(getattr(sc, f)) == float(getattr(want, f)), (n, f)
-    assert robust.training(_config("--no-corners"))[1] == names[:-2]
+    assert train(_config("--no-corners"))[1] == names[:-2]
     with pytest.raises(cli.UsageError, match="corners"):
         _config("--corners", "--plant", "rigid")

@@ -294,13 +294,13 @@ def test_sigterm_during_the_held_out_evaluation_exits_130_and_resumes(tmp_path):
 
 def test_held_out_scenarios_are_the_training_family():
     from types import SimpleNamespace as NS
-    from tune.evaluate import eval_names
+    from tune.setup import eval_names
 
-    assert eval_names(NS(monte_carlo=None, scenarios=("S1", "S2"))) == ("S1", "S2")  # today's default
-    assert eval_names(NS(monte_carlo=None, scenarios=("S2",))) == ("S1", "S2")
-    assert eval_names(NS(monte_carlo=None, scenarios=("S1-hw", "S2-hw"))) == ("S1-hw", "S2-hw")
-    assert eval_names(NS(monte_carlo=None, scenarios=("S1", "S2-hw"))) == ("S1", "S2", "S1-hw", "S2-hw")
-    assert eval_names(NS(monte_carlo=16, scenarios=("S1-hw",))) == ("S1", "S2")  # sampled: the rigid plant
+    assert eval_names(NS(monte_carlo=None, scenarios=("S1", "S2")), None) == ("S1", "S2")  # today's default
+    assert eval_names(NS(monte_carlo=None, scenarios=("S2",)), None) == ("S1", "S2")
+    assert eval_names(NS(monte_carlo=None, scenarios=("S1-hw", "S2-hw")), None) == ("S1-hw", "S2-hw")
+    assert eval_names(NS(monte_carlo=None, scenarios=("S1", "S2-hw")), None) == ("S1", "S2", "S1-hw", "S2-hw")
+    assert eval_names(NS(monte_carlo=16, scenarios=("S1-hw",)), None) == ("S1", "S2")  # sampled: the rigid plant
 
 
 @pytest.mark.slow

@@ -126,7 +126,7 @@ def test_deflection_on_a_scenario_file_starts_k_hat_at_its_stiffness(tmp_path):
     path, _ = _identified(tmp_path)
     a = opt.parser().parse_args(["--deflection", "--scenario-file", str(path)])
     cfg = opt.config_from_args(a, 1)
-    base = space_of(cfg, cfg.controller).base_gains()
+    base = space_of(cfg, cfg.controller, a.training_file).base_gains()
     k01 = plant.start_gains("rdcal_ag_defl", "hw")
     assert float(base["k_hat"]) == 4.0e4 and float(base["K"]) == pytest.approx(float(k01["K"]))
     cfg0 = opt.config_from_args(opt.parser().parse_args(["--deflection"]), 1)

@@ -197,29 +197,25 @@ def _final(cfg, out, cands, held, log, should_stop):
     return sorted(final, key=lambda r: r["loss_full"])
 
 
+def _bounds() -> dict:
+    """bounds.json: what the search ranges over (its parameters, readings and the paper's Table 3)."""
+    readings = {"i_act": C.I_ACT_SIDE, "i_arm": C.I_ARM_SIGN, "limit": C.TORQUE_LIMIT, "units": C.UNITS, "rise": C.RISE}
+    return {
+        "params": [dataclasses.asdict(p) for p in C.PARAMS],
+        "default": C.DEFAULT,
+        "readings": readings,
+        "paper": C.PAPER,
+        "diverged_ratio": C.DIVERGED_RATIO,
+    }
+
+
 def calibrate(cfg: Config, out: cli.OutputFolder, log=_LOG.info, should_stop=_never) -> dict | None:
     """The four stages in out.partial (each continued from its files); the result, or None
     when should_stop() turned true (everything done so far saved)."""
     t_start = time.time()
     train = jax.random.split(jax.random.key(C.TRAIN_SEED), 1)
     held = jax.random.split(jax.random.key(C.EVAL_SEED0), cfg.seeds)
-    out.write_json(
-        "bounds.json",
-        {
-            "params": [dataclasses.asdict(p) for p in C.PARAMS],
-            "default": C.DEFAULT,
-            "readings": {
-                "i_act": C.I_ACT_SIDE,
-                "i_arm": C.I_ARM_SIGN,
-                "limit": C.TORQUE_LIMIT,
-                "units": C.UNITS,
-                "rise": C.RISE,
-            },
-            "paper": C.PAPER,
-            "diverged_ratio": C.DIVERGED_RATIO,
-        },
-        indent=2,
-    )
+    out.write_json("bounds.json", _bounds(), indent=2)
     screen = _screen(cfg, out, train, log)
     order = sorted(range(len(screen)), key=lambda i: screen[i]["loss"])
     chosen = [C.Reading(**screen[i]["reading"]) for i in order[: cfg.starts]]
@@ -265,9 +261,7 @@ def calibrate(cfg: Config, out: cli.OutputFolder, log=_LOG.info, should_stop=_ne
 def _parser():
     p = cli.Parser(prog=PROG, description=__doc__.split("\n\n")[0])
     D = Config()
-    p.add_argument("--out", type=cli.non_empty, default=None, help="output folder (default out/calibrate)")
-    p.add_argument("--overwrite", action="store_true", help=f"replace an output folder written by {NAME}")
-    p.add_argument("--resume", type=cli.non_empty, default=None, metavar="DIR", help="continue the run of DIR")
+    cli.output_options(p, NAME, "out/calibrate", resume="continue the run of DIR")
     p.add_argument(
         "--n-steps",
         type=cli.positive_int,

@@ -4,7 +4,6 @@ check against the run's configuration before any step, and history.csv."""
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
 from typing import Optional
@@ -91,30 +90,6 @@ def non_finite(x, at="") -> str | None:
     return None
 
 
-def foreign(folder: str, prog: str) -> list | None:
-    """What in `folder` program `prog` did not write (files, links and folders holding none of
-    its files, as relative paths; [] when nothing), or None when its manifest is not `prog`'s."""
-    try:
-        with open(os.path.join(folder, cli.MANIFEST)) as f:
-            m = json.load(f)
-    except (OSError, ValueError):
-        return None
-    if not isinstance(m, dict) or m.get("program") != prog or not isinstance(m.get("files"), list):
-        return None
-    own = {os.path.normpath(p) for p in m["files"] if isinstance(p, str)} | {cli.MANIFEST}
-    dirs = set()
-    for p in own:
-        while os.path.dirname(p):
-            p = os.path.dirname(p)
-            dirs.add(p)
-    out = []
-    for root, ds, fs in os.walk(folder):
-        rel = lambda n: os.path.relpath(os.path.join(root, n), folder)
-        out += [rel(n) for n in fs if rel(n) not in own]
-        out += [rel(n) for n in ds if rel(n) not in dirs or os.path.islink(os.path.join(root, n))]
-    return sorted(out)
-
-
 def resume_folder(resume: str, prog: str, given) -> tuple:
     """--resume DIR: UsageError for the options `given` (names) that would change the run, else
     (its OutputFolder, the folder holding the run: DIR.partial while unfinished, else DIR)."""
@@ -138,7 +113,7 @@ def over_interrupted(out, resume: str, prog: str):
 
 def check_own(path: str, prog: str, why: str, partial: str) -> None:
     """UsageError unless `path` holds only what `prog` wrote (checked before anything is moved)."""
-    bad = foreign(path, prog)
+    bad = cli.foreign(path, prog)
     if bad is None or bad:
         what = f"holds {', '.join(bad[:3])}{' and more' if len(bad) > 3 else ''}" if bad else "has no manifest"
         raise cli.UsageError(

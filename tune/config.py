@@ -12,16 +12,15 @@ import numpy as np
 
 from dcaljax import cli
 from dcaljax.sim import controllers as ctl
-from dcaljax.sim.scenarios import NAMES as SCENARIOS
+from dcaljax.sim.scenarios import NAMES as SCENARIOS, hw_value
 from dcaljax.sim.simulation import schedule_phases
 from dcaljax.model.trajectory import default_horizon
 
 from dcaljax.tuning.methods import NAMES as METHODS
 from dcaljax.tuning.methods import get
 from dcaljax.tuning.parameterization import make_space
-from dcaljax.tuning.families import N_DRAWS, start_gains
+from dcaljax.tuning.families import N_DRAWS, RISK_HW, start_gains
 from dcaljax.tuning.risk import parse as parse_risk
-from dcaljax.tuning.robust import RISK_HW
 
 DEFAULTS = dict(
     controller="rdcal_ag",
@@ -66,13 +65,13 @@ PLANTS = {
         draws=N_DRAWS,
         risk=RISK_HW,
         constrain_torque=True,
-        validate=VALIDATE,
+        validation_draws=VALIDATE,
         corners=True,
         popsize=8,
         steps={**STEPS, "lm": 8},
     ),
-    "rigid": dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validate=0, corners=False),
-    None: dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validate=0, corners=False),
+    "rigid": dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validation_draws=0, corners=False),
+    None: dict(scenarios="S1,S2", draws=0, risk="mean", constrain_torque=False, validation_draws=0, corners=False),
 }
 
 
@@ -94,7 +93,7 @@ class Config:
     on `devices` host devices (a resumed run must use as many). `plant` ("hw", "rigid" or None:
     the named scenarios alone) and what follows from it unless given: `draws` hardware training
     draws besides the scenarios, the `risk` over them, `constrain_torque` (the limit on every
-    training scenario), `validate` held-out hardware Monte Carlo draws and the margins (0: none),
+    training scenario), `validation_draws` held-out hardware Monte Carlo draws (`--validate`) and the margins (0: none),
     `corners`: the training corner (`plant.corner`) of every named or file scenario trained on too.
     `scenario_file`: train on the scenario (and robot) of this file instead of `scenarios` (then
     empty), with `draws` hardware draws around it (`plant.training_around`). `deflection`: the laws
@@ -134,15 +133,16 @@ class Config:
     draws: int = 0
     risk: str = "mean"
     constrain_torque: bool = False
-    validate: int = 0
+    validation_draws: int = 0
     scenario_file: Optional[str] = None
     deflection: bool = False
     corners: bool = False
 
-    def check(self):
-        """ValueError naming the option of the first bad field."""
-        _check_numbers(self)
-        _check_names(self)
+    def check(self, file=None):
+        """ValueError naming the option of the first bad field (file: the scenario file's
+        `setup.TrainingFile`, whose plant some options need)."""
+        _check_numbers(self, file)
+        _check_names(self, file)
 
 
 def _need(ok, opt, what, v):
@@ -158,7 +158,7 @@ def _fin(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _check_numbers(c: Config):
+def _check_numbers(c: Config, file):
     _need(c.method in METHODS, "method", f"one of {', '.join(METHODS)}", c.method)
     _need(c.grad in ("forward", "reverse"), "grad", "forward or reverse", c.grad)
     for k in ("steps", "eval_seeds", "checkpoint_every", "devices"):
@@ -180,17 +180,17 @@ def _check_numbers(c: Config):
     _need(c.box is None or (_fin(c.box) and c.box > 1), "box", "finite and > 1", c.box)
     if c.n_steps is not None:
         _need(c.n_steps <= default_horizon(), "n_steps", f"at most {default_horizon()}", c.n_steps)
-    _check_robust(c)
+    _check_robust(c, file)
 
 
-def _check_robust(c: Config):
+def _check_robust(c: Config, file):
     _need(c.plant in PLANTS, "plant", "hw or rigid", c.plant)
-    for k in ("draws", "validate"):
+    for k, opt in (("draws", "draws"), ("validation_draws", "validate")):
         v = getattr(c, k)
-        _need(isinstance(v, int) and not isinstance(v, bool) and v >= 0, k, "a non-negative integer", v)
+        _need(isinstance(v, int) and not isinstance(v, bool) and v >= 0, opt, "a non-negative integer", v)
     _need(isinstance(c.constrain_torque, bool), "no_torque_constraint", "a flag", c.constrain_torque)
     _need(isinstance(c.corners, bool), "corners", "a flag", c.corners)
-    if c.corners and (c.monte_carlo or not _hardware_training(c)):
+    if c.corners and (c.monte_carlo or not _hardware_training(c, file)):
         raise ValueError("--corners needs hardware training scenarios (S1-hw, S2-hw or a hardware scenario file)")
     try:
         parse_risk(c.risk)
@@ -202,14 +202,11 @@ def _check_robust(c: Config):
         )
 
 
-def _hardware_training(c: Config) -> bool:
+def _hardware_training(c: Config, file) -> bool:
     """Whether every named training scenario, or the scenario file's, has hardware fields."""
     if c.scenario_file is None:
         return all(s.endswith("-hw") for s in c.scenarios)
-    from dcaljax.files.scenario_file import load_scenario
-    from dcaljax.sim.scenarios import is_hardware
-
-    return is_hardware(load_scenario(c.scenario_file))
+    return True if file is None else file.hardware  # without the file read yet: checked again with it
 
 
 def all_laws(deflection: bool) -> tuple:
@@ -217,7 +214,7 @@ def all_laws(deflection: bool) -> tuple:
     return tuple(f"{n}_defl" for n in ALL_LAWS) if deflection else ALL_LAWS
 
 
-def _check_names(c: Config):
+def _check_names(c: Config, file):
     if c.scenario_file is None:
         cli.names(",".join(c.scenarios), SCENARIOS, "--scenarios", "scenario")
     elif c.scenarios or c.monte_carlo:
@@ -249,13 +246,13 @@ def _check_names(c: Config):
         raise ValueError("init and init_gains must be given together")
     for name in c.controllers:  # every space must build (unknown gains, zero tuned gains, bounds)
         try:
-            space_of(c, name)
+            space_of(c, name, file)
         except ValueError as e:
             raise ValueError(f"{'--init' if c.init else '--tune'}: {e}") from None
 
 
 def plant_fields(a) -> tuple[dict, dict]:
-    """(PLANTS entry, Config fields plant, draws, risk, constrain_torque, validate, corners) of parsed options
+    """(PLANTS entry, Config fields plant, draws, risk, constrain_torque, validation_draws, corners) of parsed options
     `a`: --plant, else hw unless --scenarios or --monte-carlo name the training set (then None);
     with --scenario-file (a.scenario_file_hw: whether its scenario has hardware fields) hw or None;
     explicit --draws, --risk, --validate, --no-torque-constraint win; named --scenarios draw nothing."""
@@ -270,22 +267,19 @@ def plant_fields(a) -> tuple[dict, dict]:
         draws=a.draws if a.draws is not None else (0 if a.scenarios else P["draws"]),
         risk=pick("risk"),
         constrain_torque=P["constrain_torque"] and not a.no_torque_constraint,
-        validate=pick("validate"),
+        validation_draws=a.validate if a.validate is not None else P["validation_draws"],
         corners=pick("corners"),
     )
 
 
-def space_of(cfg: Config, name: str):
+def space_of(cfg: Config, name: str, file=None):
     """The GainSpace of law `name` under cfg (start gains, tuned names, box, per joint, schedule).
     Start gains: --init, else Table 2, on the hardware plant Table 2 with K x 0.1 (`plant.start_gains`);
     a deflection-compensated law tuned on a scenario file starts from k_hat = the file's joint
     stiffness (an identified plant supplies it)."""
     base = cfg.init_gains if cfg.init_gains is not None or cfg.plant != "hw" else start_gains(name, "hw")
-    if name.endswith("_defl") and cfg.init_gains is None and cfg.scenario_file is not None:
-        from dcaljax.files.scenario_file import load_scenario
-        from dcaljax.sim.scenarios import hw_value
-
-        k = float(np.asarray(hw_value(load_scenario(cfg.scenario_file), "joint_stiffness")))
+    if name.endswith("_defl") and cfg.init_gains is None and file is not None:
+        k = float(np.asarray(hw_value(file.scenario, "joint_stiffness")))
         if math.isfinite(k):
             base = {**(base if base is not None else ctl.paper_gains(name)), "k_hat": k}
     return make_space(

@@ -1,89 +1,62 @@
-"""Held-out evaluation of tuned gains: the held-out scenarios and noise keys, the Monte Carlo
-scenarios of --monte-carlo, the per-scenario statistics, and the results of one law.
-
-`cfg` is a `tune.config.Config`; nothing here writes a file (tune/report.py does)."""
+"""Held-out evaluation of tuned gains on a `dcaljax.tuning.Problem`: the held-out noise seeds,
+the per-scenario statistics, the Monte Carlo of --monte-carlo, the hardware validation, and the
+results of one law. Nothing here writes a file (tune/report.py does)."""
 
 from __future__ import annotations
 
 import logging
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import dcaljax as dj
-from dcaljax.studies.montecarlo import monte_carlo, sample_scenarios
-from dcaljax.sim.scenarios import HW_FIELDS
-
+from dcaljax.studies.montecarlo import monte_carlo
+from dcaljax.studies.statistics import describe
+from dcaljax.tuning import deployability
 from dcaljax.tuning.objective import Objective, eval_keys
 from dcaljax.tuning.parameterization import to_floats
 
 _LOG = logging.getLogger(__name__)  # progress lines; the programs pass their own `log`
-
-EVAL = ("S1", "S2")  # the paper's scenarios: the held-out evaluation of gains tuned on the rigid plant
-EVAL_HW = ("S1-hw", "S2-hw")  # their hardware twins: that of gains tuned on the hardware plant
+MC_SALT = 303  # the noise keys of --monte-carlo's held-out study
 
 
-def eval_names(cfg) -> tuple:
-    """The held-out scenarios of a run, the family of its training scenarios: EVAL when they are
-    all rigid (and with --monte-carlo), EVAL_HW when they are all hardware scenarios, both when mixed."""
-    if cfg.monte_carlo:
-        return EVAL
-    if getattr(cfg, "scenario_file", None) is not None:
-        from dcaljax.tuning.robust import file_label
-
-        return (file_label(cfg),)
-    hw = {any(getattr(dj.scenario(s), f) is not None for f in HW_FIELDS) for s in cfg.scenarios}
-    return (EVAL if False in hw else ()) + (EVAL_HW if True in hw else ())
-
-
-def train_names(cfg) -> list:
+def train_text(cfg, pb) -> list:
     """The training scenarios in words."""
     if cfg.monte_carlo:
         return [f"{cfg.monte_carlo} Monte Carlo scenarios"]
-    draws = getattr(cfg, "draws", 0)
-    if getattr(cfg, "scenario_file", None) is not None:
-        from dcaljax.tuning import families as plant
-        from dcaljax.tuning import robust
-
-        around = draws and plant.is_hardware(robust.file_scenario(cfg))
+    if pb.label is not None:
+        around = cfg.draws and any(n.startswith("hw") for n in pb.train_names)
         return (
-            [f"{robust.file_label(cfg)} (scenario file {cfg.scenario_file})"]
-            + ([f"{draws} hardware Monte Carlo training draws around it"] if around else [])
-            + (["its unfavourable corner"] if getattr(cfg, "corners", False) else [])
+            [f"{pb.label} (scenario file {cfg.scenario_file})"]
+            + ([f"{cfg.draws} hardware Monte Carlo training draws around it"] if around else [])
+            + (["its unfavourable corner"] if cfg.corners else [])
         )
-    corners = [f"the corners of {', '.join(cfg.scenarios)}"] if getattr(cfg, "corners", False) else []
-    return list(cfg.scenarios) + ([f"{draws} hardware Monte Carlo training draws"] if draws else []) + corners
+    corners = [f"the corners of {', '.join(cfg.scenarios)}"] if cfg.corners else []
+    return list(cfg.scenarios) + ([f"{cfg.draws} hardware Monte Carlo training draws"] if cfg.draws else []) + corners
 
 
-def mc_scenarios(cfg):
-    """(training scenarios as a list, held-out batch) of --monte-carlo: sampled from cfg.seed."""
-    root = jax.random.key(cfg.seed)
-    train = sample_scenarios(jax.random.fold_in(root, 101), cfg.monte_carlo)
-    held = sample_scenarios(jax.random.fold_in(root, 202), max(cfg.monte_carlo, 32))
-    unstack = lambda sc, n: [jax.tree_util.tree_map(lambda a: a[i], sc) for i in range(n)]
-    return unstack(train, cfg.monte_carlo), held
-
-
-def stats(ev, names=EVAL) -> dict:
+def stats(ev, names) -> dict:
     """Per scenario (over held-out seeds that did not diverge): mean/sd RMSE_Tc, RMSE_J, peak
-    motor torque (max over seeds and joints), mean landing error, diverged count."""
+    motor torque (max over seeds and joints), mean and max landing error, chattering, diverged count."""
     out = {}
     for i, s in enumerate(names):
         div = np.asarray(ev["diverged"][:, i], bool)
-        ok = ~div
-        sel = lambda k: np.asarray(ev[k][:, i], float)[ok]
-        land = sel("landing")
-        land = land[np.isfinite(land)]
-        f = lambda x, op: float(op(x)) if x.size else None
+        sel = lambda k: np.asarray(ev[k][:, i], float)[~div]
+        tc, j, land = (
+            describe(sel("rmse_tc"), ("mean", "sd")),
+            describe(sel("rmse_j"), ("mean", "sd")),
+            describe(sel("landing"), ("mean", "max")),
+        )
         out[s] = dict(
-            rmse_tc=f(sel("rmse_tc"), np.mean),
-            rmse_tc_sd=f(sel("rmse_tc"), np.std),
-            rmse_j=f(sel("rmse_j"), np.mean),
-            rmse_j_sd=f(sel("rmse_j"), np.std),
-            peak_motor=f(sel("peak_motor"), np.max),
-            landing=f(land, np.mean),
-            landing_max=f(land, np.max),
-            chatter=f(sel("chatter"), np.mean),
+            rmse_tc=tc["mean"],
+            rmse_tc_sd=tc["sd"],
+            rmse_j=j["mean"],
+            rmse_j_sd=j["sd"],
+            peak_motor=describe(sel("peak_motor"), ("max",))["max"],
+            landing=land["mean"],
+            landing_max=land["max"],
+            chatter=describe(sel("chatter"), ("mean",))["mean"],
             diverged=int(div.sum()),
             n=int(div.size),
         )
@@ -95,96 +68,93 @@ def gain_pct(b, a):
     return None if b is None or a is None or b == 0 else 100.0 * (b - a) / b
 
 
-def recorded(name, gains, sc_names, tasks, keys, schedule=None, robot=None, scenarios=None):
-    """The recorded rollouts of law `name` with `gains` in each scenario (for the figures):
-    those named `sc_names`, or the Scenario objects `scenarios` when given, on `robot` (T3KR())."""
-    robot = robot or dj.T3KR()
+def recorded(pb, gains, tasks, keys):
+    """The recorded rollouts of pb's law with `gains` in each held-out scenario (for the figures)."""
     g = {k: jnp.asarray(v, float) for k, v in gains.items()}
     outs = []
-    for i, s in enumerate(sc_names):
+    for i, s in enumerate(pb.held_out.scenarios):
         task = jax.tree_util.tree_map(lambda a: a[i], tasks)
-        sc = dj.scenario(s) if scenarios is None else scenarios[i]
-        outs.append(dj.simulate(robot, name, g, sc, keys[i], task, schedule=schedule))
+        sc = dj.scenario(s) if isinstance(s, str) else s
+        outs.append(dj.simulate(pb.robot, pb.controller, g, sc, keys[i], task, schedule=pb.space.schedule))
     return outs
 
 
-def _mc(cfg, name, before, after):
-    _, held = mc_scenarios(cfg)
-    key = jax.random.fold_in(jax.random.key(cfg.seed), 303)
+def _mc(pb, before, after):
+    key = jax.random.fold_in(jax.random.key(pb.seed), MC_SALT)
     res = {}
     for lab, g in (("before", before), ("tuned", after)):
-        res[lab] = monte_carlo([name], {name: g}, held, key, chunk=32, n_steps=cfg.n_steps).summary[name]
+        study = monte_carlo([pb.controller], {pb.controller: g}, pb.held_out.draws, key, chunk=32, n_steps=pb.n_steps)
+        res[lab] = study.summary[pb.controller]
     return res
+
+
+def noise_seeds(pb, obj):
+    """(Objective, keys, starting gains) of the held-out noise seeds: the training Objective where
+    the held-out scenarios are the training ones (and none is sampled), else one of their own."""
+    h = pb.held_out
+    same = tuple(obj.names) == h.names and h.draws is None
+    ev = (
+        obj
+        if same
+        else Objective(pb.space, list(h.scenarios), names=h.names, robot=pb.robot, n_steps=pb.n_steps, seed=pb.seed)
+    )
+    return ev, eval_keys(pb.seed, h.seeds, len(h.names)), to_floats(pb.space.base_gains())
+
+
+def prepare(pb, obj, plots: bool) -> None:
+    """Compile what `finish` runs (the held-out evaluation, the recorded rollouts of the figures)
+    by running it once on the starting gains, for a background thread started with the
+    optimisation: XLA compiles on one core, so the loop's own compilations leave the other idle,
+    and a first run saves the time. Errors are left to `finish`, which runs the same again."""
+    try:
+        ev, keys, before = noise_seeds(pb, obj)
+        ev.evaluate(before, keys)
+        if plots:
+            recorded(pb, before, ev.tasks, keys[0])
+    except Exception:  # noqa: BLE001 -- finish repeats the work and reports it
+        pass
 
 
 def _never():
     return False
 
 
-def held_out(cfg, space, obj):
-    """(scenario names, Objective, keys, starting gains) of the held-out evaluation."""
-    names = eval_names(cfg)
-    if getattr(cfg, "scenario_file", None) is not None:  # the file's scenario on its robot
-        from dcaljax.tuning import robust
-
-        scs, rb = [robust.file_scenario(cfg)], robust.robot(cfg)
-    else:
-        scs, rb = names, None
-    ev = (
-        obj
-        if tuple(obj.names) == names and not cfg.monte_carlo
-        else Objective(space, scs, names=names, robot=rb, n_steps=cfg.n_steps, seed=cfg.seed)
-    )
-    return names, ev, eval_keys(cfg.seed, cfg.eval_seeds, len(names)), to_floats(space.base_gains())
-
-
-def prepare(cfg, name, space, obj) -> None:
-    """Compile what `finish` runs (the held-out evaluation, the recorded rollouts of the figures)
-    by running it once on the starting gains, for a background thread started with the
-    optimisation: XLA compiles on one core, so the loop's own compilations leave the other idle,
-    and a first run saves the time. Errors are left to `finish`, which runs the same again."""
-    try:
-        names, ev, keys, before = held_out(cfg, space, obj)
-        ev.evaluate(before, keys)
-        if cfg.plots:
-            recorded(name, before, names, ev.tasks, keys[0], space.schedule, **record_kw(cfg))
-    except Exception:  # noqa: BLE001 -- finish repeats the work and reports it
-        pass
-
-
-def record_kw(cfg) -> dict:
-    """The `recorded` keywords of a run's held-out scenarios (its scenario file's scenario and robot)."""
-    if getattr(cfg, "scenario_file", None) is None:
-        return {}
-    from dcaljax.tuning import robust
-
-    return dict(robot=robust.robot(cfg), scenarios=[robust.file_scenario(cfg)])
-
-
-def finish(cfg, name, space, obj, start, best, state, log=_LOG.info, should_stop=_never) -> dict | None:
-    """Evaluate the starting (Table 2 / --init) and tuned gains on held-out noise seeds in S1
-    and S2, or S1-hw and S2-hw when trained on those (`eval_names`), and on held-out Monte Carlo
-    scenarios with --monte-carlo; return the results of law `name`. None when should_stop()
-    turns true between two evaluations."""
-    from dcaljax.tuning import robust
-
-    names, ev, keys, before = held_out(cfg, space, obj)
-    log(f"evaluating on {cfg.eval_seeds} held-out noise seeds x {', '.join(names)}")
+def finish(cfg, pb, obj, start, best, state, log=_LOG.info, should_stop=_never) -> dict | None:
+    """Evaluate the starting (Table 2 / --init) and tuned gains on held-out noise seeds in the
+    problem's held-out scenarios, on its held-out Monte Carlo draws (--monte-carlo) and its
+    hardware validation; return the results of the law. None when should_stop() turns true
+    between two evaluations."""
+    names = pb.held_out.names
+    ev, keys, before = noise_seeds(pb, obj)
+    log(f"evaluating on {pb.held_out.seeds} held-out noise seeds x {', '.join(names)}")
     sb = stats(ev.evaluate(before, keys), names)
     if should_stop():
         return None
     sa = stats(ev.evaluate(best, keys), names)
     if should_stop():
         return None
-    tau_max = float(robust.robot(cfg).tau_max)
-    mc = _mc(cfg, name, before, best) if cfg.monte_carlo else None
+    mc = _mc(pb, before, best) if pb.held_out.draws is not None else None
     if should_stop():
         return None
+    res = _results(cfg, pb, state, start, best, before, sb, sa, mc)
+    res["validation"] = res["targets"] = None
+    if pb.validation is not None:
+        log(f"validating on {pb.validation.n} held-out hardware Monte Carlo draws, then the margins")
+        v = deployability.check(pb, before, best, log=log, should_stop=should_stop)
+        if v is None:
+            return None
+        res["validation"], res["targets"] = v, deployability.verdict(v)
+    return res
+
+
+def _results(cfg, pb, state, start, best, before, sb, sa, mc) -> dict:
+    """The results record of one law (results.json)."""
+    names, tau_max = pb.held_out.names, float(pb.robot.tau_max)
     res = dict(
-        controller=name,
+        controller=pb.controller,
         steps=state["step"],
         steps_requested=cfg.steps,
-        tuned=list(space.names),
+        tuned=list(pb.space.names),
         start_gains=before,
         rescued_start=start if state.get("rescued") else None,
         tuned_gains=best,
@@ -206,12 +176,5 @@ def finish(cfg, name, space, obj, start, best, state, log=_LOG.info, should_stop
     )
     res["improvement_rmse_tc_pct"] = {s: gain_pct(sb[s]["rmse_tc"], sa[s]["rmse_tc"]) for s in names}
     res["within_limit"] = all(sa[s]["peak_motor"] is not None and sa[s]["peak_motor"] <= tau_max for s in names)
-    res["risk"], res["constrain_torque"] = getattr(cfg, "risk", "mean"), getattr(cfg, "constrain_torque", False)
-    res["validation"] = res["targets"] = None
-    if getattr(cfg, "validate", 0):
-        log(f"validating on {cfg.validate} held-out hardware Monte Carlo draws, then the margins")
-        v = robust.validation(cfg, name, before, best, log=log, should_stop=should_stop)
-        if v is None:
-            return None
-        res["validation"], res["targets"] = v, robust.verdict(v)
+    res["risk"], res["constrain_torque"] = pb.loss.risk, pb.loss.constrain_torque
     return res

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from .evaluate import EVAL, record_kw, recorded
+from .evaluate import recorded
 
 
 def _loss_figure(cfg, name, state, train_names, path):
@@ -61,20 +61,17 @@ def _error_figure(name, runs, names, tau_max, path):
     fig.savefig(path, dpi=110)
 
 
-def draw(cfg, name, state, before, after, ev_obj, keys, files, tau_max, train_names, names=EVAL):
-    """loss.png and errors.png of law `name` (the rollouts of `before` and `after` gains on the
-    first held-out key of each scenario of `names`)."""
-    _loss_figure(cfg, name, state, train_names, files("loss.png"))
-    runs = {
-        lab: recorded(name, g, names, ev_obj.tasks, keys[0], ev_obj.space.schedule, **record_kw(cfg))
-        for lab, g in (("before", before), ("tuned", after))
-    }
-    _error_figure(name, runs, names, tau_max, files("errors.png"))
+def draw(cfg, pb, state, before, after, ev_obj, keys, files, tau_max, train_names):
+    """loss.png and errors.png of Problem pb's law (the rollouts of `before` and `after` gains on
+    the first held-out key of each held-out scenario)."""
+    _loss_figure(cfg, pb.controller, state, train_names, files("loss.png"))
+    runs = {lab: recorded(pb, g, ev_obj.tasks, keys[0]) for lab, g in (("before", before), ("tuned", after))}
+    _error_figure(pb.controller, runs, pb.held_out.names, tau_max, files("errors.png"))
 
 
 def validation(v: dict, path: str, tau_max: float) -> None:
     """validation.png: held-out hardware Monte Carlo RMSE_Tc (histogram, margins in the legend) and
-    peak motor torque against RMSE_Tc per gain set (`dcaljax.tuning.robust.validation`)."""
+    peak motor torque against RMSE_Tc per gain set (`dcaljax.tuning.deployability.check`)."""
     fig = Figure(figsize=(11, 4))
     axs = fig.subplots(1, 2)
     f = lambda x: "n/a" if x is None else f"{x:.2f}"

@@ -27,13 +27,12 @@ PROG = "python -m tune.identify"
 def _parser():
     p = cli.Parser(prog=PROG, description="Identify the plant (masses, friction, joints, delay) from run logs")
     p.add_argument("--log", action="append", required=True, type=cli.non_empty, help="RUN.csv (repeatable)")
-    p.add_argument("--out", required=True, type=cli.non_empty, help="output folder")
     p.add_argument("--starts", type=cli.positive_int, default=2, help="LM starts on the whole logs (default 2)")
     p.add_argument("--iters", type=cli.positive_int, default=10, help="Jacobians per start (default 10)")
     p.add_argument("--delays", default=None, help="delay candidates, comma-separated (default 0,1,2,3)")
     p.add_argument("--prefix", type=cli.positive_int, default=2500, help="samples the delay is chosen on")
     p.add_argument("--seed", type=cli.non_negative_int, default=0, help="seed of the random starts")
-    p.add_argument("--overwrite", action="store_true", help=f"replace an output folder of {PROG}")
+    cli.output_options(p, PROG, required=True)
     return p
 
 

@@ -48,7 +48,8 @@ from . import checkpoint
 from .checkpoint import CHECKPOINT, CONFIG, check_folder
 from .config import ALL_LAWS, DEFAULTS, LR_CUT, PLANTS, STEPS, Config, default_tuned  # noqa: F401 -- the tuner's names
 from .options import NAME, PROG, RUN_OPTIONS, config_from_args, parser
-from .run import run
+from .session import tune_all
+from .setup import read_file
 
 UsageError = cli.UsageError
 
@@ -104,6 +105,16 @@ def _resume(a):
     return cfg, out, states, finished
 
 
+def _training_file(cfg):
+    """The scenario file of a resumed run, read once (UsageError if it cannot be read now)."""
+    try:
+        file = read_file(cfg.scenario_file)
+        cfg.check(file)
+    except ValueError as e:
+        raise UsageError(f"--scenario-file: {' '.join(str(e).split())}") from None
+    return file
+
+
 def _nothing_to_do(cfg, states, target) -> str | None:
     """The message of a finished run that --resume would not step further (None: it would)."""
     if any(st["step"] < cfg.steps and st["stopped"] is None for st in states.values() if st):
@@ -126,9 +137,11 @@ def _main(argv) -> int:
         if isinstance(states, str):
             print(states)
             return 0
+        file = _training_file(cfg)
     else:
         nd = cli.use_devices(a.devices, a.devices is not None)
         cfg = config_from_args(a, nd)
+        file = a.training_file  # the scenario file, read once by the options' check
         target = a.out or DEFAULTS["out"]
         out = cli.OutputFolder(target, NAME, overwrite=a.overwrite, resumable=True)
         states, finished = {}, False
@@ -142,7 +155,7 @@ def _main(argv) -> int:
         out.begin()
         out.write_json(CONFIG, cli.config_to_json(cfg))
         try:
-            ok = run(cfg, out, states, log=log, halt_after=a.halt_after, should_stop=lambda: stop.requested)
+            ok = tune_all(cfg, file, out, states, log=log, halt_after=a.halt_after, should_stop=lambda: stop.requested)
         except (cli.UsageError, cli.Interrupted):
             raise
         except ValueError as e:  # the tuning itself failed (e.g. no stable start)

@@ -14,6 +14,7 @@ from dcaljax.sim.scenarios import NAMES as SCENARIOS
 from dcaljax.sim.simulation import schedule_phases
 
 from .config import DEFAULTS, PLANTS, STEPS, Config, all_laws, plant_fields
+from .setup import read_file
 
 NAME = "tune.optimize"
 PROG = "python -m tune.optimize"
@@ -59,7 +60,7 @@ METHOD_ONLY = {
 
 def parser():
     p = cli.Parser(prog=PROG, description=__doc__.split("\n\n")[0])
-    for add in (_method_options, _run_options, _plant_options):
+    for add in (_method_options, _run_options, _plant_options, _switches):
         add(p)
     return p
 
@@ -121,15 +122,7 @@ def _method_options(p, D=DEFAULTS):
 
 def _run_options(p, D=DEFAULTS):
     """The output folder, resuming, seeds, the loss and the devices."""
-    p.add_argument("--out", type=cli.non_empty, default=None, help=f"output folder (default {D['out']})")
-    p.add_argument("--overwrite", action="store_true", help=f"replace an output folder written by {NAME}")
-    p.add_argument(
-        "--resume",
-        type=cli.non_empty,
-        default=None,
-        metavar="DIR",
-        help="continue the interrupted (or finished, with more --steps) run of DIR",
-    )
+    cli.output_options(p, NAME, D["out"], resume="continue the interrupted (or finished, with more --steps) run of DIR")
     p.add_argument(
         "--seed", type=cli.non_negative_int, default=None, help="seed of the training / held-out noise keys (default 0)"
     )
@@ -180,7 +173,7 @@ def _run_options(p, D=DEFAULTS):
 
 
 def _plant_options(p, D=DEFAULTS):
-    """The plant trained on, the risk, the validation and the hidden test switches."""
+    """The plant trained on, the risk and the validation."""
     p.add_argument(
         "--plant",
         default=None,
@@ -205,7 +198,7 @@ def _plant_options(p, D=DEFAULTS):
         type=cli.non_negative_int,
         default=None,
         metavar="N",
-        help=f"held-out hardware Monte Carlo draws, and margins (default: hw {PLANTS['hw']['validate']}, else 0)",
+        help=f"held-out hardware Monte Carlo draws, and margins (default: hw {PLANTS['hw']['validation_draws']}, else 0)",
     )
     p.add_argument(
         "--scenario-file",
@@ -235,6 +228,10 @@ def _plant_options(p, D=DEFAULTS):
         action="store_true",
         help="the torque limit as a penalty only (the hardware plant's default is a constraint)",
     )
+
+
+def _switches(p):
+    """Plots, the horizon and the hidden test switches."""
     p.add_argument("--no-plots", action="store_true")
     p.add_argument(
         "--n-steps",
@@ -281,9 +278,10 @@ def _law_and_start(a):
 
 
 def _check_scenario_file(a) -> None:
-    """--scenario-file: alone among the plant options, and a readable scenario file; records in
-    a.scenario_file_hw whether its scenario has hardware fields."""
-    a.scenario_file_hw = None
+    """--scenario-file: alone among the plant options, and a readable scenario file, read here once
+    into a.training_file (`setup.TrainingFile`; None without one); a.scenario_file_hw whether its
+    scenario has hardware fields."""
+    a.scenario_file_hw, a.training_file = None, None
     if a.scenario_file is not None:
         if a.scenarios is not None or a.monte_carlo is not None or a.plant is not None:
             opt = (
@@ -294,14 +292,20 @@ def _check_scenario_file(a) -> None:
                 else "--plant"
             )
             raise UsageError(f"--scenario-file names the training plant; it cannot be combined with {opt}")
-        from dcaljax.files.scenario_file import load_robot, load_scenario
-        from dcaljax.tuning.families import is_hardware
-
         try:
-            a.scenario_file_hw = is_hardware(load_scenario(a.scenario_file))
-            load_robot(a.scenario_file)
+            a.training_file = read_file(a.scenario_file)
         except ValueError as e:
             raise UsageError(f"--scenario-file: {' '.join(str(e).split())}") from None
+        a.scenario_file_hw = a.training_file.hardware
+
+
+def _tuned(a, c) -> tuple:
+    """--tune: the names of gains of law c."""
+    try:
+        ctl.check_name(c)
+    except ValueError as e:
+        raise UsageError(f"--controller: {e} or 'all'") from None
+    return cli.names(a.tune, ctl.gain_names(c), "--tune", "gain")
 
 
 def config_from_args(a, devices: int) -> Config:
@@ -320,13 +324,7 @@ def config_from_args(a, devices: int) -> Config:
         if a.scenario_file is not None
         else cli.names(a.scenarios if a.scenarios is not None else P["scenarios"], SCENARIOS, "--scenarios", "scenario")
     )
-    tune = None
-    if a.tune is not None:
-        try:
-            ctl.check_name(c)
-        except ValueError as e:
-            raise UsageError(f"--controller: {e} or 'all'") from None
-        tune = cli.names(a.tune, ctl.gain_names(c), "--tune", "gain")
+    tune = None if a.tune is None else _tuned(a, c)
     cfg = Config(
         controller=c,
         controllers=all_laws(a.deflection) if c == "all" else (c,),
@@ -361,7 +359,7 @@ def config_from_args(a, devices: int) -> Config:
         **robust,
     )
     try:
-        cfg.check()
+        cfg.check(a.training_file)
     except UsageError:
         raise
     except ValueError as e:

@@ -11,7 +11,7 @@ import numpy as np
 
 from dcaljax.files.gains_file import atomic_open, save_gains, write_json
 
-from .evaluate import eval_names, gain_pct
+from .evaluate import gain_pct
 
 
 def _and(names) -> str:
@@ -56,7 +56,7 @@ def method_text(cfg) -> str:
     """How the gains were tuned, in words."""
     m, n = cfg.method, cfg.steps
     pj = (", per joint" if cfg.per_joint else "") + (
-        ", scheduled over the task's two phases (empty / carrying)" if getattr(cfg, "schedule", None) else ""
+        ", scheduled over the task's two phases (empty / carrying)" if cfg.schedule else ""
     )
     if m == "adam":
         return (
@@ -93,7 +93,7 @@ def _summary_md(cfg, r, train_names) -> list:
         + (
             "; the peak motor torque of every training scenario within the limit (a constraint: a step that "
             "leaves it is refused)"
-            if getattr(cfg, "constrain_torque", False)
+            if cfg.constrain_torque
             else ""
         )
         + "."
@@ -119,7 +119,7 @@ def _before_after_md(cfg, r) -> list:
     """Table 3 style: the start and tuned gains on the held-out noise seeds."""
     sb, sa, tm = r["before"], r["after"], r["tau_max"]
     L = []
-    names = list(sb)  # the held-out scenarios (`eval_names`)
+    names = list(sb)  # the held-out scenarios (`setup.eval_names`)
     both = "both" if len(names) == 2 else "all" if len(names) > 2 else ""
     cols = (
         [f"RMSE_Tc {s} (mm)" for s in names]
@@ -204,7 +204,7 @@ def _gains_md(cfg, r) -> list:
             f"| {k}{'' if k in r['tuned'] else ' (fixed)'} | {fmt(v)} | {fmt(t)} | "
             f"{', '.join(f'{x:.3g}' for x in np.ravel(ratio))} |"
         )
-    load = "load_schedule" if getattr(cfg, "schedule", None) else "load_gains"
+    load = "load_schedule" if cfg.schedule else "load_gains"
     L += [
         "",
         f"Files: gains.json (load with dcaljax.files.gains_file.{load}), history.csv, results.json"
@@ -216,7 +216,7 @@ def _gains_md(cfg, r) -> list:
 
 
 def _risk_text(cfg) -> str:
-    r = getattr(cfg, "risk", "mean")
+    r = cfg.risk
     return "mean" if r == "mean" else "max" if r == "max" else f"CVaR (mean of the worst {r.split(':')[1]} fraction)"
 
 
@@ -251,7 +251,7 @@ def _validation_md(v, targets, tm, nominal) -> list:
 
 def write_comparison(cfg, results: dict, files):
     """comparison.md: every law before / after tuning; which law wins once all are tuned."""
-    names = eval_names(cfg)
+    names = list(next(iter(results.values()))["before"])  # the held-out scenarios, the same for every law
     sl = " / ".join(names)
     L = [
         "# Every law tuned the same way",

@@ -89,12 +89,13 @@ from .args import (
     names,
     non_empty,
     non_negative_int,
+    output_options,
     positive_float,
     positive_int,
 )
 from .config import config_from_json, config_to_json, read_json
 from .errors import Interrupted, Stop, UsageError, quit_on_signal, run_main
-from .output import MANIFEST, PARTIAL, OutputFolder, check_name, check_output_file, written_by
+from .output import MANIFEST, PARTIAL, OutputFolder, check_name, check_output_file, foreign, written_by
 from .progress import Progress
 from .runtime import (
     compile_cache,
@@ -115,8 +116,10 @@ __all__ = [
     "finite_float",
     "positive_float",
     "non_empty",
+    "output_options",
     "names",
     "check_output_file",
+    "foreign",
     "read_json",
     "OutputFolder",
     "config_from_json",

@@ -94,3 +94,16 @@ def names(text: str, choices, what: str, kind: str = "name") -> tuple[str, ...]:
     if len(set(items)) != len(items):
         raise UsageError(f"{what} repeats a {kind}: {text}")
     return tuple(items)
+
+
+def output_options(p, prog: str, shown=None, *, default=None, required=False, resume=None, also=""):
+    """The output options every program that writes a folder declares, on parser (or group) p:
+    --out (`default` its value when not given, `shown` the default its help names, or
+    `required`), --overwrite (of a folder `prog` wrote; `also`: what else it replaces) and, given
+    its help text `resume`, --resume DIR."""
+    shown = shown or default
+    help_out = "output folder" + (f" (default {shown})" if shown else "")
+    p.add_argument("--out", type=non_empty, default=default, required=required, help=help_out)
+    p.add_argument("--overwrite", action="store_true", help=f"replace an output folder{also} written by {prog}")
+    if resume is not None:
+        p.add_argument("--resume", type=non_empty, default=None, metavar="DIR", help=resume)

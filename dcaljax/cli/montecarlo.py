@@ -94,15 +94,7 @@ def _parser():
         help='{"controller": ..., "gains": {...}} files, at most one per law',
     )
     p.add_argument("--seed", type=cli.non_negative_int, default=None, help=f"(default {D['seed']})")
-    p.add_argument("--out", type=cli.non_empty, default=None, help=f"output folder (default {D['out']})")
-    p.add_argument("--overwrite", action="store_true", help=f"replace an output folder written by {PROG}")
-    p.add_argument(
-        "--resume",
-        type=cli.non_empty,
-        default=None,
-        metavar="DIR",
-        help="continue the interrupted study of DIR with its own settings",
-    )
+    cli.output_options(p, PROG, D["out"], resume="continue the interrupted study of DIR with its own settings")
     p.add_argument(
         "--chunk",
         type=cli.positive_int,
@@ -341,7 +333,8 @@ def _run(a, out, cfg, nd, target, sc, key, stop, robot=None):
     import jax
     import numpy as np
 
-    from ..studies.montecarlo import chunk_size, monte_carlo
+    from ..studies.batch import chunk_size
+    from ..studies.montecarlo import monte_carlo
     from . import montecarlo_files as files
 
     lead, n_proc = jax.process_index() == 0, jax.process_count()

@@ -9,7 +9,8 @@ import os
 import numpy as np
 
 from .. import cli
-from ..studies.montecarlo import METRICS, chunk_size, hw_fixed, rank_correlations
+from ..studies.batch import chunk_size
+from ..studies.montecarlo import METRICS, hw_fixed, rank_correlations
 from ..model.robot import G0, T3KR
 
 STATE = "resume"  # OUT.partial/resume/: config.json and one .npz per finished chunk, removed at the end

@@ -106,6 +106,16 @@ def _expected(files) -> set:
     return out
 
 
+def foreign(folder, prog, ignore=lambda f: False) -> list | None:
+    """What in `folder` program `prog` did not write (files, links and folders ("/"-terminated)
+    holding none of its files, as relative paths; [] when nothing), or None when it has no
+    readable manifest of `prog`'s. ignore(f): entries to leave out (an interrupted write)."""
+    m = _manifest(folder)
+    if m is None or m["program"] != prog:
+        return None
+    return [f for f in _contents(folder) if f not in _expected(m["files"]) and not ignore(f)]
+
+
 def _remove_own(folder, files) -> list:
     """Remove the listed `files` of `folder`, its manifest and its atomic-write leftovers, then
     the folders left empty (the top one included); returns what was kept (not ours)."""
@@ -195,12 +205,12 @@ class OutputFolder:
                 f"{why} refused: {folder} was not written by {self.prog} ({whose}); move it away or name another folder"
             )
         tmp = lambda f: folder == self.partial and os.path.basename(f).startswith(TMP_PREFIX)  # an interrupted write
-        foreign = [f for f in _contents(folder) if f not in _expected(m["files"]) and not tmp(f)]
-        if foreign:
-            more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
+        other = foreign(folder, self.prog, tmp)
+        if other:
+            more = f" and {len(other) - 3} more" if len(other) > 3 else ""
             raise UsageError(
                 f"{why} refused: {folder} holds files or folders {self.prog} did not write "
-                f"({', '.join(foreign[:3])}{more}); move them away first"
+                f"({', '.join(other[:3])}{more}); move them away first"
             )
         return m
 

@@ -44,7 +44,7 @@ def _parser():
     p.add_argument("--scenarios", default="S1,S2")
     p.add_argument("--controllers", default=",".join(LAWS))
     p.add_argument("--seeds", type=cli.positive_int, default=3, help="noise seeds per (law, scenario)")
-    p.add_argument("--out", type=cli.non_empty, default="out/paper", help="folder for the figures and the JSON")
+    cli.output_options(p, PROG, default="out/paper", also=" (or --json file)")
     p.add_argument("--json", default=None, help="Table 3 as JSON (default OUT/table3.json)")
     p.add_argument(
         "--gains",
@@ -64,7 +64,6 @@ def _parser():
         default="default",
         help="fit: the model calibrated against Table 3 (dj.paper_fit(), docs/RESULTS.md section 8)",
     )
-    p.add_argument("--overwrite", action="store_true", help=f"replace an output folder (or --json file) of {PROG}")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument(
         "--devices",

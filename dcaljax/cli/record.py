@@ -28,8 +28,7 @@ def _parser():
     p.add_argument("--gains", default=None, help="gains file of the law (default: Table 2)")
     p.add_argument("--seed", type=cli.non_negative_int, default=0, help="sensor-noise seed")
     p.add_argument("--n-steps", type=cli.positive_int, default=None, help="samples (default: the full task)")
-    p.add_argument("--out", required=True, type=cli.non_empty, help="output folder")
-    p.add_argument("--overwrite", action="store_true", help=f"replace an output folder of {PROG}")
+    cli.output_options(p, PROG, required=True)
     return p
 
 

@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..rules import FINITE, NON_NEGATIVE, POSITIVE, broken, first_broken
+
 G0 = 9.81  # gravity acceleration g (m/s^2), as in the paper
 
 # Fields that must be strictly positive / non-negative when given as concrete numbers.
@@ -70,11 +72,7 @@ class T3KR:
             except (TypeError, ValueError, OverflowError):
                 raise ValueError(f"T3KR.{name} must be a real number, got {v!r}") from None
             domain = "positive" if name in _POSITIVE else "non-negative" if name in _NON_NEGATIVE else None
-            if (
-                not np.all(np.isfinite(a))
-                or (domain == "positive" and np.any(a <= 0))
-                or (domain == "non-negative" and np.any(a < 0))
-            ):
+            if first_broken(RULES[name], a) is not None:
                 raise ValueError(f"T3KR.{name} must be finite{' and ' + domain if domain else ''}, got {v!r}")
 
     # Derived quantities of eq. (7)-(8).
@@ -107,6 +105,16 @@ class T3KR:
 
 
 _FIELDS = tuple(f.name for f in dataclasses.fields(T3KR))
+# Every field's domain (rules.Rule), behind both T3KR's check and `out_of_domain` (traced).
+RULES = {
+    n: (FINITE,) + ((POSITIVE,) if n in _POSITIVE else (NON_NEGATIVE,) if n in _NON_NEGATIVE else ()) for n in _FIELDS
+}
+
+
+def out_of_domain(robot: T3KR):
+    """The traced twin of T3KR's check (the same `RULES`): True where a field (e.g. one a fit or a
+    vmap traces) is outside its domain, so that `simulate` flags the run as diverged."""
+    return jnp.any(jnp.stack([broken(RULES[n], getattr(robot, n)) for n in _FIELDS]))
 
 
 def _flatten(rb):

@@ -11,6 +11,7 @@ import numpy as np
 
 from ..model.robot import G0
 from ..model.trajectory import PAYLOADS
+from ..rules import FINITE, NON_NEGATIVE, NOT_NAN, POSITIVE, WHOLE, Rule, broken, first_broken, one_of
 
 
 class Scenario(NamedTuple):
@@ -76,20 +77,34 @@ HW_OFF = dict(
 )  # the value of each hardware field that gives the ideal plant
 DELAY_MAX = 8  # control periods; the length of the simulator's torque buffer
 VECTOR_FIELDS = {"payloads": 8, "viscous": 4, "coulomb": 4, "tau_dist": 4}  # field -> length of its last axis
-_NON_NEGATIVE = (
-    "a_max",
-    "payloads",
-    "noise_std",
-    "vel_tau",
-    "viscous",
-    "coulomb",
-    "m_hat0",
-    "joint_damping",
-    "encoder_counts",
-    "link_counts",
-    "link_noise_std",
-)
 _COUNTS = ("encoder_counts", "link_counts")
+_INF_OK = ("torque_bw_hz", "joint_stiffness")  # inf: the ideal current loop, the rigid joint
+_DELAY = Rule(
+    lambda xp, a: (a < 0) | (a > DELAY_MAX) | (a != xp.round(a)),
+    f"must be a whole number of control periods in 0..{DELAY_MAX}",
+)
+# Every field's domain (rules.Rule), behind both `validate` (ValueError) and `out_of_domain` (traced).
+RULES = {
+    "a_max": (FINITE, NON_NEGATIVE),
+    "payloads": (FINITE, NON_NEGATIVE),
+    "I_arm_error": (FINITE, Rule(lambda xp, a: a <= -1, "must be > -1 (a positive inertia)")),
+    "noise_std": (FINITE, NON_NEGATIVE),
+    "vel_tau": (FINITE, NON_NEGATIVE),
+    "viscous": (FINITE, NON_NEGATIVE),
+    "coulomb": (FINITE, NON_NEGATIVE),
+    "tau_dist": (FINITE,),
+    "saturate": (FINITE,),
+    "m_hat0": (FINITE, NON_NEGATIVE),
+    "delay_steps": (FINITE, _DELAY),
+    "torque_bw_hz": (NOT_NAN, Rule(POSITIVE.bad, "must be positive (inf: ideal)")),
+    "encoder_counts": (FINITE, NON_NEGATIVE, Rule(WHOLE.bad, "must be a whole number of counts (0: none)")),
+    "joint_stiffness": (NOT_NAN, Rule(POSITIVE.bad, "must be positive (inf: ideal)")),
+    "joint_damping": (FINITE, NON_NEGATIVE),
+    "I_act_motor_side": (FINITE, one_of((0, 1), "must be 0 or 1")),
+    "sensing": (FINITE, one_of((0, 1, 2), "must be 0 (rotor), 1 (link) or 2 (both)")),
+    "link_counts": (FINITE, NON_NEGATIVE, Rule(WHOLE.bad, "must be a whole number of counts (0: none)")),
+    "link_noise_std": (FINITE, NON_NEGATIVE),
+}
 
 NOISE_STD = 1e-5  # rad; docs/MODEL.md
 
@@ -200,10 +215,11 @@ def stack(scenarios) -> Scenario:
 
 def validate(sc: Scenario) -> Scenario:
     """ValueError naming the field for: a vector field of the wrong length (payloads 8,
-    viscous, coulomb, tau_dist 4; traced ones too), non-finite values (inf allowed for torque_bw_hz and
-    joint_stiffness), negative std, masses, friction, damping or counts, I_arm_error <= -1, a
-    delay that is not a whole number in 0..DELAY_MAX, a bandwidth or stiffness <= 0, a fractional
-    encoder count, joint_damping without joint_stiffness (concrete values only)."""
+    viscous, coulomb, tau_dist 4; traced ones too), a value outside its domain (`RULES`: non-finite
+    values (inf allowed for torque_bw_hz and joint_stiffness), negative std, masses, friction,
+    damping or counts, I_arm_error <= -1, a delay that is not a whole number in 0..DELAY_MAX, a
+    bandwidth or stiffness <= 0, a fractional encoder count), joint_damping without
+    joint_stiffness (concrete values only)."""
     for name, v in zip(Scenario._fields, sc):
         if name in VECTOR_FIELDS and np.shape(v)[-1:] != (VECTOR_FIELDS[name],):
             raise ValueError(
@@ -214,25 +230,9 @@ def validate(sc: Scenario) -> Scenario:
         a = np.asarray(v)
         if a.dtype.kind not in "biuf":
             raise ValueError(f"scenario field {name} must be numeric, got {v!r}")
-        a = a.astype(float)
-        if np.any(np.isnan(a)) or (name not in ("torque_bw_hz", "joint_stiffness") and not np.all(np.isfinite(a))):
-            raise ValueError(f"scenario field {name} is not finite: {a}")
-        if name in _NON_NEGATIVE and np.any(a < 0):
-            raise ValueError(f"scenario field {name} must be non-negative: {a}")
-        if name == "I_arm_error" and np.any(a <= -1):
-            raise ValueError(f"scenario I_arm_error must be > -1 (a positive inertia): {a}")
-        if name == "delay_steps" and np.any((a < 0) | (a > DELAY_MAX) | (a != np.round(a))):
-            raise ValueError(
-                f"scenario field delay_steps must be a whole number of control periods in 0..{DELAY_MAX}: {a}"
-            )
-        if name in ("torque_bw_hz", "joint_stiffness") and np.any(a <= 0):
-            raise ValueError(f"scenario field {name} must be positive (inf: ideal): {a}")
-        if name in _COUNTS and np.any(a != np.round(a)):
-            raise ValueError(f"scenario field {name} must be a whole number of counts (0: none): {a}")
-        if name == "sensing" and np.any((a != 0) & (a != 1) & (a != 2)):
-            raise ValueError(f"scenario field sensing must be 0 (rotor), 1 (link) or 2 (both): {a}")
-        if name == "I_act_motor_side" and np.any((a != 0) & (a != 1)):
-            raise ValueError(f"scenario field I_act_motor_side must be 0 or 1: {a}")
+        rule = first_broken(RULES[name], a)
+        if rule is not None:
+            raise ValueError(f"scenario field {name} {rule.what}: {a.astype(float)}")
     if sc.joint_damping is not None and sc.joint_stiffness is None:
         raise ValueError("scenario field joint_damping needs joint_stiffness (the damper sits in the elastic joint)")
     for name in ("link_counts", "link_noise_std"):
@@ -242,28 +242,7 @@ def validate(sc: Scenario) -> Scenario:
 
 
 def out_of_domain(sc: Scenario):
-    """The jitted path's `validate`: True (per run) where sc holds a value `validate` refuses, so
-    that `simulate` flags the run as diverged instead of returning a plausible number."""
-    bad = []
-    for name, v in zip(Scenario._fields, sc):
-        if v is None:
-            continue
-        a = jnp.asarray(v)
-        finite = jnp.isfinite(a) | ((name in ("torque_bw_hz", "joint_stiffness")) & (a == jnp.inf))
-        b = ~finite
-        if name in _NON_NEGATIVE:
-            b = b | (a < 0)
-        if name == "I_arm_error":
-            b = b | (a <= -1)
-        if name == "delay_steps":
-            b = b | (a < 0) | (a > DELAY_MAX) | (a != jnp.round(a))
-        if name in ("torque_bw_hz", "joint_stiffness"):
-            b = b | (a <= 0)
-        if name in _COUNTS:
-            b = b | (a != jnp.round(a))
-        if name == "sensing":
-            b = b | ((a != 0) & (a != 1) & (a != 2))
-        if name == "I_act_motor_side":
-            b = b | ((a != 0) & (a != 1))
-        bad.append(jnp.any(b))
-    return jnp.any(jnp.stack(bad))
+    """The jitted path's `validate` (the same `RULES`): True (per run) where sc holds a value
+    `validate` refuses, so that `simulate` flags the run as diverged instead of returning a
+    plausible number."""
+    return jnp.any(jnp.stack([broken(RULES[name], v) for name, v in zip(Scenario._fields, sc) if v is not None]))

@@ -71,6 +71,32 @@ def _cast(tree, dtype):
     )
 
 
+def checked(robot, controller, gains, scenario, task, *, record, dtype=None, substeps=None, schedule=None):
+    """The inputs of a closed-loop run checked (ValueError naming what is wrong) and completed:
+    (robot, gains, scenario cast to `dtype`, the task (the default P&T task; a plan sampled when
+    recorded), the substeps (default `substeps_for`)). Every plant's loop checks its inputs here."""
+    ctl.check_name(controller)
+    ctl.validate_gains(controller, gains, phases=schedule_phases(schedule))
+    gains = {k: jnp.asarray(v) if isinstance(v, (list, tuple)) else v for k, v in gains.items()}  # lists: arrays
+    validate(scenario)
+    check_dtype(dtype)
+    if dtype is not None:
+        robot, gains, scenario = robot.astype(dtype), _cast(gains, dtype), _cast(scenario, dtype)
+    if task is None:
+        task = pick_and_throw(scenario.a_max, robot, n_steps=default_horizon())
+    elif isinstance(task, TaskPlan) and record:
+        task = sample_plan(task)
+    if (
+        scenario.joint_stiffness is not None
+        and not isinstance(robot.I_act, jax.core.Tracer)
+        and not float(robot.I_act) > 0
+    ):
+        raise ValueError("two-mass joints (scenario joint_stiffness) need a rotor inertia: T3KR.I_act > 0")
+    substeps = substeps_for(robot, scenario, task.dt) if substeps is None else substeps
+    positive_int(substeps, "substeps")
+    return robot, gains, scenario, task, int(substeps)
+
+
 def simulate(
     robot: T3KR,
     controller: str,
@@ -109,27 +135,10 @@ def simulate(
     payload or gain, I_arm_error <= -1, a negative delay ...) flag the run as diverged, so its
     metrics are NaN. Shapes are checked either way.
     """
-    ctl.check_name(controller)
-    ctl.validate_gains(controller, gains, phases=schedule_phases(schedule))
-    gains = {k: jnp.asarray(v) if isinstance(v, (list, tuple)) else v for k, v in gains.items()}  # lists: arrays
-    validate(scenario)
-    check_dtype(dtype)
-    if dtype is not None:
-        robot, gains, scenario = robot.astype(dtype), _cast(gains, dtype), _cast(scenario, dtype)
-    if task is None:
-        task = pick_and_throw(scenario.a_max, robot, n_steps=default_horizon())
-    elif isinstance(task, TaskPlan) and record:
-        task = sample_plan(task)
+    robot, gains, scenario, task, substeps = checked(
+        robot, controller, gains, scenario, task, record=record, dtype=dtype, substeps=substeps, schedule=schedule
+    )
     positive_int(unroll, "unroll")
-    if (
-        scenario.joint_stiffness is not None
-        and not isinstance(robot.I_act, jax.core.Tracer)
-        and not float(robot.I_act) > 0
-    ):
-        raise ValueError("two-mass joints (scenario joint_stiffness) need a rotor inertia: T3KR.I_act > 0")
-    if substeps is None:
-        substeps = substeps_for(robot, scenario, task.dt)
-    positive_int(substeps, "substeps")
     return simulate_jit(
         robot,
         controller,
@@ -141,7 +150,7 @@ def simulate(
         record=record,
         checkpoint=checkpoint,
         unroll=unroll,
-        substeps=int(substeps),
+        substeps=substeps,
         schedule=schedule,
     )
 

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 
 from ..model.kinematics import inverse_kinematics
 from ..model.reference import Reference, Step, reference
+from ..model.robot import out_of_domain as robot_out_of_domain
 from . import controllers as ctl
 from .summary import Summary, summary_init, summary_update
 from .scenarios import out_of_domain
@@ -102,7 +103,7 @@ def init(plant, law: Law, robot, sc, gains) -> Carry:
     src = law.reference
     X0 = src.first.X
     p0, div0 = plant.init(X0, src.Xd0, src.first.m_tp)
-    div0 = div0 | out_of_domain(sc) | ctl.gains_out_of_domain(gains)  # traced bad input: flagged, not computed
+    div0 = div0 | out_of_domain(sc) | ctl.gains_out_of_domain(gains) | robot_out_of_domain(robot)  # traced bad input
     e0 = src.first.ref.q - plant.read(inverse_kinematics(robot, X0), p0, src.first.noise)[1]
     zero = jnp.zeros(4, dtype)
     law0 = law.controller.init(phase_gains(law, False), law.model, src.first.ref)

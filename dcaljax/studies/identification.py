@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import lm
 from .closed_loop import closed_loop, controller_inertia
 from ..sim.scenarios import NOISE_STD, Scenario
 from ..sim.plant import substeps_for
@@ -162,8 +163,9 @@ class Fit(NamedTuple):
 
 
 def levenberg_marquardt(f, jac, x0, lo, hi, iters=10, mu=1e-3, tol=1e-4, callback=None) -> Fit:
-    """Projected Levenberg-Marquardt on r = f(x), J = jac(x) inside [lo, hi] with Marquardt's
-    scaling (mu diag(J^T J)); stops after `iters` Jacobians, or when a step lowers the cost by
+    """Projected Levenberg-Marquardt on r = f(x), J = jac(x) inside [lo, hi]: the project's LM step
+    (`dcaljax.lm`) with Marquardt's scaling (mu diag(J^T J)), damping raised x4 until the cost
+    falls (one rollout per trial), lowered /3 after; stops after `iters` Jacobians, or when a step lowers the cost by
     less than `tol` relatively, or when no damping finds a lower cost. callback(i, cost) per Jacobian."""
     x = np.clip(np.asarray(x0, float), lo, hi)
     r = np.asarray(f(x))
@@ -176,11 +178,9 @@ def levenberg_marquardt(f, jac, x0, lo, hi, iters=10, mu=1e-3, tol=1e-4, callbac
         if callback:
             callback(it, cost)
         A, g = J.T @ J, J.T @ r
-        d = np.maximum(np.diag(A), 1e-9 * max(float(np.max(np.diag(A))), 1e-300))
         improved, rel = False, 0.0
         for _ in range(10):
-            step = -np.linalg.lstsq(A + mu * np.diag(d), g, rcond=None)[0]
-            xn = np.clip(x + step, lo, hi)
+            xn = np.clip(x + lm.step(g, A, lm.marquardt(A, mu)), lo, hi)
             rn = np.asarray(f(xn))
             cn = 0.5 * float(rn @ rn) if np.all(np.isfinite(rn)) else np.inf
             if cn < cost:

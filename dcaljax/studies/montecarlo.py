@@ -23,9 +23,6 @@ process 0 writes files.
 
 from __future__ import annotations
 
-
-import time
-from functools import partial
 from typing import Callable, NamedTuple
 
 import jax
@@ -33,15 +30,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..checks import positive_int
-from ..sim import controllers as ctl
-from ..devices import batch_sharding, pad_index, put_batch
-from ..sim.metrics import landing_error, peak_torque, rmse_cartesian, rmse_joint, saturation_fraction
 from ..model.robot import G0, T3KR
-from .sampling import HW_OPTIONAL, HW_RANGES, RANGES, check_ranges, hw_fixed, min_a_max_g, sample_scenarios  # noqa: F401
-from ..sim.scenarios import Scenario, validate
+from ..sim import controllers as ctl
+from ..sim.metrics import landing_error, peak_torque, rmse_cartesian, rmse_joint, saturation_fraction
 from ..sim.plant import substeps_for
-from ..sim.simulation import simulate
-from ..model.trajectory import default_horizon, task_plan
+from ..sim.scenarios import Scenario, validate
+from ..sim.simulation import schedule_phases
+from .batch import chunk_size, run_batch
+from .statistics import describe
+from .sampling import HW_OPTIONAL, HW_RANGES, RANGES, check_ranges, hw_fixed, min_a_max_g, sample_scenarios  # noqa: F401
 
 METRICS = ("rmse_cartesian", "rmse_joint", "peak_torque", "saturation_fraction", "landing_error", "diverged")
 
@@ -49,22 +46,11 @@ METRICS = ("rmse_cartesian", "rmse_joint", "peak_torque", "saturation_fraction",
 # --------------------------------------------------------------------------- the runs
 
 
-def _run_metrics(robot, controller, gains, sc, i, key, n_steps, exact_sign, substeps=1):
-    """One run: its task at sc.a_max, the closed loop (`substeps` RK4 steps per period), the metrics."""
-    task = task_plan(sc.a_max, robot, n_steps=n_steps)  # evaluated inside the loop: no per-run arrays
-    out = simulate(
-        robot,
-        controller,
-        gains,
-        sc,
-        jax.random.fold_in(key, i),
-        task,
-        exact_sign=exact_sign,
-        record=False,
-        substeps=substeps,
-    )
+def run_metrics(out, task):
+    """What a study keeps of one run (`batch.run_batch`'s reducer): RMSE_Tc, RMSE_J, peak torque,
+    saturation, landing error (NaN for a throw past a short horizon) and diverged."""
     rc, rj = rmse_cartesian(out), rmse_joint(out)
-    released = (task.release_index >= 0) & (task.release_index < n_steps)  # a short horizon may cut throws
+    released = (task.release_index >= 0) & (task.release_index < task.n_steps)  # a short horizon may cut throws
     diverged = out.diverged | ~jnp.isfinite(rc) | ~jnp.isfinite(rj)
     return dict(
         rmse_cartesian=rc,
@@ -73,13 +59,6 @@ def _run_metrics(robot, controller, gains, sc, i, key, n_steps, exact_sign, subs
         saturation_fraction=saturation_fraction(out),
         landing_error=jnp.where(released, landing_error(out), jnp.nan),
         diverged=diverged,
-    )
-
-
-@partial(jax.jit, static_argnums=(1, 6, 7, 8))
-def _chunk(robot, controller, gains, sc, idx, key, n_steps, exact_sign, substeps=1):
-    return jax.vmap(lambda s, i: _run_metrics(robot, controller, gains, s, i, key, n_steps, exact_sign, substeps))(
-        sc, idx
     )
 
 
@@ -95,7 +74,7 @@ class MonteCarlo(NamedTuple):
     chunk: int
 
 
-def _gains_for(controllers, gains):
+def _gains_for(controllers, gains, phases=1):
     gains = dict(gains or {})
     if len(controllers) == 1 and gains and not set(gains) & set(ctl.NAMES):
         gains = {controllers[0]: gains}  # a flat gains dict of the only law
@@ -104,15 +83,9 @@ def _gains_for(controllers, gains):
         raise ValueError(
             f"gains given for {', '.join(map(str, extra))}, not among the controllers {', '.join(controllers)}"
         )
-    return {c: ctl.validate_gains(c, dict(gains[c]) if c in gains else ctl.paper_gains(c)) for c in controllers}
-
-
-def _gather(x):
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
-        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
-    return np.asarray(x)
+    if phases > 1 and any(c not in gains for c in controllers):
+        raise ValueError("a gain schedule needs scheduled gains for every controller (Table 2's are constant)")
+    return {c: ctl.validate_gains(c, dict(gains[c]) if c in gains else ctl.paper_gains(c), phases) for c in controllers}
 
 
 def check_scenarios(scenarios: Scenario) -> int:
@@ -141,13 +114,6 @@ def check_scenarios(scenarios: Scenario) -> int:
             f"{min_a_max_g():.4f} G ({low.size} run(s) in all)"
         )
     return n
-
-
-def chunk_size(n: int, chunk: int | None, n_devices: int) -> int:
-    """Runs per vmapped call: min(chunk or n, n) rounded up to a multiple of the device count."""
-    positive_int(chunk, "chunk", none_ok=True, hint=" or None")
-    c = min(chunk or n, n)
-    return -(-c // n_devices) * n_devices
 
 
 def _check_done(done: dict, controllers, n: int, c: int) -> dict:
@@ -189,8 +155,9 @@ def monte_carlo(
     progress: Callable | None = None,
     done: dict | None = None,
     on_chunk: Callable | None = None,
+    schedule: str | None = None,
 ) -> MonteCarlo:
-    """Simulate every scenario of the batch with every law of `controllers`.
+    """Simulate every scenario of the batch with every law of `controllers` (`batch.run_batch`).
 
     controllers: a name or a sequence of names; gains: {name: gains} (missing laws get
     Table 2's `paper_gains`; None: all Table 2; a flat dict is accepted for one law);
@@ -206,64 +173,34 @@ def monte_carlo(
     study resumed this way ends with the same numbers. on_chunk(controller, start, metrics)
     is called after each chunk run here (it may raise to stop the study; the chunks passed
     to it are complete). timing counts only the chunks run here (runs_per_s None if none).
-    Two-mass joints are integrated with the RK4 substeps that resolve the stiffest run of the
-    batch (`substeps_for`; 1 for rigid joints and for S1-hw's stiffness range).
-    ValueError for bad controllers, gains or scenarios (`check_scenarios`).
+    Two-mass joints get the RK4 substeps of the stiffest run (`substeps_for`: 1 for S1-hw's
+    range). schedule: every law's gains over the task's phases (`dj.load_schedule`). ValueError for bad controllers, gains or scenarios (`check_scenarios`).
     """
     controllers = _law_names(controllers)
-    gains = _gains_for(controllers, gains)
+    gains = _gains_for(controllers, gains, schedule_phases(schedule))
     robot = robot or T3KR()
     n = check_scenarios(scenarios)
     n_sub = substeps_for(robot, scenarios)  # RK4 substeps that resolve the stiffest run's joint mode (1: rigid)
     positive_int(n_steps, "n_steps", none_ok=True)
-    n_steps = int(n_steps or default_horizon())
     devices = list(devices or jax.devices())
     nd = len(devices)
     c = chunk_size(n, chunk, nd)
-    starts = range(0, n, c)
     done = _check_done(done or {}, controllers, n, c)
-    sharding = batch_sharding(c, devices)
-    host = jax.tree_util.tree_map(np.asarray, scenarios)
-
-    def batch(start):
-        idx = pad_index(n, c, start)  # a last short chunk repeats the last run
-        sub = jax.tree_util.tree_map(lambda a: a[idx], host)
-        return put_batch(sub, sharding), put_batch(idx.astype(np.int32), sharding)
-
     runs, summary, timing = {}, {}, {}
     for name in controllers:
-        parts = {s: {k: np.asarray(v) for k, v in m.items()} for s, m in done.get(name, {}).items()}
-        todo = [s for s in starts if s not in parts]
-        g = {k: jnp.asarray(v, float) for k, v in gains[name].items()}
-        t0 = t1 = time.perf_counter()
-        if todo:
-            sc0, i0 = batch(todo[0])
-            fn = _chunk.lower(robot, name, g, sc0, i0, key, n_steps, exact_sign, n_sub).compile()
-            t1 = time.perf_counter()
-        for j, start in enumerate(todo):
-            sc_b, i_b = (sc0, i0) if j == 0 else batch(start)
-            m = min(c, n - start)
-            parts[start] = {k: _gather(v)[:m] for k, v in fn(robot, g, sc_b, i_b, key).items()}
-            if on_chunk is not None:
-                on_chunk(name, start, parts[start])
-            if progress is not None:
-                progress(name, sum(min(c, n - s) for s in parts), n, time.perf_counter() - t1)
-        t2 = time.perf_counter()
-        runs[name] = {k: np.concatenate([parts[s][k] for s in starts]) for k in METRICS}
+        prior = {s: {k: np.asarray(v) for k, v in m.items()} for s, m in done.get(name, {}).items()}
+        hooks = dict(
+            on_chunk=None if on_chunk is None else (lambda start, m, name=name: on_chunk(name, start, m)),
+            progress=None if progress is None else (lambda d, total, el, name=name: progress(name, d, total, el)),
+        )
+        runs[name], tm = run_batch(
+            robot, name, gains[name], scenarios, key, n, n_steps=n_steps, chunk=c, schedule=schedule,
+            exact_sign=exact_sign, substeps=n_sub, reduce=run_metrics, devices=devices, done=prior, **hooks
+        )  # fmt: skip
         summary[name] = summarize(runs[name])
-        ran = sum(min(c, n - s) for s in todo)
-        timing[name] = dict(compile_s=t1 - t0, run_s=t2 - t1, runs_per_s=ran / (t2 - t1) if ran else None)
+        rate = tm["ran"] / tm["run_s"] if tm["ran"] else None
+        timing[name] = dict(compile_s=tm["compile_s"], run_s=tm["run_s"], runs_per_s=rate)
     return MonteCarlo(runs, summary, timing, nd, c)
-
-
-def _stats(x):
-    x = np.asarray(x, float)
-    x = x[np.isfinite(x)]
-    if x.size == 0:
-        return dict(mean=None, median=None, p95=None, max=None)
-    return dict(
-        mean=float(np.mean(x)), median=float(np.median(x)), p95=float(np.percentile(x, 95)), max=float(np.max(x))
-    )
 
 
 def summarize(runs: dict) -> dict:
@@ -279,12 +216,12 @@ def summarize(runs: dict) -> dict:
         "n_runs": int(div.size),
         "n_diverged": int(div.sum()),
         "diverged_runs": np.flatnonzero(div).tolist(),
-        "rmse_cartesian_mm": _stats(runs["rmse_cartesian"][ok]),
-        "rmse_joint_deg": _stats(runs["rmse_joint"][ok]),
-        "peak_motor_torque_Nm": _stats(np.max(runs["peak_torque"][ok], axis=-1) if ok.any() else []),
-        "saturation_fraction": _stats(runs["saturation_fraction"][ok]),
-        "landing_error_mm": _stats(land.ravel()),
-        "landing_error_worst_mm": _stats(worst),
+        "rmse_cartesian_mm": describe(runs["rmse_cartesian"][ok]),
+        "rmse_joint_deg": describe(runs["rmse_joint"][ok]),
+        "peak_motor_torque_Nm": describe(np.max(runs["peak_torque"][ok], axis=-1) if ok.any() else []),
+        "saturation_fraction": describe(runs["saturation_fraction"][ok]),
+        "landing_error_mm": describe(land.ravel()),
+        "landing_error_worst_mm": describe(worst),
     }
 
 

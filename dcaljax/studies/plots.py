@@ -32,6 +32,38 @@ def _runs(flag):
     return list(zip(edges[:-1], edges[1:]))
 
 
+def _task_legend():
+    """Fig. 2's legend entries."""
+    return [
+        Line2D([], [], color=CARRY, lw=2, label="object carried"),
+        Line2D([], [], color=EMPTY, lw=2, label="no payload"),
+        Line2D([], [], color=FLIGHT, lw=1, ls="--", label="ballistic flight"),
+        Line2D([], [], color="k", marker="o", ls="", label="picks $P_1..P_8$"),
+        Line2D([], [], color=ORANGE, marker="^", ls="", label="releases $P_{r1}..P_{r8}$"),
+        Line2D([], [], color="tab:purple", marker="*", ms=12, ls="", label="target $P_f$"),
+        Line2D([], [], color="k", marker="s", ls="", label="home $P_0$"),
+    ]
+
+
+def _name_points(ax3, ax2, geo, P_r, target):
+    """Fig. 2's labels: in 3D the picks at the rows' ends, P0 and P_f; the top view names every point."""
+    for i in (0, 3, 4, 7):
+        ax3.text(*geo.picks[i] + [0, 0, -0.035], f"P{i + 1}", fontsize=7, ha="center", va="top")
+    ax3.text(*geo.P0 + [0, 0, 0.03], "P0", fontsize=8, ha="center")
+    ax3.text(*target + [0, 0, 0.05], r"$P_f$", fontsize=11, ha="center")
+    for i, (p, r) in enumerate(zip(geo.picks, P_r)):
+        ax2.annotate(f"P{i + 1}", p[:2], xytext=(-16, 5), textcoords="offset points", fontsize=8)
+        ax2.annotate(
+            f"Pr{i + 1}",
+            r[:2],
+            xytext=(-8, 7 if (r[1] > 0) == (i >= 4) else -13),
+            textcoords="offset points",
+            fontsize=8,
+            color=ORANGE,
+        )
+    ax2.annotate("P0", geo.P0[:2], xytext=(6, -4), textcoords="offset points", fontsize=8)
+
+
 def plot_task(task: Task, path, geo: TaskGeometry | None = None):
     """Fig. 2: the P&T reference path in 3D (red: object carried, task.obj >= 0; green: empty),
     picks P_1..P_8, release points P_r1..P_r8, target P_f and the eight ballistic flights from the
@@ -66,23 +98,7 @@ def plot_task(task: Task, path, geo: TaskGeometry | None = None):
         ax3.scatter(*pts.T, color=c, marker=mk, s=size, depthshade=False, zorder=5)
         ax2.scatter(*pts[:, :2].T, color=c, marker=mk, s=size, zorder=5)
 
-    # 3D: name the picks at the rows' ends, P0 and P_f; the top view names every point.
-    for i in (0, 3, 4, 7):
-        ax3.text(*geo.picks[i] + [0, 0, -0.035], f"P{i + 1}", fontsize=7, ha="center", va="top")
-    ax3.text(*geo.P0 + [0, 0, 0.03], "P0", fontsize=8, ha="center")
-    ax3.text(*target + [0, 0, 0.05], r"$P_f$", fontsize=11, ha="center")
-    for i, (p, r) in enumerate(zip(geo.picks, P_r)):
-        ax2.annotate(f"P{i + 1}", p[:2], xytext=(-16, 5), textcoords="offset points", fontsize=8)
-        ax2.annotate(
-            f"Pr{i + 1}",
-            r[:2],
-            xytext=(-8, 7 if (r[1] > 0) == (i >= 4) else -13),
-            textcoords="offset points",
-            fontsize=8,
-            color=ORANGE,
-        )
-    ax2.annotate("P0", geo.P0[:2], xytext=(6, -4), textcoords="offset points", fontsize=8)
-
+    _name_points(ax3, ax2, geo, P_r, target)
     lo, hi = np.concatenate([X] + flights).min(0), np.concatenate([X] + flights).max(0)
     ax3.set_box_aspect((hi - lo) * [1, 2, 2.5])  # y and z stretched so the workspace part is legible
     ax3.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)")
@@ -95,16 +111,7 @@ def plot_task(task: Task, path, geo: TaskGeometry | None = None):
     ax2.set_aspect("equal")
     ax2.set(xlabel="x (m)", ylabel="y (m)", title=f"Top view (x-y); flights continue to $P_f$ at x = {target[0]:.2f} m")
     ax2.grid(alpha=0.3)
-    handles = [
-        Line2D([], [], color=CARRY, lw=2, label="object carried"),
-        Line2D([], [], color=EMPTY, lw=2, label="no payload"),
-        Line2D([], [], color=FLIGHT, lw=1, ls="--", label="ballistic flight"),
-        Line2D([], [], color="k", marker="o", ls="", label="picks $P_1..P_8$"),
-        Line2D([], [], color=ORANGE, marker="^", ls="", label="releases $P_{r1}..P_{r8}$"),
-        Line2D([], [], color="tab:purple", marker="*", ms=12, ls="", label="target $P_f$"),
-        Line2D([], [], color="k", marker="s", ls="", label="home $P_0$"),
-    ]
-    fig.legend(handles=handles, loc="outside lower center", ncol=7, fontsize=9, frameon=False)
+    fig.legend(handles=_task_legend(), loc="outside lower center", ncol=7, fontsize=9, frameon=False)
     fig.suptitle(
         f"Fig. 2 - pick-and-throw reference, a_max = {_a_max_of(task) / G0:.1f} G, "
         f"duration {float(task.duration):.2f} s"

@@ -34,6 +34,7 @@ NOMINAL = {"hw": ("S1-hw", "S2-hw"), "rigid": ("S1", "S2")}
 TRAIN_RANGES = {"torque_bw_hz": (700.0, 1300.0)}  # Hz: S1-hw's 1 kHz current loop +- 30 %
 N_DRAWS = 6  # default training draws besides the two nominal scenarios
 TRAIN_SALT, VALIDATE_SALT = 7_001, 9_002
+RISK_HW = "cvar:0.25"  # the default risk on the hardware plant (docs/RESULTS.md section 5)
 
 
 # The unfavourable end of each hardware range for a training corner (`corner`): one more sample of
@@ -105,3 +106,21 @@ def validation_around(sc, seed: int, n: int):
     (`draws_around`, its bandwidth held as the default validation holds S1-hw's)."""
     k = jax.random.fold_in(jax.random.key(seed), VALIDATE_SALT)
     return draws_around(sc, jax.random.fold_in(k, 0), n, bandwidth=False), jax.random.fold_in(k, 1)
+
+
+def training(nominal, seed: int, draws: int = 0, corners: bool = False, label: str | None = None) -> tuple[list, tuple]:
+    """(scenarios, names) trained on: the named scenarios `nominal` (names) plus `draws` hardware
+    training draws, or one Scenario `nominal` (a scenario file's, named `label`) plus `draws`
+    draws around it (`training_around`); with `corners`, the training corner (`corner`) of each
+    nominal scenario last. Named scenarios stay names where nothing is added."""
+    if not isinstance(nominal, (tuple, list)):  # a scenario file's scenario
+        scs, names = training_around(nominal, seed, draws, label)
+        return (scs + [corner(nominal)], names + (f"{label}-corner",)) if corners else (scs, names)
+    names = list(nominal)
+    scs = [dj.scenario(s) for s in names] if draws or corners else names
+    if draws:
+        drawn, dnames = training_set("hw", seed, draws)
+        scs, names = scs + drawn[2:], names + list(dnames[2:])
+    if corners:
+        scs, names = scs + [corner(dj.scenario(s)) for s in nominal], names + [f"{s}-corner" for s in nominal]
+    return scs, tuple(names)

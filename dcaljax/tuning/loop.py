@@ -115,6 +115,42 @@ def _lr_like(m) -> dict:
     return {k: m[k] for k in ("lr", "mu", "sigma") if k in m and isinstance(m[k], float)}
 
 
+def _account(state: dict, m: dict, ev, names, t_start: float, steps: int, time_limit) -> None:
+    """state after one step of the method (its new state m, its Eval ev): counts, the rejected-step
+    stop rule, the best point, the time limit and the history row."""
+    state["m"] = m
+    state["step"] += 1
+    state["rollouts"] += ev.rollouts
+    state["jacobians"] += ev.jacobians
+    if ev.rejected:
+        state["n_rejected"] += 1
+        state["consecutive_rejects"] += 1
+        if state["consecutive_rejects"] >= MAX_REJECTS:
+            state["stopped"] = f"{MAX_REJECTS} consecutive rejected steps"
+    else:
+        state["consecutive_rejects"] = 0
+    if ev.accepted and ev.loss < state["best_loss"]:
+        state.update(best_u=m["u"], best_loss=ev.loss, best_step=state["step"])
+    state["elapsed_s"] = time.perf_counter() - t_start
+    if time_limit is not None and state["elapsed_s"] >= time_limit and state["step"] < steps:
+        state["stopped"] = f"time limit {time_limit:g} s"
+    state["history"].append(
+        _row(state["step"], ev, names, _lr_like(m), state["elapsed_s"], state["rollouts"], state["jacobians"])
+    )
+
+
+def _progress(ev, names) -> str:
+    """The progress line's account of a step: loss, training RMSE_Tc, peak torque, the method's info."""
+    t = scalar_terms(ev.terms, names)
+    rm = " ".join(f"{k[8:]} {v:.4f}" for k, v in t.items() if k.startswith("rmse_tc_"))
+    return (
+        f"loss {ev.loss:.5g}"
+        + (f" | RMSE_Tc mm {rm}" if rm else "")
+        + (f" | peak {t['peak_motor']:.1f} N m" if "peak_motor" in t else "")
+        + (f" | {ev.info}" if ev.info else "")
+    )
+
+
 def run(
     method: Method,
     obj,
@@ -144,36 +180,10 @@ def run(
         if should_stop is not None and should_stop():
             break
         m, ev = method.step(obj, state["m"], opts)
-        state["m"] = m
-        state["step"] += 1
-        state["rollouts"] += ev.rollouts
-        state["jacobians"] += ev.jacobians
-        if ev.rejected:
-            state["n_rejected"] += 1
-            state["consecutive_rejects"] += 1
-            if state["consecutive_rejects"] >= MAX_REJECTS:
-                state["stopped"] = f"{MAX_REJECTS} consecutive rejected steps"
-        else:
-            state["consecutive_rejects"] = 0
-        if ev.accepted and ev.loss < state["best_loss"]:
-            state.update(best_u=m["u"], best_loss=ev.loss, best_step=state["step"])
-        state["elapsed_s"] = time.perf_counter() - t_start
-        if time_limit is not None and state["elapsed_s"] >= time_limit and state["step"] < steps:
-            state["stopped"] = f"time limit {time_limit:g} s"
-        state["history"].append(
-            _row(state["step"], ev, names, _lr_like(m), state["elapsed_s"], state["rollouts"], state["jacobians"])
-        )
+        _account(state, m, ev, names, t_start, steps, time_limit)
         rate = (time.perf_counter() - t_run) / max(state["step"] - step_run, 1)
-        t = scalar_terms(ev.terms, names)
-        rm = " ".join(f"{k[8:]} {v:.4f}" for k, v in t.items() if k.startswith("rmse_tc_"))
-        msg = (
-            f"loss {ev.loss:.5g}"
-            + (f" | RMSE_Tc mm {rm}" if rm else "")
-            + (f" | peak {t['peak_motor']:.1f} N m" if "peak_motor" in t else "")
-            + (f" | {ev.info}" if ev.info else "")
-        )
         log(
-            f"{tag}step {state['step']}/{steps} {msg} | {state['elapsed_s']:.0f} s, "
+            f"{tag}step {state['step']}/{steps} {_progress(ev, names)} | {state['elapsed_s']:.0f} s, "
             f"{rate:.2f} s/step, ETA {rate * (steps - state['step']):.0f} s"
         )
         if save is not None and (state["step"] % every == 0 or state["step"] >= steps or state["stopped"]):

@@ -80,6 +80,25 @@ class GainSpace(NamedTuple):
         return g
 
 
+def _bounds_of(k, g0, bounds, box, per_joint, phased):
+    """(lo, hi) of tuned gain k at base value g0 (its explicit bound, else the box about its
+    largest value, else None); ValueError where the gain cannot be tuned in log space or its base
+    lies outside the bounds."""
+    if g0.ndim > phased and not per_joint:
+        raise ValueError(f"gain {k} is per joint ({g0.tolist()}); tune it with per_joint=True")
+    if not np.all(g0 > 0):
+        raise ValueError(f"tuned gain {k} must be positive (log space), got {g0.tolist()!r}")
+    b = bounds.get(k, (float(g0.max()) / box, float(g0.max()) * box) if box else None)
+    if b is None:
+        return None
+    lo, hi = float(b[0]), float(b[1])
+    if not (0 < lo < hi < math.inf):
+        raise ValueError(f"bounds of {k} must satisfy 0 < lo < hi < inf, got {b!r}")
+    if not np.all((lo < g0) & (g0 < hi)):
+        raise ValueError(f"gain {k} = {g0.tolist()!r} lies outside its bounds ({lo!r}, {hi!r})")
+    return (lo, hi)
+
+
 def make_space(
     controller: str,
     base: dict | None = None,
@@ -121,22 +140,7 @@ def make_space(
         raise ValueError(f"bounds given for gain(s) not tuned: {', '.join(bad)}")
     if box is not None and not (math.isfinite(box) and box > 1):
         raise ValueError(f"box factor must be finite and > 1, got {box!r}")
-    out = []
-    for k in names:
-        g0 = np.asarray(base[k], float)
-        if g0.ndim > phased and not per_joint:
-            raise ValueError(f"gain {k} is per joint ({g0.tolist()}); tune it with per_joint=True")
-        if not np.all(g0 > 0):
-            raise ValueError(f"tuned gain {k} must be positive (log space), got {g0.tolist()!r}")
-        b = bounds.get(k, (float(g0.max()) / box, float(g0.max()) * box) if box else None)
-        if b is not None:
-            lo, hi = float(b[0]), float(b[1])
-            if not (0 < lo < hi < math.inf):
-                raise ValueError(f"bounds of {k} must satisfy 0 < lo < hi < inf, got {b!r}")
-            if not np.all((lo < g0) & (g0 < hi)):
-                raise ValueError(f"gain {k} = {g0.tolist()!r} lies outside its bounds ({lo!r}, {hi!r})")
-            b = (lo, hi)
-        out.append(b)
+    out = [_bounds_of(k, np.asarray(base[k], float), bounds, box, per_joint, phased) for k in names]
     frozen = lambda v: tuple(frozen(x) for x in np.asarray(v, float)) if np.ndim(v) else float(v)
     return GainSpace(
         controller, tuple(names), tuple((k, frozen(base[k])) for k in law), tuple(out), bool(per_joint), int(phases)

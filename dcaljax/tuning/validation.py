@@ -4,26 +4,23 @@
     s = summarize(runs, tau_max)                     mean / p95 / max RMSE_Tc, diverged, within limit
 
 Draw i runs its own P&T task (at its a_max) with the noise key fold_in(key, i), as in
-`dcaljax.studies.montecarlo`, record=False, vmapped in chunks sharded over the host devices; gains may
-be scheduled (`schedule`), which the Monte Carlo module does not run.
+`dcaljax.studies.montecarlo`, record=False, through the one batched driver (`batch.run_batch`);
+gains may be scheduled (`schedule`).
 """
 
 from __future__ import annotations
 
-from functools import partial
-
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 import dcaljax as dj
-from dcaljax.sim.plant import substeps_for
-from dcaljax.model.trajectory import default_horizon, task_plan
+from dcaljax.studies.batch import run_batch
+from dcaljax.studies.statistics import describe
 
 
-def _one(robot, controller, gains, sc, key, n_steps, schedule, substeps):
-    task = task_plan(sc.a_max, robot, n_steps=n_steps)
-    out = dj.simulate(robot, controller, gains, sc, key, task, record=False, schedule=schedule, substeps=substeps)
+def draw_metrics(out, task):
+    """What the validation keeps of a draw (`run_batch`'s reducer): RMSE_Tc (NaN if diverged),
+    the peak motor torque (max over joints), diverged."""
     rc = dj.rmse_cartesian(out)
     bad = out.diverged | ~jnp.isfinite(rc)
     return {
@@ -31,11 +28,6 @@ def _one(robot, controller, gains, sc, key, n_steps, schedule, substeps):
         "peak_motor": jnp.where(bad, jnp.nan, jnp.max(dj.peak_torque(out))),
         "diverged": bad,
     }
-
-
-@partial(jax.jit, static_argnums=(1, 5, 6, 7))
-def _chunk(robot, controller, gains, scs, keys, n_steps, schedule, substeps):
-    return jax.vmap(lambda s, k: _one(robot, controller, gains, s, k, n_steps, schedule, substeps))(scs, keys)
 
 
 def held_out(
@@ -52,29 +44,26 @@ def held_out(
     progress=None,
 ) -> dict:
     """Per-draw metrics (numpy (n,)) of `gains` on the batched Scenario scs with noise keys
-    fold_in(key, i): rmse_tc (mm, NaN if diverged), peak_motor (N m, max over joints), diverged.
-    progress(done, total) after each chunk. Not jittable (it loops over chunks on the host)."""
+    fold_in(key, i): rmse_tc (mm, NaN if diverged), peak_motor (N m, max over joints), diverged
+    (`batch.run_batch` in chunks of `chunk`). progress(done, total) after each chunk. Not
+    jittable (it loops over chunks on the host)."""
     n = int(np.shape(scs.a_max)[0])
-    c = max(1, min(int(chunk), n))
-    nd = jax.device_count()
-    c = -(-c // nd) * nd
-    n_steps = int(n_steps or default_horizon())
-    sub = substeps or substeps_for(robot, scs)
-    g = {k: jnp.asarray(v, float) for k, v in gains.items()}
-    host = jax.tree_util.tree_map(np.asarray, scs)
-    parts = []
-    for start in range(0, n, c):
-        idx = np.minimum(np.arange(start, start + c), n - 1)  # the last chunk padded with its last draw
-        sc_b = jax.tree_util.tree_map(lambda a: a[idx], host)
-        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.asarray(idx))
-        sc_b, keys = dj.shard_batch((sc_b, keys), c)
-        m = min(c, n - start)
-        parts.append(
-            {k: np.asarray(v)[:m] for k, v in _chunk(robot, controller, g, sc_b, keys, n_steps, schedule, sub).items()}
-        )
-        if progress is not None:
-            progress(start + m, n)
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    prog = None if progress is None else (lambda d, total, _: progress(d, total))
+    runs, _ = run_batch(
+        robot,
+        controller,
+        gains,
+        scs,
+        key,
+        n,
+        n_steps=n_steps,
+        chunk=chunk,
+        schedule=schedule,
+        substeps=substeps,
+        reduce=draw_metrics,
+        progress=prog,
+    )
+    return runs
 
 
 def summarize(runs: dict, tau_max: float) -> dict:
@@ -82,17 +71,16 @@ def summarize(runs: dict, tau_max: float) -> dict:
     diverge (None if all did), p95 / mean, and within_limit: the fraction of all draws that did
     not diverge and kept the peak motor torque <= tau_max."""
     div = np.asarray(runs["diverged"], bool)
-    rm = np.asarray(runs["rmse_tc"], float)[~div]
     pk = np.asarray(runs["peak_motor"], float)
     ok = ~div & (np.where(div, np.inf, pk) <= tau_max)
-    st = lambda f: float(f(rm)) if rm.size else None
-    mean, p95 = st(np.mean), st(lambda x: np.percentile(x, 95))
+    d = describe(np.asarray(runs["rmse_tc"], float)[~div], ("mean", "p95", "max"))
+    mean, p95 = d["mean"], d["p95"]
     return dict(
         n=int(div.size),
         n_diverged=int(div.sum()),
         rmse_tc_mean=mean,
         rmse_tc_p95=p95,
-        rmse_tc_max=st(np.max),
+        rmse_tc_max=d["max"],
         p95_over_mean=(p95 / mean if mean else None),
         within_limit=float(ok.mean()),
         peak_motor_max=float(np.max(pk[~div])) if (~div).any() else None,

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import arise, arise_r, dcal, dcal_sliding, deflection, normalised, rdcal_ag
+from ...rules import FINITE, NON_NEGATIVE, NOT_NAN, POSITIVE, broken, first_broken
 from .base import Controller, Meas, Model, Ref, sgn
 
 _LAWS = {
@@ -23,7 +24,7 @@ NAMES = tuple(_LAWS)
 PAPER_LAWS = ("dcal", "arise", "rdcal_ag")  # the paper's three laws (Table 3)
 PAPER = (*PAPER_LAWS, "dcal_sliding")  # and the Fig. 11 ablation
 
-POSITIVE = ("eps", "k_hat")  # gains that must be > 0 (the others >= 0)
+POSITIVE_GAINS = ("eps", "k_hat")  # gains that must be > 0 (the others >= 0)
 INF_OK = ("k_hat",)  # gains that may be inf (k_hat = inf: no deflection feedforward)
 EPS_SIGN = 0.05  # width of the smooth sign tanh(x/eps), in the units of e_v (rad/s); docs/MODEL.md
 
@@ -125,21 +126,22 @@ def validate_gains(name: str, gains, phases: int = 1) -> dict:
             raise ValueError(f"gain {k} of {name} must be a real number, got {v!r}") from None
         if isinstance(v, (list, tuple)) and any(isinstance(x, (bool, np.bool_, str)) for x in v):
             raise ValueError(f"gain {k} of {name} must be a real number, got {v!r}")
-        if np.any(np.isnan(a)) or (k not in INF_OK and not np.all(np.isfinite(a))):
-            raise ValueError(f"gain {k} of {name} is not finite: {v!r}")
-        if np.any(a < 0) or (k in POSITIVE and np.any(a <= 0)):
-            raise ValueError(f"gain {k} of {name} must be {'positive' if k in POSITIVE else 'non-negative'}, got {v!r}")
+        rule = first_broken(gain_rules(k), a)
+        if rule is not None:
+            raise ValueError(f"gain {k} of {name} {rule.what}, got {v!r}")
     return gains
 
 
+def gain_rules(k: str) -> tuple:
+    """The domain of gain k (`rules.Rule`s): finite (k_hat may be inf), non-negative, eps and k_hat
+    positive; behind both `validate_gains` and `gains_out_of_domain`."""
+    return (NOT_NAN if k in INF_OK else FINITE, NON_NEGATIVE) + ((POSITIVE,) if k in POSITIVE_GAINS else ())
+
+
 def gains_out_of_domain(gains: dict):
-    """The jitted path's `validate_gains`: True where a gain is not finite (inf allowed for
-    k_hat), negative, or eps, k_hat <= 0, so that `simulate` flags the run as diverged instead
-    of returning a plausible number."""
-    bad = [
-        jnp.any((jnp.isnan(v) if k in INF_OK else ~jnp.isfinite(v)) | (v < 0) | ((k in POSITIVE) & (v <= 0)))
-        for k, v in ((k, jnp.asarray(v)) for k, v in gains.items())
-    ]
+    """The jitted path's `validate_gains` (the same `gain_rules`): True where a gain is outside its
+    domain, so that `simulate` flags the run as diverged instead of returning a plausible number."""
+    bad = [broken(gain_rules(k), v) for k, v in gains.items()]
     return jnp.any(jnp.stack(bad)) if bad else jnp.zeros((), bool)
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ... import lm
 from .base import Eval, finite, floats, sample_around
 
 DEFAULTS = dict(warmup=3, popsize=16, sigma=1.0, mu0=1e-2, mu_up=1e3, max_step=2.0, mu_min=1e-12, seed=0)
@@ -81,19 +82,9 @@ def _warmup_step(obj, st, opts):
 
 
 def candidates(g, H, mu, factors, max_step):
-    """LM steps for the dampings mu x factors, each clipped to 2-norm max_step: (len(factors), n)."""
-    g, H = np.asarray(g), np.asarray(H)
-    s = max(float(np.max(np.diag(H))), 1e-300)
-    out = []
-    for f in factors:
-        A = H + (mu * f * s) * np.eye(len(g))
-        try:
-            d = -np.linalg.solve(A, g)
-        except np.linalg.LinAlgError:
-            d = -g / (mu * f * s)
-        nrm = float(np.linalg.norm(d))
-        out.append(d * min(1.0, max_step / nrm) if nrm > 0 else d)
-    return np.asarray(out)
+    """LM steps for the dampings mu x factors (Levenberg's scaling), each clipped to 2-norm
+    max_step: (len(factors), n)."""
+    return np.asarray([lm.clip(lm.step(g, H, lm.levenberg(H, mu * f)), max_step) for f in factors])
 
 
 def step(obj, st, opts):

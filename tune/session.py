@@ -10,47 +10,16 @@ import threading
 import numpy as np
 
 from dcaljax import cli
-
-
-from . import evaluate, figures, report
-
-
 from dcaljax.tuning import loop
-
-
-from dcaljax.tuning import robust
-from .checkpoint import CHECKPOINT, RESULTS, law_dir, write_history
-from .config import Config, method_options, space_of
 from dcaljax.tuning.methods import get
-from dcaljax.tuning.objective import Objective, training_keys
 from dcaljax.tuning.parameterization import from_params, to_floats, to_params
 
+from . import evaluate, figures, report
+from .checkpoint import CHECKPOINT, RESULTS, law_dir, write_history
+from .config import Config, method_options
+from .setup import problem
+
 _LOG = logging.getLogger(__name__)  # progress lines; the programs pass their own `log`
-
-
-def build_objective(cfg: Config, name):
-    """(GainSpace, Objective) of law `name` under configuration cfg."""
-    space = space_of(cfg, name)
-    if cfg.monte_carlo:
-        train, _ = evaluate.mc_scenarios(cfg)
-        names = tuple(f"mc{i}" for i in range(len(train)))
-    else:
-        train, names = robust.training(cfg)  # the named scenarios and cfg.draws hardware draws
-    obj = Objective(
-        space,
-        train,
-        n_steps=cfg.n_steps,
-        seed=cfg.seed,
-        w_tau=cfg.w_tau,
-        w_tv=cfg.w_tv,
-        tau_margin=cfg.tau_margin,
-        names=names,
-        keys=training_keys(cfg.seed, len(train)),
-        risk=cfg.risk,
-        constrain_torque=cfg.constrain_torque,
-        robot=robust.robot(cfg),
-    )
-    return space, obj
 
 
 def _never():
@@ -78,12 +47,13 @@ def _start(cfg, name, space, obj, out, tag, log):
 
 
 def tune_law(
-    cfg: Config, name, out: cli.OutputFolder, state=None, log=_LOG.info, halt_after=None, should_stop=_never
+    cfg: Config, pb, out: cli.OutputFolder, state=None, log=_LOG.info, halt_after=None, should_stop=_never
 ) -> dict | None:
-    """Tune law `name` into `out` (continuing checkpoint `state` if given); returns the results
-    of its held-out evaluation, or None when halted or stopped before the end."""
+    """Tune the law of Problem pb into `out` (continuing checkpoint `state` if given); returns the
+    results of its held-out evaluation, or None when halted or stopped before the end."""
+    name, space = pb.controller, pb.space
     sub = law_dir(cfg, name)
-    space, obj = build_objective(cfg, name)
+    obj = pb.objective()
     tag = f"[{name}] " if len(cfg.controllers) > 1 else ""
     if state is not None:
         log(f"{tag}resuming {cfg.method} at step {state['step']}")
@@ -96,7 +66,7 @@ def tune_law(
             write_history(f, s["history"])
 
     # compiles on the core the loop leaves idle (a run halted as if killed never evaluates)
-    pre = threading.Thread(target=evaluate.prepare, args=(cfg, name, space, obj))
+    pre = threading.Thread(target=evaluate.prepare, args=(pb, obj, cfg.plots))
     if halt_after is None:
         pre.start()
     try:
@@ -123,21 +93,22 @@ def tune_law(
         return None  # interrupted before the evaluation: the checkpoint holds the last step
     if state["stopped"]:
         log(f"{tag}stopped early: {state['stopped']}")
-    return _finish(cfg, name, space, obj, state, out, log, should_stop)
+    return _finish(cfg, pb, obj, state, out, log, should_stop)
 
 
-def _finish(cfg, name, space, obj, state, out, log, should_stop):
-    """Evaluate law `name`'s best point and write its files; the results (None: stopped)."""
+def _finish(cfg, pb, obj, state, out, log, should_stop):
+    """Evaluate the law's best point and write its files; the results (None: stopped)."""
+    name, space = pb.controller, pb.space
     best = to_floats(from_params(space, np.asarray(state["best_u"])))
     start = to_floats(from_params(space, np.asarray(state["init_u"])))
-    res = evaluate.finish(cfg, name, space, obj, start, best, state, log=log, should_stop=should_stop)
+    res = evaluate.finish(cfg, pb, obj, start, best, state, log=log, should_stop=should_stop)
     if res is None:
         return None
     files = lambda f: out.path_of(law_dir(cfg, name) + f)
-    trained = evaluate.train_names(cfg)
+    trained = evaluate.train_text(cfg, pb)
     if cfg.plots:
-        names, ev, keys, before = evaluate.held_out(cfg, space, obj)
-        figures.draw(cfg, name, state, before, best, ev, keys, files, res["tau_max"], trained, names)
+        ev, keys, before = evaluate.noise_seeds(pb, obj)
+        figures.draw(cfg, pb, state, before, best, ev, keys, files, res["tau_max"], trained)
         if res.get("validation"):
             figures.validation(res["validation"], files("validation.png"), res["tau_max"])
     res["provenance"] = cli.provenance(cli.config_to_json(cfg))
@@ -147,9 +118,12 @@ def _finish(cfg, name, space, obj, state, out, log, should_stop):
     return res
 
 
-def run(cfg: Config, out: cli.OutputFolder, states: dict, log=_LOG.info, halt_after=None, should_stop=_never) -> bool:
-    """Run (or continue) every law of cfg in out.partial from checkpoint `states` ({law: state
-    or None}); True when all are finished, False when halted or stopped."""
+def tune_all(
+    cfg: Config, file, out: cli.OutputFolder, states: dict, log=_LOG.info, halt_after=None, should_stop=_never
+) -> bool:
+    """Run (or continue) every law of cfg (file: its scenario file, `setup.read_file`) in
+    out.partial from checkpoint `states` ({law: state or None}); True when all are finished,
+    False when halted or stopped."""
     results = {}
     for name in cfg.controllers:
         done, st = os.path.join(out.partial, law_dir(cfg, name), RESULTS), states.get(name)
@@ -160,7 +134,9 @@ def run(cfg: Config, out: cli.OutputFolder, states: dict, log=_LOG.info, halt_af
             out.forget(law_dir(cfg, name) + RESULTS)
         if should_stop():
             return False
-        r = tune_law(cfg, name, out, state=st, log=log, halt_after=halt_after, should_stop=should_stop)
+        r = tune_law(
+            cfg, problem(cfg, name, file), out, state=st, log=log, halt_after=halt_after, should_stop=should_stop
+        )
         if r is None:
             return False
         results[name] = r
