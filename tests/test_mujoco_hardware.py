@@ -120,6 +120,20 @@ def test_rigid_rotor_friction_and_disturbance(robot):
         assert np.max(np.abs(a.Xdd - ref)) <= 1e-9 * np.max(np.abs(ref))
 
 
+def test_scenario_as_hardware(robot):
+    """S1-hw's fields build the elastic, lagged, rotor-behind-the-reducer model (delay, counts and noise
+    are the closed loop's, not the plant's); S1 (no hardware fields) the rigid, ideal one."""
+    m = mjcf.model(robot, "full", hardware=dj.scenario("S1-hw"))
+    assert (m.nv, m.na, m.ntendon) == (21, 4, 4)
+    np.testing.assert_allclose(m.tendon_stiffness, K)
+    np.testing.assert_allclose(m.actuator_dynprm[:, 0], 1 / (2 * np.pi * 1000.0))
+    np.testing.assert_allclose(m.body_inertia[m.body("rotor1").id], _rotor_inertia(robot))
+    rigid = mjcf.model(robot, "full", hardware=dj.scenario("S1"))
+    assert (rigid.nv, rigid.na) == (17, 0)
+    with pytest.raises(ValueError, match="theta"):
+        state.assemble(robot, m, X0, np.zeros(4), theta=np.zeros(3))
+
+
 def test_coulomb_friction_is_frictionloss(robot):
     m = mjcf.model(robot, hardware=dict(coulomb=0.4))
     np.testing.assert_array_equal(m.dof_frictionloss[state.layout(m).q], 0.4)

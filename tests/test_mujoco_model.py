@@ -93,7 +93,8 @@ def test_assembly_reads_back(robot, paper):
 
 
 def test_forward_equivalence(robot, paper):
-    """Eq. (9): MuJoCo's exact accelerations at 100 random states, torques and payloads, <= 1e-9 relative;
+    """Eq. (9): MuJoCo's exact accelerations at 100 random states, torques and payloads, <= 1e-9 relative
+    (with the paper rod's 1e-12 kg m^2 axial inertia, MuJoCo's only departure from eq. 9, in);
     the assembled states' connect residual <= 1e-12 m."""
     err, res = _equivalence(robot, paper, _states(100, 0))
     assert err <= 1e-9 and res <= 1e-12

@@ -99,6 +99,13 @@ def joint_motion(robot: T3KR, X, Xd):
     return q, qd
 
 
+def _four(v, name):
+    a = np.asarray(v, float)
+    if a.shape != (4,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be 4 finite numbers, got {v!r}")
+    return a
+
+
 def assemble(robot: T3KR, m: mujoco.MjModel, X, Xd, theta=None, thetad=None, d: mujoco.MjData | None = None):
     """(qpos, qvel) of the robot at platform pose X and velocity Xd (4,) each; theta, thetad (4,) rotor
     angles and rates of elastic joints (default q, qd: the springs unloaded). d (optional) is used
@@ -118,8 +125,8 @@ def assemble(robot: T3KR, m: mujoco.MjModel, X, Xd, theta=None, thetad=None, d: 
     qvel[L.slides], qvel[L.psi] = _nacelle_rates(fr, X, Xd)
     qvel[L.barB] = -Xd[3]
     if L.rotor is not None:
-        qpos[L.rotor] = q if theta is None else theta
-        qvel[L.rotor] = qd if thetad is None else thetad
+        qpos[L.rotor] = q if theta is None else _four(theta, "theta")
+        qvel[L.rotor] = qd if thetad is None else _four(thetad, "thetad")
     d = mujoco.MjData(m) if d is None else d
     d.qpos[:], d.qvel[:] = qpos, 0.0
     mujoco.mj_fwdPosition(m, d)
