@@ -47,25 +47,30 @@ def _dcaljax_torques(robot, task, idx):
     return np.asarray(m_tp[:, None] * W + robot.I_arm * task.qdd[idx] + robot.g * robot.m_req * jnp.cos(task.q[idx]))
 
 
-def forward_error(robot, m, n=N_STATES, seed=0) -> float:
-    """Max relative error of MuJoCo's exact Xdd against eq. (9) at n random states: poses uniform in the
-    workspace of docs/workspace.md (radius 0.35 m, z in [-1, -0.65] m, |psi| <= 0.3), Xd ~ N(0, 1.5),
-    torques ~ N(0, 100 N m), payloads in [0, 0.2] kg."""
+def forward_error(robot, m, n=N_STATES, seed=0) -> dict:
+    """Max relative error against eq. (9) of MuJoCo's exact Xdd and of mj_forward's (soft constraints) at n
+    random states: poses uniform in the workspace of docs/workspace.md (radius 0.35 m, z in [-1, -0.65] m,
+    |psi| <= 0.3), Xd ~ N(0, 1.5), torques ~ N(0, 100 N m), payloads in [0, 0.2] kg."""
     import jax
+    import mujoco
 
     from dcaljax.dynamics import cartesian_forward_dynamics
     from dcaljax.mujoco import exact
 
-    rng = np.random.default_rng(seed)
+    rng, d = np.random.default_rng(seed), mujoco.MjData(m)
     eq9 = jax.jit(lambda X, Xd, tau, m_tp: cartesian_forward_dynamics(robot, X, Xd, tau, m_tp))
-    worst = 0.0
+    worst = dict(exact=0.0, mj_forward=0.0)
     for _ in range(n):
         rad, th = 0.35 * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
         X = np.array([rad * np.cos(th), rad * np.sin(th), rng.uniform(-1.0, -0.65), rng.uniform(-0.3, 0.3)])
         Xd, tau, pl = rng.normal(0, 1.5, 4), rng.normal(0, 100, 4), rng.uniform(0, 0.2)
         ref = np.asarray(eq9(X, Xd, tau, robot.m_ip0 + pl))
-        worst = max(worst, np.max(np.abs(exact.forward(robot, m, X, Xd, tau, pl).Xdd - ref)) / np.max(np.abs(ref)))
-    return float(worst)
+        Xdd = exact.forward(robot, m, X, Xd, tau, pl, d=d).Xdd
+        mujoco.mj_forward(m, d)
+        soft = exact.platform_acceleration(m, d, d.qacc.copy())
+        for k, v in (("exact", Xdd), ("mj_forward", soft)):
+            worst[k] = max(worst[k], float(np.max(np.abs(v - ref)) / np.max(np.abs(ref))))
+    return worst
 
 
 def dcaljax_rollout(robot, task, tau_ff):
@@ -140,7 +145,11 @@ def _table(results):
             )
     for name, e in results["paper_vs_dcaljax"].items():
         print(f"{name}: paper model against dcaljax, max |d tau| = {e:.2e} N m over {results['samples'][name]} samples")
-    print(f"paper model against eq. (9), {N_STATES} random states: max relative |d Xdd| = {results['forward']:.2e}")
+    f = results["forward"]
+    print(
+        f"paper model against eq. (9), {N_STATES} random states: max relative |d Xdd| = {f['exact']:.2e} "
+        f"(exact solve), {f['mj_forward']:.2e} (mj_forward)"
+    )
     print("mj_step, RK4 0.4 ms, the S2 horizon under dcaljax's torques + joint PD:")
     for name, t in results["timing"].items():
         print(
