@@ -48,6 +48,7 @@ _EXPORTS = {
     "studies.batch": ("simulate_batch",),
     "sim.metrics": (
         "rmse_cartesian",
+        "rmse_cartesian_measured",
         "rmse_joint",
         "peak_torque",
         "saturation_fraction",

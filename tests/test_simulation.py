@@ -175,7 +175,7 @@ def _synthetic_rollout(rng, n=50):
     q = q_d + 1e-3 * rng.normal(size=(n, 4))
     mask = (np.arange(n) < 40).astype(float)
     z = jnp.zeros(())
-    summ = dj.Summary(z, z, z, jnp.zeros(4), z, z, z, jnp.zeros((8, 8)), jnp.zeros((), bool))
+    summ = dj.Summary(z, z, z, jnp.zeros(4), z, z, z, jnp.zeros((8, 8)), jnp.zeros((), bool), z)
     return dj.Rollout(
         jnp.arange(n) * 4e-4,
         q,

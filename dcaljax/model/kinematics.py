@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .linalg import spd_solve
 from .robot import T3KR
 
 _S = np.array([1.0, -1.0, -1.0, 1.0])  # bar of each chain: +1 bar B, -1 bar A
@@ -168,6 +169,21 @@ def chain_rates(ch: Chains, cs: ChainState, Xd):
     c_tt = (ddx * ddx + ddy * ddy + zd * zd - w2 * (cs.cp * cs.dx + cs.sp * cs.dy)) / ch.L
     kdx = (-cs.c * qd * qd + 2 * qd * (zd * cs.cq - a_t * cs.sq) + cs.cq * a_tt - c_tt) / cs.s
     return qd, kdx
+
+
+def pose_of_reading(ch: Chains, X, cs: ChainState, q_m, iters: int = 2):
+    """The platform pose whose closed-form IK gives the joint reading q_m (the forward model of what
+    the encoders read), by `iters` Newton steps K dX = q_m - IK(X) from the nearby pose X (cs: its
+    chain state): quadratic convergence from the true pose, whose reading differs by noise, counts
+    and the joints' deflection (two steps: below 1e-9 m for a 6e-3 rad deflection). The normal
+    equations K^T K dX = K^T dq are solved without pivoting (K is well conditioned over the
+    workspace, cond <= 39): element-wise operations only, few kernels in the closed loop's step."""
+    for _ in range(iters):
+        K = chain_jacobian(ch, cs)
+        Kt = jnp.swapaxes(K, -1, -2)
+        X = X + spd_solve(Kt @ K, jnp.einsum("...ij,...j->...i", Kt, q_m - chain_angles(cs)))
+        cs = chain_state(ch, X)
+    return X
 
 
 def ik_jacobian(robot: T3KR, X):

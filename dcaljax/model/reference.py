@@ -14,7 +14,8 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .dynamics import cartesian_regressor, small_solve
+from .dynamics import cartesian_regressor
+from .linalg import small_solve
 from .kinematics import chain_angles, chain_constants, chain_jacobian, chain_rates, chain_state
 from .trajectory import Task, TaskPlan, carried_object, plan_at
 
@@ -102,11 +103,15 @@ def _streamed(task: Task, robot, mass, ff_of, noise, schedule) -> Reference:
     n = task.t.shape[0]
     xs = (refs, task.X, noise, mass(task.obj), task.mask, jnp.arange(n)) + ((task.obj >= 0,) if schedule else ())
 
-    def at(cur, x):
-        return Step(*x[:6], x[6] if schedule else None), cur
-
+    at = streamed_at(schedule)
     first = at((), jax.tree_util.tree_map(lambda a: a[0], xs))[0]
     return Reference(first, task.Xd[0], (), xs, at, task.release_index)
+
+
+def streamed_at(schedule: bool):
+    """The `at` of a streamed reference: each step's inputs x (one element of a streamed `xs`: the
+    joint motion, X_d, noise, m_tp, mask, k and, with a schedule, the phase) are its Step."""
+    return lambda cur, x: (Step(*x[:6], x[6] if schedule else None), cur)
 
 
 def reference(task, robot, model, payloads, noise, grav, schedule: bool) -> Reference:

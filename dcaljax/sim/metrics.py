@@ -39,6 +39,14 @@ def rmse_cartesian(out: Rollout):
     return _nan_if_diverged(out, v)
 
 
+def rmse_cartesian_measured(out: Rollout):
+    """RMSE_Tc as the encoders see it (mm): eq. (15) with the platform pose the forward model gives
+    for the joints the controller read (noise, encoder counts, the joints' deflection on two-mass
+    joints with the rotor encoder) instead of the true platform. From the running Summary."""
+    s = out.summary
+    return _nan_if_diverged(out, 1e3 * jnp.sqrt(s.se_cart_m / s.n))
+
+
 def rmse_joint(out: Rollout):
     """RMSE_J = sqrt(mean(sum_i e_qi^2)) in deg, eq. (16)."""
     if out.q is not None:

@@ -248,18 +248,39 @@ def read(P: Plant, q, s: PlantState, noise):
     return jnp.where(sc.sensing >= 1, link, rotor), jnp.where(sc.sensing == 1, link, rotor)
 
 
+def _delayed(P: Plant, s: PlantState, tau_app):
+    """(the command the drive acts on at t_k, new state): tau_app through the delay buffer."""
+    if not P.delay:
+        return tau_app, s
+    full = jnp.concatenate([tau_app[None], s.buf])
+    return jax.lax.dynamic_index_in_dim(full, P.d, keepdims=False), s._replace(buf=full[:DELAY_MAX])
+
+
+def _lag(P: Plant, cmd, ta0, t):
+    """The current loop's exact response at time t of the hold to the held command cmd, from ta0."""
+    return jnp.where(P.ideal, cmd, cmd + (ta0 - cmd) * jnp.exp(-P.w_c * t))
+
+
 def _drive(P: Plant, s: PlantState, tau_app):
     """(drive(t) over the hold, torque at the joints at t_k, new state) after delay and current loop."""
-    cmd = tau_app
-    if P.delay:
-        full = jnp.concatenate([tau_app[None], s.buf])
-        cmd = jax.lax.dynamic_index_in_dim(full, P.d, keepdims=False)
-        s = s._replace(buf=full[:DELAY_MAX])
+    cmd, s = _delayed(P, s, tau_app)
     if not P.lag:
         return (lambda t: cmd), cmd, s
     ta0 = s.tau_a  # exact response of tau_a' = w_c (cmd - tau_a) to the held command
-    drive = lambda t: jnp.where(P.ideal, cmd, cmd + (ta0 - cmd) * jnp.exp(-P.w_c * t))
-    return drive, jnp.where(P.ideal, cmd, ta0), s._replace(tau_a=drive(P.dt))
+    return (lambda t: _lag(P, cmd, ta0, t)), jnp.where(P.ideal, cmd, ta0), s._replace(tau_a=_lag(P, cmd, ta0, P.dt))
+
+
+def held_drive(P: Plant, s: PlantState, tau_app):
+    """(the drive's mean over the hold, torque at the joints at t_k, new state): `_drive`'s exact
+    response averaged over [t_k, t_k + dt], the constant torque that gives the joints the same
+    impulse, for an integrator that holds its input over a step (the MuJoCo plant)."""
+    cmd, s = _delayed(P, s, tau_app)
+    if not P.lag:
+        return cmd, cmd, s
+    ta0, x = s.tau_a, P.w_c * P.dt
+    frac = jnp.where(P.ideal, 0.0, -jnp.expm1(-x) / jnp.where(P.ideal, 1.0, x))  # (1 - e^-x) / x
+    mean = jnp.where(P.ideal, cmd, cmd + (ta0 - cmd) * frac)
+    return mean, jnp.where(P.ideal, cmd, ta0), s._replace(tau_a=_lag(P, cmd, ta0, P.dt))
 
 
 def plant_step(P: Plant, X, Xd, cs, s: PlantState, tau_app, M_ip):

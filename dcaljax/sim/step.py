@@ -23,7 +23,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..model.kinematics import inverse_kinematics
+from ..model.kinematics import chain_state, inverse_kinematics, pose_of_reading
 from ..model.reference import Reference, Step, reference
 from ..model.robot import out_of_domain as robot_out_of_domain
 from . import controllers as ctl
@@ -76,13 +76,23 @@ class Out(NamedTuple):
     q_m: jax.Array
 
 
-def make_law(robot, controller: str, gains, sc, noise, task, plant, exact_sign: bool, record: bool, schedule: bool):
-    """The Law of `controller` with `gains` under scenario sc on `plant`: the model the law knows
-    (the plant's rigid-equivalent inertia off by sc.I_arm_error, g m_req, m_hat(0)) and the
-    reference source of `task` (a Task or a TaskPlan) with the sensor's noise (n, 4 or 8)."""
+def law_model(robot, sc, plant) -> ctl.Model:
+    """What a law knows: the plant's rigid-equivalent inertia off by sc.I_arm_error, g m_req, m_hat(0)."""
     one = jnp.ones(4, plant.dt.dtype)
-    model = ctl.Model((1 + sc.I_arm_error) * plant.I_plant * one, robot.g * robot.m_req * one, sc.m_hat0)
+    return ctl.Model((1 + sc.I_arm_error) * plant.I_plant * one, robot.g * robot.m_req * one, sc.m_hat0)
+
+
+def make_law(robot, controller: str, gains, sc, noise, task, plant, exact_sign: bool, record: bool, schedule: bool):
+    """The Law of `controller` with `gains` under scenario sc on `plant`: its model (`law_model`) and
+    the reference source of `task` (a Task or a TaskPlan) with the sensor's noise (n, 4 or 8)."""
+    model = law_model(robot, sc, plant)
     src = reference(task, robot, model, sc.payloads, noise, plant.grav, schedule)
+    return law_with(controller, gains, sc, model, src, plant, exact_sign, record, schedule)
+
+
+def law_with(controller: str, gains, sc, model, src: Reference, plant, exact_sign, record, schedule) -> Law:
+    """The Law of `controller` with `gains`, `model` and reference source `src` (e.g. a streamed
+    reference whose inputs a host passes step by step)."""
     alpha = sc.vel_tau / (sc.vel_tau + plant.dt)
     return Law(ctl.get(controller, exact_sign), gains, model, src, alpha, schedule, record)
 
@@ -129,18 +139,17 @@ def step(plant, law: Law, c: Carry, inputs):
     de, tau, law_state = control(law, g, c, st, qm, qv, plant.dt)  # law
     tau_app = jnp.where(plant.saturate > 0, jnp.clip(tau, -plant.lim, plant.lim), tau)  # drive: saturation
     Xn, Xdn, p, tau_j = plant.advance(c.X, c.Xd, cs, c.plant, tau_app, plant.M_ip(st.m_tp))  # drive, integrate
+    X_m = pose_of_reading(plant.ch, c.X, chain_state(plant.ch, c.X) if cs is None else cs, qm)  # what FK of q_m gives
     s = summary_update(
         c.summary,
-        st.mask,
+        st,
         c.X,
         c.Xd,
-        st.X,
         q,
-        st.ref.q,
+        X_m,
         tau,
         c.tau_prev,
         plant.lim,
-        st.k,
         law.reference.release_index,
         plant.dt,
         plant.failed(p),

@@ -29,11 +29,15 @@ from ..checks import positive_int
 from ..devices import batch_sharding, pad_index, put_batch
 from ..model.robot import T3KR
 from ..model.trajectory import Task, TaskPlan, default_horizon, task_plan
+from ..mujoco.loop import mujoco_reduced
 from ..sim import controllers as ctl
 from ..sim.plant import substeps_for
 from ..sim.rollout import Rollout
 from ..sim.scenarios import Scenario, validate
 from ..sim.simulation import schedule_phases, simulate_jit
+
+
+MUJOCO_RUNS = 32  # MuJoCo runs stepped together (their streamed references: ~3 MB each)
 
 
 def whole(out: Rollout, task) -> Rollout:
@@ -105,6 +109,7 @@ def run_batch(
     on_chunk: Callable | None = None,
     progress: Callable | None = None,
     host: bool = True,
+    mujoco: str | None = None,
 ) -> tuple[dict, dict]:
     """n record=False runs of one law with one set of gains, in chunks (module doc).
 
@@ -117,26 +122,26 @@ def run_batch(
     (static: one compilation per reducer). done: {start: chunk result} computed before (same
     chunk size and devices), not run again; on_chunk(start, result) after each chunk run here;
     progress(done, n, elapsed_s) after each chunk. host: results as numpy arrays, all-gathered
-    across processes (False: the device arrays, one chunk only). Returns (the reducer's pytree
-    with a leading axis n, {"compile_s", "run_s", "ran"}). Inputs are not checked here."""
+    across processes (False: the device arrays, one chunk only). mujoco: None (the library's plant)
+    or a mass model of the MuJoCo robot ("paper", "full": `dcaljax.mujoco.loop`, each run on a
+    MuJoCo model of its scenario). Returns (the reducer's pytree with a leading axis n,
+    {"compile_s", "run_s", "ran"}). Inputs are not checked here."""
     devices = list(devices or jax.devices())
     c = chunk_size(n, chunk, len(devices))
     starts, done = range(0, n, c), dict(done or {})
-    per_run = np.ndim(scenarios.a_max) == 1
-    sub = substeps if substeps is not None else substeps_for(robot, scenarios, None if task is None else task.dt)
-    static = dict(per_run=per_run, n_steps=int(n_steps or default_horizon()), exact_sign=exact_sign, substeps=int(sub))
-    batch = _batcher(scenarios, keys, n, c, per_run, batch_sharding(c, devices))
     g = {k: jnp.asarray(v, float) for k, v in gains.items()}
     todo = [s for s in starts if s not in done]
-    t0 = t1 = time.perf_counter()
-    if todo:
-        first = batch(todo[0])
-        fn = _chunk.lower(robot, controller, g, *first, task, **static, schedule=schedule, reduce=reduce).compile()
-        t1 = time.perf_counter()
-    for j, start in enumerate(todo):
+    common = (robot, controller, g, scenarios, keys, n, c)
+    kw = dict(n_steps=int(n_steps or default_horizon()), schedule=schedule, exact_sign=exact_sign, reduce=reduce)
+    t0 = time.perf_counter()
+    if mujoco is None:
+        run = _jax_runner(*common, task, substeps, devices, todo, **kw)
+    else:
+        run = _mujoco_runner(*common, mujoco, **kw)
+    t1 = time.perf_counter()
+    for start in todo:
         m = min(c, n - start)
-        out = fn(robot, g, *(first if j == 0 else batch(start)), task)
-        done[start] = jax.tree_util.tree_map(lambda a: _gather(a)[:m] if host else a[:m], out)
+        done[start] = jax.tree_util.tree_map(lambda a: _gather(a)[:m] if host else a[:m], run(start))
         if on_chunk is not None:
             on_chunk(start, done[start])
         if progress is not None:
@@ -144,6 +149,41 @@ def run_batch(
     timing = dict(compile_s=t1 - t0, run_s=time.perf_counter() - t1, ran=sum(min(c, n - s) for s in todo))
     parts = [done[s] for s in starts]
     return (parts[0] if len(parts) == 1 else jax.tree_util.tree_map(lambda *a: np.concatenate(a), *parts)), timing
+
+
+def _jax_runner(robot, controller, g, scenarios, keys, n, c, task, substeps, devices, todo, *, n_steps, **kw):
+    """start -> the reduced chunk of c runs from `start` on the library's plant (compiled here, on
+    the first chunk to run, for the chunk's shapes: one program for every chunk)."""
+    per_run = np.ndim(scenarios.a_max) == 1
+    sub = substeps if substeps is not None else substeps_for(robot, scenarios, None if task is None else task.dt)
+    batch = _batcher(scenarios, keys, n, c, per_run, batch_sharding(c, devices))
+    if not todo:
+        return None
+    first = batch(todo[0])
+    fn = _chunk.lower(robot, controller, g, *first, task, per_run=per_run, n_steps=n_steps, substeps=int(sub), **kw)
+    fn = fn.compile()
+    return lambda start: fn(robot, g, *(first if start == todo[0] else batch(start)), task)
+
+
+def _mujoco_runner(robot, controller, g, scenarios, keys, n, c, masses, *, n_steps, schedule, exact_sign, reduce):
+    """start -> the reduced chunk of the runs from `start` on MuJoCo robots of mass model `masses`
+    (`dcaljax.mujoco.loop`: one process, a thread per core; no padding), MUJOCO_RUNS at a time (the
+    streamed reference of a run holds the whole task)."""
+    host = jax.tree_util.tree_map(np.asarray, scenarios)
+
+    def part(idx):
+        sc = jax.tree_util.tree_map(lambda a: a[idx], host)
+        return mujoco_reduced(
+            robot, controller, g, sc, _key_at(keys, idx), len(idx), masses=masses, n_steps=n_steps,
+            schedule=schedule, exact_sign=exact_sign, reduce=reduce,
+        )  # fmt: skip
+
+    def run(start):
+        idx = np.arange(start, min(start + c, n))
+        parts = [part(idx[i : i + MUJOCO_RUNS]) for i in range(0, len(idx), MUJOCO_RUNS)]
+        return jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *parts)
+
+    return run
 
 
 def _batcher(scenarios, keys, n: int, c: int, per_run: bool, sharding):

@@ -31,6 +31,7 @@ import numpy as np
 
 from ..checks import positive_int
 from ..model.robot import G0, T3KR
+from ..mujoco.mjcf import MASS_MODELS
 from ..sim import controllers as ctl
 from ..sim.metrics import landing_error, peak_torque, rmse_cartesian, rmse_joint, saturation_fraction
 from ..sim.plant import substeps_for
@@ -156,6 +157,7 @@ def monte_carlo(
     done: dict | None = None,
     on_chunk: Callable | None = None,
     schedule: str | None = None,
+    mujoco: str | None = None,
 ) -> MonteCarlo:
     """Simulate every scenario of the batch with every law of `controllers` (`batch.run_batch`).
 
@@ -174,9 +176,13 @@ def monte_carlo(
     is called after each chunk run here (it may raise to stop the study; the chunks passed
     to it are complete). timing counts only the chunks run here (runs_per_s None if none).
     Two-mass joints get the RK4 substeps of the stiffest run (`substeps_for`: 1 for S1-hw's
-    range). schedule: every law's gains over the task's phases (`dj.load_schedule`). ValueError for bad controllers, gains or scenarios (`check_scenarios`).
+    range). schedule: every law's gains over the task's phases (`dj.load_schedule`). mujoco: the
+    runs on the MuJoCo robot of that mass model ("paper", "full") instead of the library's plant
+    (`dcaljax.mujoco.loop`). ValueError for bad controllers, gains or scenarios (`check_scenarios`).
     """
     controllers = _law_names(controllers)
+    if mujoco is not None and mujoco not in MASS_MODELS:
+        raise ValueError(f"unknown MuJoCo mass model {mujoco!r}; choose one of {', '.join(MASS_MODELS)}")
     gains = _gains_for(controllers, gains, schedule_phases(schedule))
     robot = robot or T3KR()
     n = check_scenarios(scenarios)
@@ -195,7 +201,8 @@ def monte_carlo(
         )
         runs[name], tm = run_batch(
             robot, name, gains[name], scenarios, key, n, n_steps=n_steps, chunk=c, schedule=schedule,
-            exact_sign=exact_sign, substeps=n_sub, reduce=run_metrics, devices=devices, done=prior, **hooks
+            exact_sign=exact_sign, substeps=n_sub, reduce=run_metrics, devices=devices, done=prior, mujoco=mujoco,
+            **hooks
         )  # fmt: skip
         summary[name] = summarize(runs[name])
         rate = tm["ran"] / tm["run_s"] if tm["ran"] else None

@@ -42,11 +42,12 @@ def held_out(
     chunk: int = 64,
     substeps: int | None = None,
     progress=None,
+    mujoco: str | None = None,
 ) -> dict:
     """Per-draw metrics (numpy (n,)) of `gains` on the batched Scenario scs with noise keys
     fold_in(key, i): rmse_tc (mm, NaN if diverged), peak_motor (N m, max over joints), diverged
-    (`batch.run_batch` in chunks of `chunk`). progress(done, total) after each chunk. Not
-    jittable (it loops over chunks on the host)."""
+    (`batch.run_batch` in chunks of `chunk`; `mujoco`: on the MuJoCo robot of that mass model).
+    progress(done, total) after each chunk. Not jittable (it loops over chunks on the host)."""
     n = int(np.shape(scs.a_max)[0])
     prog = None if progress is None else (lambda d, total, _: progress(d, total))
     runs, _ = run_batch(
@@ -62,6 +63,7 @@ def held_out(
         substeps=substeps,
         reduce=draw_metrics,
         progress=prog,
+        mujoco=mujoco,
     )
     return runs
 

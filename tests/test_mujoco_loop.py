@@ -1,0 +1,99 @@
+"""The closed loop on the MuJoCo robot (dcaljax.mujoco.loop) against dcaljax's own plant: the same
+law, reference, sensor, delay and current loop around an engine nobody here wrote must give the
+same tracking errors where the two model the same robot (the `paper` mass model), and its result
+must be a Rollout the metrics, logs and statistics read unchanged."""
+
+import jax
+import numpy as np
+import pytest
+
+import dcaljax as dj
+from dcaljax.sim.scenarios import stack
+from dcaljax.mujoco import loop, state
+
+N_SHORT = 1500  # samples: the first moves of the task, payload picks included
+
+
+def _k01(law):
+    g = dj.paper_gains(law)
+    return {**g, "K": 0.1 * g["K"]}
+
+
+def _both(robot, law, gains, sc, n_steps=N_SHORT, **kw):
+    key = jax.random.key(3)
+    task = dj.pick_and_throw(sc.a_max, robot, n_steps=n_steps)
+    ref = dj.simulate(robot, law, gains, sc, key, task, record=kw.get("record", False))
+    out = loop.simulate_mujoco(robot, law, gains, sc, key, n_steps=n_steps, **kw)
+    return ref, out
+
+
+@pytest.mark.parametrize("law, gains, name", [("dcal", None, "S1"), ("rdcal_ag", "k01", "S2")])
+def test_paper_masses_give_dcaljax_errors(robot, law, gains, name):
+    """Rigid joints, the paper's masses: true and measured RMSE_Tc, RMSE_J, peak torque agree to
+    1e-4 relative (MuJoCo's constraints hold to a few nm: the difference is integration only)."""
+    g = dj.paper_gains(law) if gains is None else _k01(law)
+    ref, out = _both(robot, law, g, dj.scenario(name))
+    for f in (dj.rmse_cartesian, dj.rmse_cartesian_measured, dj.rmse_joint):
+        np.testing.assert_allclose(float(f(out)), float(f(ref)), rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(dj.peak_torque(out)), np.asarray(dj.peak_torque(ref)), rtol=1e-4)
+    assert not bool(out.diverged)
+
+
+def test_hardware_effects_on_mujoco(robot):
+    """S1-hw (delay, current loop, 17-bit encoder, elastic joints as rotor bodies on tendon springs,
+    rotor inertia N^2 I_act): the library's sensor, delay and current loop (its exact response held
+    as its mean over each step) around MuJoCo's elastic joints give dcaljax's hardware plant's
+    errors to 0.2 %; the encoders' view (the rotor angle, the springs' deflection in it) differs
+    from the true error, on both plants alike."""
+    ref, out = _both(robot, "dcal", _k01("dcal"), dj.scenario("S1-hw"))
+    np.testing.assert_allclose(float(dj.rmse_cartesian(out)), float(dj.rmse_cartesian(ref)), rtol=2e-3)
+    np.testing.assert_allclose(
+        float(dj.rmse_cartesian_measured(out)), float(dj.rmse_cartesian_measured(ref)), rtol=2e-3
+    )
+    assert abs(float(dj.rmse_cartesian_measured(out)) / float(dj.rmse_cartesian(out)) - 1) > 0.05
+
+
+def test_the_rollout_reads_as_the_library_plant_s(robot, tmp_path):
+    """Recorded: the platform follows dcaljax's to a micrometre (psi to 1e-5 rad), the metrics from the trajectories
+    equal those from the Summary, and the Rollout is written as a log and read back."""
+    ref, out = _both(robot, "dcal", dj.paper_gains("dcal"), dj.scenario("S1"), record=True)
+    dX = np.abs(np.asarray(out.X) - np.asarray(ref.X))
+    assert dX[:, :3].max() < 1e-6 and dX[:, 3].max() < 1e-5  # m; rad (psi: 1e-5 rad x 0.1 m = 1 um)
+    assert np.max(np.abs(np.asarray(out.q_m) - np.asarray(ref.q_m))) < 1e-5
+    np.testing.assert_allclose(
+        float(dj.rmse_cartesian(out)), float(dj.rmse_cartesian(out._replace(X=None))), rtol=1e-12
+    )
+    dj.save_log(out, tmp_path / "log.csv", controller="dcal", gains=dj.paper_gains("dcal"), scenario=dj.scenario("S1"))
+    assert np.array_equal(np.asarray(dj.load_log(tmp_path / "log.csv").q_m), np.asarray(out.q_m))
+
+
+@pytest.mark.slow
+def test_connect_residual_in_the_closed_loop_at_9g(robot):
+    """The closures hold to <= 2 um at every step of the 9 G task's fastest part under the law."""
+    worst = []
+    inspect = lambda k, robots: worst.append(max(state.connect_residual(m, d) for m, d in zip(robots.m, robots.d)))
+    sc = stack([dj.scenario("S2")])
+    loop.run_mujoco(robot, "dcal", dj.paper_gains("dcal"), sc, jax.random.key(0), 1, n_steps=4000, inspect=inspect)
+    assert max(worst) <= 2e-6
+
+
+def test_runs_are_independent_of_their_batch(robot):
+    """A run's numbers in a batch of three (threads, vmapped step) are those of the run alone, to
+    round-off (XLA vectorises the step differently for 3 runs and for 1: 4e-14 relative measured)."""
+    scs = stack([dj.scenario("S1"), dj.scenario("S2"), dj.scenario("S1", I_arm_error=-0.1)])
+    key = jax.random.key(5)
+    end, _, _ = loop.run_mujoco(robot, "dcal", dj.paper_gains("dcal"), scs, key, 3, n_steps=600, threads=2)
+    one = jax.tree_util.tree_map(lambda a: a[1:2], scs)
+    alone, _, _ = loop.run_mujoco(
+        robot, "dcal", dj.paper_gains("dcal"), one, jax.random.fold_in(key, 1)[None], 1, n_steps=600
+    )
+    np.testing.assert_allclose(np.asarray(end.summary.se_cart[1]), np.asarray(alone.summary.se_cart[0]), rtol=1e-12)
+
+
+def test_bad_input(robot):
+    with pytest.raises(ValueError, match="mass model"):
+        loop.simulate_mujoco(
+            robot, "dcal", dj.paper_gains("dcal"), dj.scenario("S1"), jax.random.key(0), masses="heavy"
+        )
+    with pytest.raises(ValueError, match="gain K"):
+        loop.simulate_mujoco(robot, "dcal", {**dj.paper_gains("dcal"), "K": -1.0}, dj.scenario("S1"), jax.random.key(0))
