@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from . import controllers as ctl
-from .io import atomic_open, check_out_folder, read_json, write_json  # noqa: F401  (re-exported: callers import them here)
+from .io import atomic_open, check_out_folder, is_number, read_json, write_json  # noqa: F401  (re-exported: callers import them here)
 
 
 def save_gains(path, controller: str, gains: dict, schedule: str | None = None, **extra) -> None:
@@ -75,7 +75,7 @@ def load_schedule(path) -> tuple[str, dict, str | None]:
         phases = schedule_phases(schedule)
     except ValueError as e:
         raise ValueError(f"gains file {path}: {e}") from None
-    number = lambda x: not isinstance(x, bool) and isinstance(x, (int, float))
+    number = is_number  # the one rule of every file: an int or a float, never a bool or a string
     joints = lambda v: number(v) or (isinstance(v, list) and len(v) == 4 and all(map(number, v)))
     for k, v in gains.items():
         ok = (

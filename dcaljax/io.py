@@ -3,6 +3,7 @@
     with atomic_open(path) as f: ...      # appears at `path` only when the block ends without error
     write_json(path, obj)                  # strict JSON, atomically: no NaN or Infinity in it
     read_json(path, "gains file")          # the document, or a ValueError in one line
+    json_number(v, "gain K")               # a JSON number as a float, or a ValueError naming it
 
 JSON has no NaN or Infinity (Python's json writes them anyway, and other readers refuse
 the file): `strict` writes NaN as null and +-inf as the strings "inf" / "-inf", which
@@ -11,6 +12,7 @@ the file): `strict` writes NaN as null and +-inf as the strings "inf" / "-inf", 
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -18,6 +20,36 @@ import tempfile
 from contextlib import contextmanager
 
 TMP_PREFIX = ".dcaljax-tmp-"  # the temporary file of an atomic write (left only by a killed process)
+INF = ("inf", "-inf")  # non-finite floats as strict JSON holds them (`strict`)
+
+
+class MissingFolder(FileNotFoundError, ValueError):
+    """The folder of a file to write does not exist: an OSError naming the file the caller gave
+    (not the temporary file of the atomic write), and bad input (a ValueError)."""
+
+    def __init__(self, path, folder):
+        super().__init__(errno.ENOENT, f"cannot write {path}: folder {folder} does not exist", os.fspath(path))
+
+    def __str__(self):
+        return self.strerror
+
+
+def is_number(v, inf: bool = False) -> bool:
+    """Whether JSON value `v` is a number: an int or a float, never a bool or a string (with
+    `inf`, also "inf" / "-inf", as `strict` writes the infinities). The one rule of every file."""
+    return (isinstance(v, (int, float)) and not isinstance(v, bool)) or (inf and isinstance(v, str) and v in INF)
+
+
+def json_number(v, what: str, inf: bool = False) -> float:
+    """The float of JSON number `v` (`is_number`); ValueError naming `what` and the value otherwise
+    (a string such as "9.0" or a boolean is not a number)."""
+    if not is_number(v, inf):
+        allowed = ' or "inf"' if inf else ""
+        raise ValueError(f"{what} must be a number{allowed}, got {json.dumps(v, default=repr)[:40]}")
+    try:
+        return float(v)
+    except OverflowError:  # an integer too large for a float
+        raise ValueError(f"{what} is too large for a float: {str(v)[:40]}") from None
 
 
 def _umask() -> int:
@@ -34,7 +66,13 @@ def atomic_open(path, mode: str = "w", newline=None):
     gets the permissions of a plain `open` (0666 less the umask), not mkstemp's 0600."""
     if mode not in ("w", "wb"):
         raise ValueError(f"atomic_open writes with mode 'w' or 'wb', got {mode!r}")
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), prefix=TMP_PREFIX)
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise MissingFolder(path, os.path.dirname(os.fspath(path)) or ".")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=TMP_PREFIX)
+    except OSError as e:  # named after the caller's file, not the temporary one
+        raise type(e)(e.errno, e.strerror, os.fspath(path)) from None
     try:
         os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, mode, newline=newline) if mode == "w" else os.fdopen(fd, mode) as f:

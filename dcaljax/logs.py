@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .io import read_json
+from .io import is_number, read_json
 from .version import versions
 
 FORMAT, VERSION, JOINTS = "dcaljax-log", 1, 4
@@ -200,7 +200,7 @@ def check_log(header, rows, source: str = "log") -> Log:
     if np.any(np.diff(t) <= 0):
         raise bad(f"time is not strictly increasing (row {int(np.argmax(np.diff(t) <= 0)) + 2})")
     dt = header.get("dt")
-    if not isinstance(dt, (int, float)) or isinstance(dt, bool) or not dt > 0:
+    if not is_number(dt) or not dt > 0:
         raise bad(f"the header's dt must be a positive number of seconds, got {dt!r}")
     off = np.abs(t - t[0] - dt * np.arange(n))
     if t[0] != 0 or off.max() > DT_TOL:

@@ -32,9 +32,24 @@ def x64() -> bool:
     return bool(jax.config.jax_enable_x64)
 
 
+FLOATS = ("float32", "float64")  # what the library computes in
+
+
 def check_dtype(dtype, name: str = "dtype"):
-    """ValueError for a float64 dtype while x64 is off (JAX would truncate it to float32)."""
-    if dtype is not None and np.dtype(dtype) == np.float64 and not x64():
+    """ValueError naming the dtype given unless it is float32 or float64 (an integer or other
+    type would reach the kinematics truncated), or for float64 while x64 is off (JAX would
+    truncate it to float32)."""
+    if dtype is None:
+        return dtype
+    try:
+        dt = np.dtype(dtype)
+    except TypeError:
+        raise ValueError(f"{name} {dtype!r} is not a dtype; pass jnp.float32 or jnp.float64") from None
+    if dt.name not in FLOATS:
+        raise ValueError(
+            f"{name} {dt.name} is not a floating-point type the simulator computes in; pass float32 or float64"
+        )
+    if dt == np.float64 and not x64():
         raise ValueError(
             f"{name} float64 needs JAX's x64 mode: call dcaljax.use_x64() (or "
             "jax.config.update('jax_enable_x64', True)) first thing in the program"

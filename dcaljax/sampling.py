@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .checks import positive_int
+from .precision import check_dtype
 from .robot import G0
 from .scenarios import DELAY_MAX, HW_FIELDS, HW_OFF, SENSING_FIELDS, Scenario, scenario
 from .trajectory import default_geometry, min_accel_for
@@ -155,7 +156,7 @@ def sample_scenarios(
         float(saturate),
         float(vel_tau),
         float(m_hat0),
-        jnp.dtype(dtype or jnp.result_type(float)),
+        jnp.dtype(check_dtype(dtype) or jnp.result_type(float)),
         fixed,
     )
 

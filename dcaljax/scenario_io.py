@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from .io import read_json
+from .io import json_number, read_json
 from .robot import T3KR
 from .scenarios import HW_FIELDS, SENSING_FIELDS, Scenario, make_scenario, validate
 
@@ -70,13 +70,10 @@ def scenario_from_json(doc, source: str = "scenario") -> Scenario:
             if k not in HW_FIELDS + SENSING_FIELDS:
                 raise ValueError(f"{source}: scenario field {k} is null")
             continue
-        try:
-            a = np.asarray(
-                [math.inf if x == "inf" else x for x in v] if isinstance(v, list) else (math.inf if v == "inf" else v),
-                float,
-            )
-        except (TypeError, ValueError):
-            raise ValueError(f"{source}: scenario field {k} is not a number: {str(v)[:40]}") from None
+        what = f"{source}: scenario field {k}"
+        a = np.asarray(
+            [json_number(x, what, inf=True) for x in v] if isinstance(v, list) else json_number(v, what, True)
+        )
         if a.shape not in ((), _SHAPES.get(k, ())):
             raise ValueError(f"{source}: scenario field {k} must have shape {_SHAPES.get(k, ())}, got {a.shape}")
         kw[k] = int(a) if k in ("delay_steps", "sensing") and a == np.round(a) else a
@@ -105,8 +102,9 @@ def robot_from_json(doc, source: str = "robot") -> T3KR:
     """T3KR() with the fields of `robot_to_json`'s dict; ValueError naming `source`."""
     if not isinstance(doc, dict) or any(k not in {f.name for f in dataclasses.fields(T3KR)} for k in doc):
         raise ValueError(f"{source}: robot must be an object of T3KR fields")
+    kw = {k: json_number(v, f"{source}: robot field {k}") for k, v in doc.items()}
     try:
-        return T3KR(**{k: float(v) for k, v in doc.items()})
+        return T3KR(**kw)
     except (TypeError, ValueError) as e:
         raise ValueError(f"{source}: robot: {e}") from None
 

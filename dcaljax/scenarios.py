@@ -121,7 +121,9 @@ def make_scenario(
 ) -> Scenario:
     """A Scenario from scalars or arrays (broadcast to the field shapes). Hardware and sensing
     fields (`HW_FIELDS`, `SENSING_FIELDS`) are keywords too; left out they are None (absent). `simulate` validates."""
-    dtype = dtype or jnp.result_type(float)
+    from .precision import check_dtype
+
+    dtype = check_dtype(dtype) or jnp.result_type(float)
     bad = set(hw) - set(HW_FIELDS) - set(SENSING_FIELDS)
     if bad:
         raise TypeError(f"make_scenario got unexpected field(s) {', '.join(sorted(bad))}")

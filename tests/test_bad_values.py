@@ -79,6 +79,18 @@ def test_wrong_shapes_are_refused(task, field, shape):
         )(sc)
 
 
+@pytest.mark.parametrize("dtype", [jnp.int32, jnp.float16, "bogus"])
+def test_a_dtype_that_is_not_float32_or_64_is_named(task, dtype):
+    """Issue 31: int32 reached the kinematics and the error was "the first waypoint is outside
+    the workspace"; the dtype the user gave is named instead."""
+    with pytest.raises(ValueError, match="^dtype .*(int32|float16|bogus).*float32 or (jnp.)?float64"):
+        dj.simulate(dj.T3KR(), "dcal", dj.paper_gains("dcal"), dj.scenario("S1"), jax.random.key(0), task, dtype=dtype)
+    with pytest.raises(ValueError, match="^dtype "):
+        dj.scenario("S1", dtype=dtype)
+    with pytest.raises(ValueError, match="^dtype "):
+        dj.sample_scenarios(jax.random.key(0), 2, dtype=dtype)
+
+
 @pytest.mark.parametrize("r", [(4.2, 1e308), (4.2, A_MAX_G_MAX * 1.01), (4.2, np.inf)])
 def test_sampling_ranges_stay_inside_the_task(r):
     with pytest.raises(ValueError, match="a_max_g"):

@@ -236,6 +236,19 @@ def test_load_gains_too_large_an_integer(tmp_path):
         load_gains(f)
 
 
+def test_save_to_a_missing_folder_names_the_users_file(tmp_path):
+    """Issue 31: the error named the atomic write's temporary file; it names the file given, as
+    an OSError (FileNotFoundError) and as bad input (ValueError)."""
+    from dcaljax.gainsio import save_gains
+
+    target = tmp_path / "no" / "such" / "g.json"
+    for kind in (FileNotFoundError, ValueError):
+        with pytest.raises(kind) as e:
+            save_gains(target, "dcal", dj.paper_gains("dcal"))
+        assert str(target) in str(e.value) and "does not exist" in str(e.value) and ".dcaljax-tmp" not in str(e.value)
+    assert e.value.filename == str(target) and not (tmp_path / "no").exists()
+
+
 def test_gains_file_per_joint_round_trip(tmp_path):
     from dcaljax.gainsio import save_gains
 

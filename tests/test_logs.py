@@ -136,6 +136,30 @@ def test_scenario_file_round_trip(tmp_path):
         dj.load_scenario(p)
 
 
+@pytest.mark.parametrize("bad", ["9.0", True, [1.0]])
+@pytest.mark.parametrize("where", ["scenario", "robot", "gains"])
+def test_a_json_number_is_one_rule_in_every_file(tmp_path, where, bad):
+    """Issue 31: scenario and robot files took "9.0" and true as numbers where T3KR() and gains
+    files refuse them; every file now refuses a string, a boolean or a list for a number."""
+    from dcaljax.gainsio import load_gains
+
+    p = tmp_path / "f.json"
+    dj.save_scenario(str(p), dj.scenario("S2-hw"), dj.T3KR(I_r=0.18))
+    doc = json.loads(p.read_text())
+    if where == "gains":
+        doc = {"controller": "dcal", "gains": {**dj.paper_gains("dcal"), "K": bad}}
+        load = lambda: load_gains(p)
+    elif where == "scenario":
+        doc["scenario"]["a_max"] = bad
+        load = lambda: dj.load_scenario(str(p))
+    else:
+        doc["robot"]["I_r"] = bad
+        load = lambda: dj.load_robot(str(p))
+    p.write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match=f"{'K' if where == 'gains' else 'a_max' if where == 'scenario' else 'I_r'}"):
+        load()
+
+
 @pytest.mark.slow
 def test_record_cli(tmp_path, capsys):
     from dcaljax.cli.record import main

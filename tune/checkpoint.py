@@ -10,6 +10,7 @@ import os
 from typing import Optional
 
 from dcaljax import cli
+from dcaljax.io import is_number
 
 from .config import Config, space_of
 
@@ -64,7 +65,7 @@ def problem(s, cfg: Config, name: str, size: int) -> Optional[str]:
         return f"it is a checkpoint of {s['controller']}, not of {name}"
     for k in ("best_u", "init_u"):
         v = s[k]
-        if not isinstance(v, list) or len(v) != size or not all(isinstance(x, (int, float)) for x in v):
+        if not isinstance(v, list) or len(v) != size or not all(map(is_number, v)):
             return f"{k} is not {size} numbers (the gains of {name} in this run)"
     if not isinstance(s["m"], dict) or len(s["m"].get("u", ())) != size:
         return f"the method state does not hold {size} gains"

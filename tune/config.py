@@ -12,6 +12,7 @@ import numpy as np
 
 from dcaljax import cli
 from dcaljax import controllers as ctl
+from dcaljax.io import is_number
 from dcaljax.scenarios import NAMES as SCENARIOS
 from dcaljax.simulation import schedule_phases
 from dcaljax.trajectory import default_horizon
@@ -155,7 +156,7 @@ def _pos(v) -> bool:
 
 
 def _fin(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    return is_number(v) and math.isfinite(v)
 
 
 def _check_numbers(c: Config):

@@ -40,6 +40,7 @@ def _parser():
 def read_logs(paths):
     """[(path, Log)] checked together: one line naming the file and the problem (UsageError)."""
     from dcaljax import controllers as ctl
+    from dcaljax.io import is_number
     from dcaljax.logs import load_log
     from dcaljax.scenario_io import scenario_from_json
     from dcaljax.scenarios import HW_FIELDS
@@ -55,7 +56,7 @@ def read_logs(paths):
             sc = scenario_from_json(h.get("scenario"), f"log {p}")
         except (ValueError, TypeError) as e:
             raise cli.UsageError(str(e) if str(e).startswith(("log ", "cannot", p)) else f"log {p}: {e}") from None
-        if not isinstance(h.get("controller_I_arm"), (int, float)):
+        if not is_number(h.get("controller_I_arm")):
             raise cli.UsageError(f"log {p}: the header lacks controller_I_arm (the controller's model inertia)")
         s = tuple(getattr(sc, k) is None for k in HW_FIELDS)
         if structure is not None and s != structure:

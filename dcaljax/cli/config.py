@@ -10,7 +10,7 @@ from .. import io
 from ..io import dumps
 from .errors import UsageError
 
-INF = ("inf", "-inf")  # non-finite floats as strict JSON holds them (dcaljax.io.strict)
+INF = io.INF  # non-finite floats as strict JSON holds them (dcaljax.io.strict)
 
 
 def read_json(path, remedy: str, what: str = "file"):
@@ -30,7 +30,7 @@ def _is(v, tp) -> bool:
     if tp is type(None):
         return v is None
     if tp is float:
-        return (isinstance(v, (int, float)) and not isinstance(v, bool)) or v in INF
+        return io.is_number(v, inf=True)
     if tp is int:
         return isinstance(v, int) and not isinstance(v, bool)
     if o is tuple:
