@@ -220,7 +220,7 @@ def test_run_main_exit_codes(capsys):
         (OSError(28, "No space left on device", "f.csv"), 1),
     ]
     for e, code in cases:
-        assert cli.run_main("p", fail(e)) == code
+        assert cli.run_main("p", fail(e), []) == code  # argv given: an in-process caller
         err = capsys.readouterr().err
         assert len(err.strip().splitlines()) == 1 and err.startswith("p: "), err
 

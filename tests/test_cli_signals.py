@@ -82,8 +82,42 @@ def test_sigterm_at_a_safe_point_exits_143(capsys):
             os.kill(os.getpid(), signal.SIGTERM)
             stop.check("continue later")
 
-    assert cli.run_main("p", fn) == 143
+    assert cli.run_main("p", fn, []) == 143  # argv given: an in-process caller gets its handlers back
     assert "continue later" in capsys.readouterr().err
+
+
+SECOND_CTRL_C = r"""
+import atexit, os, signal, sys, time
+from dcaljax import cli
+
+def fn(argv):
+    atexit.register(time.sleep, 4)  # an exit handler that takes time, as JAX's do
+    with cli.Stop("p") as stop:
+        os.kill(os.getpid(), signal.SIGINT)  # the first Ctrl-C: stop at the next safe point
+        print("stopping", flush=True)
+        stop.check("continue later")
+
+sys.exit(cli.run_main("p", fn))
+"""
+
+
+@pytest.mark.parametrize("case", ["stopped", "finished"])
+def test_a_second_ctrl_c_while_exiting_prints_no_traceback(case):
+    """Issue 31: after the first Ctrl-C stopped the program (or after it finished), a second
+    one during the interpreter's exit printed a KeyboardInterrupt traceback from JAX's exit
+    handlers. It quits at once, one line, exit 130."""
+    code = SECOND_CTRL_C if case == "stopped" else SECOND_CTRL_C.replace("os.kill(os.getpid(), signal.SIGINT)", "")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")])}
+    p = subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
+    assert p.stdout.readline().strip() == "stopping"
+    time.sleep(1.0)  # the program has returned: its exit handler sleeps
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err and "Exception ignored" not in err, err
+    assert p.returncode == 130 and time.monotonic() - t0 < 2, (p.returncode, err)
 
 
 @pytest.mark.slow

@@ -79,6 +79,17 @@ def _quit_early(prog):
     return handle
 
 
+def _quit_exiting(prog):
+    """The handler once the program has returned: the interpreter's exit (JAX's exit handlers
+    among others) runs Python code that a KeyboardInterrupt would interrupt with a traceback."""
+
+    def handle(signum, frame):
+        os.write(2, f"{prog}: interrupted while exiting; quitting now\n".encode())
+        os._exit(128 + signum)
+
+    return handle
+
+
 def quit_on_signal(prog: str) -> dict:
     """Until a `Stop` block or `run_main` takes over, SIGINT / SIGTERM end the process at once
     (exit 130 / 143, one line): for a program's first moments, before it imports JAX. Returns
@@ -94,7 +105,10 @@ def run_main(prog: str, fn, argv=None) -> int:
     """fn(argv) -> exit code, with UsageError / ValueError -> 2, OSError or MemoryError -> 1,
     Interrupted -> 128 + signum, each as one line on stderr. SIGINT / SIGTERM outside a `Stop`
     block end the process at once with 130 / 143 (nothing is saved there). A program's module
-    imports JAX only inside `fn`, after this handler is in place."""
+    imports JAX only inside `fn`, after this handler is in place. With argv None (the process's
+    own command line: the program is the process) the signals keep ending the process at once
+    after fn returns, through the interpreter's exit: a second Ctrl-C there (JAX's exit handlers)
+    quits without a KeyboardInterrupt traceback. A caller passing argv gets its handlers back."""
     old = quit_on_signal(prog)
     try:
         return int(fn(argv) or 0)
@@ -122,4 +136,7 @@ def run_main(prog: str, fn, argv=None) -> int:
         )
         return 1
     finally:
-        _restore(old)
+        if argv is None:
+            _install(_quit_exiting(prog))
+        else:
+            _restore(old)
