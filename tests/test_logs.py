@@ -103,6 +103,10 @@ BAD = {
     "joints_header": (None, lambda h: {**h, "joints": 5}, "5 joints"),
     "dt": (None, lambda h: {**h, "dt": h["dt"] * 1.5}, "do not match dt"),
     "length": (lambda r: r[:-3], None, "n_samples"),
+    # issue 31: "not enough values to unpack", "inhomogeneous shape": the row and the value are named
+    "huge": (lambda r: _set(r, 5, "q_m2", "1e300"), None, "row 5, column q_m2: 1e300 rad is beyond"),
+    "truncated": (lambda r: r[:5] + [r[5][:7]] + r[6:], None, "row 5 has 7 values, not 24"),
+    "text": (lambda r: _set(r, 7, "tau_cmd3", "1,5"), None, "row 7, column tau_cmd3: '1,5' is not a number"),
 }
 
 
@@ -118,6 +122,18 @@ def test_bad_logs_refused_in_one_line(log_file, tmp_path, case, capsys):
     assert main(["--log", p, "--out", str(tmp_path / f"out_{case}")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and msg.split()[0] in err[0] and not os.path.exists(tmp_path / f"out_{case}.partial")
+
+
+@pytest.mark.slow
+def test_a_byte_order_mark_is_read_past(log_file, tmp_path):
+    """Issue 31: a CSV saved with a UTF-8 byte-order mark (spreadsheets) was refused as an
+    unknown column "\ufefft"; it is the same log."""
+    p = tmp_path / "bom.csv"
+    p.write_text(open(log_file[0]).read(), encoding="utf-8-sig")
+    with open(header_path(str(p)), "w") as f:
+        f.write(open(header_path(log_file[0])).read())
+    a, b = dj.load_log(str(p)), dj.load_log(log_file[0])
+    assert p.read_bytes()[:3] == b"\xef\xbb\xbf" and np.array_equal(a.q_m, b.q_m) and np.array_equal(a.t, b.t)
 
 
 def test_scenario_file_round_trip(tmp_path):
