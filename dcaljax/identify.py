@@ -161,10 +161,29 @@ class Fit(NamedTuple):
     history: list
 
 
-def levenberg_marquardt(f, jac, x0, lo, hi, iters=10, mu=1e-3, tol=1e-4, callback=None) -> Fit:
+class Stopped(Exception):
+    """should_stop() turned true between two rollouts of a fit: it ended early, nothing returned."""
+
+
+def _polled(fn, should_stop):
+    """fn, raising Stopped before a call once should_stop() is true (None: never)."""
+    if should_stop is None:
+        return fn
+
+    def call(x):
+        if should_stop():
+            raise Stopped("the fit was stopped")
+        return fn(x)
+
+    return call
+
+
+def levenberg_marquardt(f, jac, x0, lo, hi, iters=10, mu=1e-3, tol=1e-4, callback=None, should_stop=None) -> Fit:
     """Projected Levenberg-Marquardt on r = f(x), J = jac(x) inside [lo, hi] with Marquardt's
     scaling (mu diag(J^T J)); stops after `iters` Jacobians, or when a step lowers the cost by
-    less than `tol` relatively, or when no damping finds a lower cost. callback(i, cost) per Jacobian."""
+    less than `tol` relatively, or when no damping finds a lower cost. callback(i, cost) per Jacobian.
+    should_stop(): polled before every rollout (f) and Jacobian; once true, Stopped is raised."""
+    f, jac = _polled(f, should_stop), _polled(jac, should_stop)
     x = np.clip(np.asarray(x0, float), lo, hi)
     r = np.asarray(f(x))
     cost = 0.5 * float(r @ r) if np.all(np.isfinite(r)) else np.inf
@@ -202,14 +221,16 @@ def truncated(pr: Problem, n: int) -> Problem:
     return pr._replace(task=task, q_m=pr.q_m[:n])
 
 
-def compiled(problems, names, x0, has_delay):
+def compiled(problems, names, x0, has_delay, should_stop=None):
     """(f, jac, seconds): (x, delay, q_ms=None) -> r and its forward-mode Jacobian on `problems`'
-    logs (or on other measured joints q_ms of the same lengths), compiled ahead of time."""
+    logs (or on other measured joints q_ms of the same lengths), compiled ahead of time;
+    Stopped between the two compilations once should_stop() is true."""
     t0 = time.perf_counter()
     rf = residual_fn(problems, names)
     d0 = jnp.asarray(0, jnp.int32) if has_delay else None
     q_ms = [pr.q_m for pr in problems]
     fc = jax.jit(rf).lower(jnp.asarray(x0), d0, q_ms).compile()
+    _polled(lambda _: None, should_stop)(None)
     jc = jax.jit(jax.jacfwd(rf)).lower(jnp.asarray(x0), d0, q_ms).compile()
     dl = (lambda d: jnp.asarray(d, jnp.int32)) if has_delay else (lambda d: None)
     return (
@@ -219,14 +240,55 @@ def compiled(problems, names, x0, has_delay):
     )
 
 
-def identify(problems, delays=None, starts=2, iters=8, prefix=800, prefix_iters=8, seed=0, names=None, callback=None):
+def _starts(x_start, lo, hi, starts, seed):
+    """The nominal start and starts - 1 random draws within +-0.3 of it (fit coordinates)."""
+    rng = np.random.default_rng(seed)
+    return [x_start] + [np.clip(x_start + rng.uniform(-0.3, 0.3, x_start.shape), lo, hi) for _ in range(starts - 1)]
+
+
+def _choose_delay(fs, js, delays, points, lo, hi, prefix_iters, cb, should_stop):
+    """Stage 1: LM from every start for every candidate delay; ({delay: lowest cost}, best Fit)."""
+    profile, best = {}, None
+    for d in delays:
+        for j, x0 in enumerate(points):
+            fit = levenberg_marquardt(
+                lambda x, d=d: fs(x, d),
+                lambda x, d=d: js(x, d),
+                x0,
+                lo,
+                hi,
+                prefix_iters,
+                callback=cb(f"delay {d}, start {j + 1}"),
+                should_stop=should_stop,
+            )
+            profile[d] = min(profile.get(d, np.inf), fit.cost)
+            if best is None or fit.cost < best.cost:
+                best = fit._replace(delay=d)
+    return profile, best
+
+
+def identify(
+    problems,
+    delays=None,
+    starts=2,
+    iters=8,
+    prefix=800,
+    prefix_iters=8,
+    seed=0,
+    names=None,
+    callback=None,
+    should_stop=None,
+):
     """Fit the plant shared by `problems` (one per log), in two stages. 1: on the first `prefix`
     samples of every log, LM (`prefix_iters` Jacobians) for each candidate delay (`delays`; None:
     0..3 where the plant has one) from each of `starts` points: the nominal plant (`initial`) and
     random draws within +-0.3 of it in the fit's coordinates (seed); the lowest cost picks the
     delay and the start. 2: LM on the whole logs from there (`iters` Jacobians). names: the
     parameters fitted (default `spec`; the others keep the logs' scenario values).
-    callback(stage, iteration, cost). Returns (Fit, names, {delay: stage-1 cost}, {"compile_s", "fit_s"})."""
+    callback(stage, iteration, cost). should_stop(): polled before every rollout and Jacobian
+    (a Ctrl-C flag): once true, `Stopped` is raised within one rollout. ValueError when the
+    closed loop is not finite from any start. Returns (Fit, names, {delay: stage-1 cost},
+    {"compile_s", "fit_s"})."""
     sc0 = problems[0].sc
     names = list(spec(sc0)) if names is None else list(names)
     lo, hi = bounds(names)
@@ -234,45 +296,34 @@ def identify(problems, delays=None, starts=2, iters=8, prefix=800, prefix_iters=
     has_delay = sc0.delay_steps is not None
     delays = (list(range(4)) if has_delay else [None]) if delays is None else list(delays)
     cb = (lambda stage: lambda i, c: callback(stage, i, c)) if callback else (lambda stage: None)
-    rng = np.random.default_rng(seed)
-    points = [x_start] + [np.clip(x_start + rng.uniform(-0.3, 0.3, x_start.shape), lo, hi) for _ in range(starts - 1)]
+    points = _starts(x_start, lo, hi, starts, seed)
     profile, best, times = {}, None, {"compile_s": 0.0, "fit_s": 0.0}
-    n_min = min(int(pr.q_m.shape[0]) for pr in problems)
-    f, jac, tc = compiled(problems, names, x_start, has_delay)
-    times["compile_s"] += tc
+    f, jac, times["compile_s"] = compiled(problems, names, x_start, has_delay, should_stop)
     if len(delays) > 1 or len(points) > 1:
-        fs, js, tc = (
-            (f, jac, 0.0)
-            if prefix >= n_min
-            else compiled([truncated(pr, prefix) for pr in problems], names, x_start, has_delay)
-        )
+        fs, js, tc = (f, jac, 0.0)
+        if prefix < min(int(pr.q_m.shape[0]) for pr in problems):
+            fs, js, tc = compiled([truncated(pr, prefix) for pr in problems], names, x_start, has_delay, should_stop)
         times["compile_s"] += tc
         t0 = time.perf_counter()
-        for d in delays:
-            for j, x0 in enumerate(points):
-                fit = levenberg_marquardt(
-                    lambda x, d=d: fs(x, d),
-                    lambda x, d=d: js(x, d),
-                    x0,
-                    lo,
-                    hi,
-                    prefix_iters,
-                    callback=cb(f"delay {d}, start {j + 1}"),
-                )
-                profile[d] = min(profile.get(d, np.inf), fit.cost)
-                if best is None or fit.cost < best.cost:
-                    best = fit._replace(delay=d)
+        profile, best = _choose_delay(fs, js, delays, points, lo, hi, prefix_iters, cb, should_stop)
         times["fit_s"] += time.perf_counter() - t0
     delay = best.delay if best is not None else delays[0]
     t0 = time.perf_counter()
+    x0 = x_start if best is None else best.x
     fit = levenberg_marquardt(
         lambda x: f(x, delay),
         lambda x: jac(x, delay),
-        x_start if best is None else best.x,
+        x0,
         lo,
         hi,
         iters,
         callback=cb("whole logs"),
+        should_stop=should_stop,
     )
     times["fit_s"] += time.perf_counter() - t0
+    if not np.isfinite(fit.cost):
+        raise ValueError(
+            "the simulated closed loop does not stay finite on these logs from any start (the cost is not "
+            "finite); check that each header's law, gains and scenario are those of its run"
+        )
     return fit._replace(delay=delay if has_delay else None), names, profile, times

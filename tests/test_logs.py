@@ -184,6 +184,8 @@ def test_record_cli(tmp_path, capsys):
     assert main(["--controller", "dcal", "--scenario", "S1-hw", "--n-steps", "60", "--out", str(out)]) == 0
     log = dj.load_log(str(out / "log.csv"))
     assert log.t.shape == (60,) and log.header["controller_I_arm"] > 0
+    prov = log.header["provenance"]  # issue 31: log.json held the versions alone
+    assert "commit" in prov and prov["devices"] >= 1 and prov["config"]["n_steps"] == 60 and prov["jax"]
     assert "RMSE_Tc" in capsys.readouterr().out
     assert main(["--controller", "dcal", "--scenario", "S9", "--out", str(tmp_path / "x")]) == 2
 

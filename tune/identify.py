@@ -13,6 +13,9 @@ identified"; the correlations; the residual against the noise floor), working in
 
 from __future__ import annotations
 
+import hashlib
+import os
+import shlex
 import sys
 import time
 
@@ -37,8 +40,30 @@ def _parser():
     return p
 
 
+def _once(paths):
+    """UsageError for a log given twice: the same file under two spellings (or links), or two
+    files of the same content; the fit would count its samples twice and narrow every interval."""
+    seen = {}
+    for p in paths:
+        try:
+            st = os.stat(p)
+            with open(p, "rb") as f:
+                digest = hashlib.sha256(f.read()).hexdigest()
+        except OSError:
+            continue  # load_log names the problem
+        for key, why in (((st.st_dev, st.st_ino), "is the same file as"), (digest, "has the same content as")):
+            if key in seen:
+                raise cli.UsageError(
+                    f"--log {p} {why} --log {seen[key]}: a log given twice would count its samples twice "
+                    "(residuals doubled, intervals narrowed by sqrt 2); give each log once"
+                )
+            seen[key] = p
+
+
 def read_logs(paths):
-    """[(path, Log)] checked together: one line naming the file and the problem (UsageError)."""
+    """[(path, Log)] checked together: one line naming the file and the problem (UsageError);
+    a log given twice is refused (`_once`)."""
+    _once(paths)
     from dcaljax import controllers as ctl
     from dcaljax.io import is_number
     from dcaljax.logs import load_log
@@ -115,18 +140,30 @@ def _main(argv):
 
     from .identify_report import forward_time, outputs
 
+    hint = f"nothing was written; start again with: {PROG} {shlex.join(sys.argv[1:] if argv is None else argv)}"
     with cli.Stop(PROG) as stop:
         prs = problems_of(logs)
+        stop.check(hint)
         t_fwd = forward_time(prs[0])
-        stop.check(f"start again with --overwrite --out {a.out}")
+        stop.check(hint)
         t0 = time.perf_counter()
 
         def progress(stage, i, cost):
             sys.stderr.write(f"[{NAME}] {stage}: iteration {i}, cost {cost:.6g}, {time.perf_counter() - t0:.1f} s\n")
 
-        fit, names, profile, times = idf.identify(
-            prs, delays, a.starts, a.iters, a.prefix, seed=a.seed, callback=progress
-        )
+        try:
+            fit, names, profile, times = idf.identify(
+                prs,
+                delays,
+                a.starts,
+                a.iters,
+                a.prefix,
+                seed=a.seed,
+                callback=progress,
+                should_stop=lambda: stop.requested,
+            )
+        except idf.Stopped:  # within a rollout of the Ctrl-C: the fit is one piece, nothing is written
+            stop.check(hint)
         stats = st.summary(fit, names, [int(pr.q_m.shape[0]) for pr in prs])
         times.update(forward_s=t_fwd, fit_over_forward=times["fit_s"] / t_fwd)
         out.begin()

@@ -118,16 +118,21 @@ def report_md(logs, fit, profile, times, stats, lost) -> str:
 
 
 def outputs(out, a, logs, prs, fit, names, profile, times, stats) -> str:
-    """Write scenario.json, results.json, report.md into the output folder; return report.md's text."""
+    """Write scenario.json, results.json, report.md into the output folder; return report.md's text.
+    Both JSON files hold the run's provenance (versions, commit, devices, the options)."""
+    from dcaljax import cli
     from dcaljax.scenario_io import save_scenario
 
     robot, sc, lost = identified_plant(logs, prs, fit, names, stats)
+    options = dict(starts=a.starts, iters=a.iters, delays=a.delays, prefix=a.prefix, seed=a.seed)
+    prov = cli.provenance(dict(logs=list(a.log), **options))
     save_scenario(
         out.path_of("scenario.json"),
         sc,
         robot,
         source={"program": "tune.identify", "logs": list(a.log)},
         not_identified=lost,
+        provenance=prov,
     )
     out.write_json(
         "results.json",
@@ -138,7 +143,8 @@ def outputs(out, a, logs, prs, fit, names, profile, times, stats) -> str:
             times=times,
             logs=list(a.log),
             not_identified=lost,
-            options=dict(starts=a.starts, iters=a.iters, delays=a.delays, prefix=a.prefix, seed=a.seed),
+            options=options,
+            provenance=prov,
         ),
     )
     text = report_md(logs, fit, profile, times, stats, lost)

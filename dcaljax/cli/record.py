@@ -99,6 +99,9 @@ def _main(argv):
             seed=a.seed,
             scenario_source=label,
             diverged=bool(roll.diverged),
+            provenance=cli.provenance(
+                dict(controller=law, scenario=label, gains=a.gains, seed=a.seed, n_steps=task.t.shape[0])
+            ),
         )
         out.commit()
     from ..metrics import summary_rmse
