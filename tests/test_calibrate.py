@@ -308,6 +308,39 @@ def test_ctrl_c_checkpoints_and_resume_finishes(tmp_path, monkeypatch):
     assert not partial.exists()
 
 
+@pytest.mark.parametrize("stop_at", [1, 25])
+def test_a_stop_comes_within_one_batch(tmp_path, monkeypatch, stop_at):
+    """Issue 31: tune.calibrate stopped 259 s after Ctrl-C: the screen (20 compilations and
+    batched runs) and the first CMA-ES generation ran on before the first safe point. Every
+    table now polls the flag between its batches: no batch starts after it (here a batch is a
+    stand-in that counts itself: during the screen, and during a CMA-ES generation)."""
+    from dcaljax import cli
+    from tune import calibrate, calibration
+
+    calls, flag = [], [False]
+
+    def batch(name, scen, n_steps):
+        def run(U, D, keys):
+            calls.append(name)
+            flag[0] = len(calls) >= stop_at  # Ctrl-C during this batch
+            return (
+                np.ones((U.shape[0], keys.shape[0])),
+                np.ones((U.shape[0], keys.shape[0])),
+                np.zeros((U.shape[0], 1), bool),
+            )
+
+        return run
+
+    monkeypatch.setattr(calibration, "_batch", batch)
+    out = cli.OutputFolder(tmp_path / "cal", calibrate.NAME)
+    out.begin()
+    cfg = calibrate.Config(n_steps=50, popsize=4, generations=5, starts=1, grad_steps=0, seeds=1, top=1)
+    assert calibrate.calibrate(cfg, out, log=lambda s: None, should_stop=lambda: flag[0]) is None
+    assert len(calls) == stop_at, (stop_at, len(calls))  # not one batch after the stop
+    assert (tmp_path / "cal.partial" / "bounds.json").is_file()
+    assert (tmp_path / "cal.partial" / "screen.json").is_file() == (stop_at > 20)  # a finished screen is kept
+
+
 def _fake_partial(folder, files):
     """An interrupted calibration's folder: its manifest, config.json and `files` ({name: doc})."""
     import json

@@ -82,7 +82,7 @@ def _never():
     return False
 
 
-def _screen(cfg, out, train, log):
+def _screen(cfg, out, train, log, should_stop=_never):
     """Stage 1 (or its file): every reading at the default point, lowest loss first."""
     p = os.path.join(out.partial, "screen.json")
     if os.path.exists(p):
@@ -92,7 +92,8 @@ def _screen(cfg, out, train, log):
     screen, t0 = [], time.time()
     for units in C.UNITS:
         rds = [r for r in C.readings() if r.units == units]
-        loss, ri, full = C.score(C.table3(np.tile(u_def, (len(rds), 1)), rds, train, cfg.n_steps), rds[0])
+        tab = C.table3(np.tile(u_def, (len(rds), 1)), rds, train, cfg.n_steps, should_stop=should_stop)
+        loss, ri, full = C.score(tab, rds[0])
         for k, rd in enumerate(rds):
             screen.append(
                 {
@@ -113,7 +114,7 @@ def _screen(cfg, out, train, log):
 def _cma(cfg, out, k, rd, train, log, should_stop):
     """Stage 2, start k from reading rd: the run's dict, or None when stopped (checkpointed)."""
     name = f"cma-{k}.checkpoint.json"
-    obj = C.Table3Loss(rd, train, cfg.n_steps, cfg.popsize)
+    obj = C.Table3Loss(rd, train, cfg.n_steps, cfg.popsize, should_stop=should_stop)
     m = get("cmaes")
     opts = {**m.defaults, "sigma0": 0.25, "popsize": cfg.popsize, "seed": k, "bounds": [0, 1]}
     ck = os.path.join(out.partial, name)
@@ -174,7 +175,7 @@ def _final(cfg, out, cands, held, log, should_stop):
     for rd_c, u_c, rise_c in cands[len(final) :]:
         if should_stop():
             return None
-        tab = C.table3(u_c[None], rd_c, held, default_horizon(), rise=(rise_c,))
+        tab = C.table3(u_c[None], rd_c, held, default_horizon(), rise=(rise_c,), should_stop=should_stop)
         loss, _, full = C.score(tab, rd_c, rise=(rise_c,))
         vals = {k: float(v) for k, v in C.params(np.asarray(u_c)).items()}
         tc_ratio = np.abs(np.log(full[0][..., 0] / C.paper_table()[..., 0]))
@@ -196,12 +197,8 @@ def _final(cfg, out, cands, held, log, should_stop):
     return sorted(final, key=lambda r: r["loss_full"])
 
 
-def calibrate(cfg: Config, out: cli.OutputFolder, log=_LOG.info, should_stop=_never) -> dict | None:
-    """The four stages in out.partial (each continued from its files); the result, or None
-    when should_stop() turned true (everything done so far saved)."""
-    t_start = time.time()
-    train = jax.random.split(jax.random.key(C.TRAIN_SEED), 1)
-    held = jax.random.split(jax.random.key(C.EVAL_SEED0), cfg.seeds)
+def _bounds(out):
+    """bounds.json: the parameters, their defaults and the readings, before any fitting."""
     out.write_json(
         "bounds.json",
         {
@@ -219,7 +216,12 @@ def calibrate(cfg: Config, out: cli.OutputFolder, log=_LOG.info, should_stop=_ne
         },
         indent=2,
     )
-    screen = _screen(cfg, out, train, log)
+
+
+def _stages(cfg, out, train, held, log, should_stop):
+    """Stages 1-4, each continued from its files: (final candidates, gradient result), or None
+    when stopped between two steps (C.Stopped: inside a step, between two of its batches)."""
+    screen = _screen(cfg, out, train, log, should_stop)
     order = sorted(range(len(screen)), key=lambda i: screen[i]["loss"])
     chosen = [C.Reading(**screen[i]["reading"]) for i in order[: cfg.starts]]
     p = os.path.join(out.partial, "cma.json")
@@ -238,17 +240,46 @@ def calibrate(cfg: Config, out: cli.OutputFolder, log=_LOG.info, should_stop=_ne
     cands = [(C.Reading(**best["reading"]), g[0], best["rise"])]
     cands += [(C.Reading(**r["reading"]), np.asarray(r["u"]), r["rise"]) for r in runs[: cfg.top]]
     final = _final(cfg, out, cands, held, log, should_stop)
-    if final is None:
+    return None if final is None else (final, g)
+
+
+def _floors(robot, rd, held, should_stop):
+    """C.iarm_floor of every law (full-task runs, one compilation each), or None when stopped."""
+    floors = {}
+    for law in C.LAWS:
+        if should_stop():
+            return None
+        floors[law] = C.iarm_floor(robot, rd, law, held[0])
+    return floors
+
+
+def calibrate(cfg: Config, out: cli.OutputFolder, log=_LOG.info, should_stop=_never) -> dict | None:
+    """The four stages in out.partial (each continued from its files); the result, or None
+    when should_stop() turned true (everything finished so far saved: a screen, a CMA-ES
+    generation, a gradient step, a final candidate). should_stop() is polled between the
+    batches of every table (a compilation and a run each), so a stop comes within one."""
+    t_start = time.time()
+    train = jax.random.split(jax.random.key(C.TRAIN_SEED), 1)
+    held = jax.random.split(jax.random.key(C.EVAL_SEED0), cfg.seeds)
+    _bounds(out)
+    try:
+        done = _stages(cfg, out, train, held, log, should_stop)
+    except C.Stopped:
         return None
-    fit = final[0]
+    if done is None:
+        return None
+    (final, g), fit = done, done[0][0]
     rd = C.Reading(**fit["reading"])
     robot, _, _ = C.model(fit["params"], rd)
+    floors = None if should_stop() else _floors(robot, rd, held, should_stop)
+    if floors is None:
+        return None
     return {
         "best": fit,
         "candidates": final,
         "grad": g[1],
         "routh_dcal": C.routh(robot, rd),
-        "iarm_floor_mm": {law: C.iarm_floor(robot, rd, law, held[0]) for law in C.LAWS},
+        "iarm_floor_mm": floors,
         "routh_dcal_default": C.routh(dj.T3KR(), C.Reading("joint", "+10 %", "unclipped", "kg")),
         "config": {
             **dataclasses.asdict(cfg),

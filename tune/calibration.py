@@ -144,11 +144,16 @@ def _batch(name: str, scen: str, n_steps: int):
     return jax.jit(jax.vmap(jax.vmap(one, (None, None, 0)), (0, 0, None)))
 
 
-def table3(U, reading, keys, n_steps: int, rise=tuple(RISE)) -> dict:
+class Stopped(Exception):
+    """should_stop() turned true between two batches of `table3`: the table was not finished."""
+
+
+def table3(U, reading, keys, n_steps: int, rise=tuple(RISE), should_stop=None) -> dict:
     """Our Table 3 at each point of U (P, 6): {controller: array (P, 2 scenarios, 2 indices)}
     (RMSE_Tc mm, RMSE_J deg; mean over keys; NaN where any key diverged), for DCAL,
     RDCAL-AG and every RISE option in `rise`. `reading`: one Reading, or a list of P readings
-    sharing the adaptation-law units (one point each)."""
+    sharing the adaptation-law units (one point each). should_stop(): polled before each of the
+    (controller, scenario) batches (each a compilation and a batched run); once true, Stopped."""
     U = jnp.atleast_2d(jnp.asarray(U))
     rds = reading if isinstance(reading, list) else [reading] * U.shape[0]
     if len({r.units for r in rds}) != 1 or len(rds) != U.shape[0]:
@@ -161,6 +166,8 @@ def table3(U, reading, keys, n_steps: int, rise=tuple(RISE)) -> dict:
     for name in names:
         cells = []
         for s in SCENARIOS:
+            if should_stop is not None and should_stop():
+                raise Stopped(f"stopped before {name} on {s}")
             tc, j, div = (np.asarray(a) for a in _batch(name, s, n_steps)(U, D, keys))
             bad = div.any(1) | ~np.isfinite(tc).all(1)
             cells.append(np.where(bad[:, None], np.nan, np.stack([tc.mean(1), j.mean(1)], -1)))
@@ -270,16 +277,17 @@ def iarm_floor(robot, reading, law: str, key, i_arm_error=None):
 class Table3Loss:
     """The loss as an objective of tune/methods (CMA-ES): `batch_loss(U)` scores U (P, 6), each point
     with its best RISE option, one row per batch in `records` (best point and its RISE option,
-    median, ordered cells); `loss(u)` scores u in a batch of `popsize` (one compiled shape)."""
+    median, ordered cells); `loss(u)` scores u in a batch of `popsize` (one compiled shape).
+    should_stop: passed to `table3` (a batch stopped half-way raises Stopped, records unchanged)."""
 
     names = ("table3",)
 
-    def __init__(self, reading: Reading, keys, n_steps: int, popsize: int):
+    def __init__(self, reading: Reading, keys, n_steps: int, popsize: int, should_stop=None):
         self.reading, self.keys, self.n_steps, self.popsize = reading, keys, n_steps, popsize
-        self.records, self.start = [], None
+        self.records, self.start, self.should_stop = [], None, should_stop
 
     def _score(self, U):
-        return score(table3(U, self.reading, self.keys, self.n_steps), self.reading)
+        return score(table3(U, self.reading, self.keys, self.n_steps, should_stop=self.should_stop), self.reading)
 
     def loss(self, u):
         loss, ri, _ = self._score(np.tile(np.asarray(u, float), (self.popsize, 1)))
