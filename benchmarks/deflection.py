@@ -1,7 +1,7 @@
 """Deflection feedforward and link-side sensing on the hardware plant (docs/RESULTS.md, section 9).
 
     python -m benchmarks.deflection [--n 64] [--seed 1] [--sets robust,dcal,rdcal] [--gains FILE,...]
-                                    [--only VARIANTS] [--json FILE]
+                                    [--only VARIANTS] [--json FILE] [--overwrite]
 
 Every row runs on the same held-out hardware Monte Carlo draws (`sample_scenarios(hw=True)`,
 joint stiffness 3.5e4..6.5e4 N m/rad, delay 0..2 samples) with the same noise keys: each gains
@@ -9,22 +9,27 @@ set with the rotor encoder (off), with the deflection feedforward `<law>_defl` (
 the nominal stiffness, so up to 30 % off the draw's own), with k_hat 30 % low and high, with a
 link encoder (20 bits, 1e-5 rad noise) and with both encoders (position from the link, velocity
 from the rotor). Prints a markdown table: mean / p95 RMSE_Tc, diverged runs, runs within the
-motor torque limit.
+motor torque limit; --json FILE the rows too (replaced only with --overwrite, only a file of this
+benchmark's).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
+import sys
 import time
 
 import jax
 import numpy as np
 
 import dcaljax as dj
+from dcaljax import cli
 from dcaljax.controllers.deflection import K_HAT0
 from dcaljax.montecarlo import monte_carlo
+
+from . import output
+
+PROG = "python -m benchmarks.deflection"
 
 # RDCAL-AG tuned on S1-hw + S2-hw, nominal and perturbed (docs/RESULTS.md section 7, `tune --robust`):
 # its multipliers of Table 2 as printed there.
@@ -78,11 +83,14 @@ def rows(label, law, g, sc, k_hat=K_HAT0):
     )
 
 
-def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m benchmarks.deflection")
-    p.add_argument("--n", type=int, default=64)
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--json", default=None)
+def main(argv=None) -> int:
+    return output.run(PROG, _main, argv)  # one-line errors (exit 2), signals
+
+
+def _main(argv):
+    p = output.parser(PROG, __doc__)  # --json FILE, --overwrite
+    p.add_argument("--n", type=cli.positive_int, default=64)
+    p.add_argument("--seed", type=cli.non_negative_int, default=1)
     p.add_argument("--sets", default="robust,dcal,rdcal", help="gains sets, in order: robust, dcal, arise, rdcal")
     p.add_argument("--only", default=None, help="run only the variants whose name starts with one of these (comma)")
     p.add_argument(
@@ -92,6 +100,7 @@ def main(argv=None):
         "a plain law's with k_hat = 5e4)",
     )
     a = p.parse_args(argv)
+    json_path = output.check_json(a, PROG)  # before any work
     dj.use_x64()
     dj.use_cpu_devices()
     jax.config.update("jax_compilation_cache_dir", os.path.join(".pytest_cache", "jax"))
@@ -147,10 +156,9 @@ def main(argv=None):
                 f"{100 * row['within']:.1f} % |",
                 flush=True,
             )
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(dict(n=a.n, seed=a.seed, rows=out), fh, indent=1)
+    output.write_json(json_path, dict(n=a.n, seed=a.seed, rows=out), PROG)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,6 +1,6 @@
 """Model report: Jacobian conditioning, holding torques, peak torques and the gear-ratio decision.
 
-    python -m benchmarks.model_report [--out docs/workspace.md]
+    python -m benchmarks.model_report [--out docs/workspace.md] [--overwrite]
 
 Every number in the generated markdown is computed here from `dcaljax` (T3KR defaults);
 nothing is typed in. Workspace grid: x, y on circles of radius r in a disk of 0.35 m,
@@ -622,6 +622,7 @@ def main(argv=None) -> int:
 def _main(argv) -> int:
     ap = output.parser(PROG, __doc__, json=False)
     ap.add_argument("--out", default="docs/workspace.md", help="markdown output path ('-' for stdout)")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing --out file (never a link)")
     ap.add_argument(
         "--margin",
         type=cli.finite_float,
@@ -632,7 +633,7 @@ def _main(argv) -> int:
     if not 0.0 <= args.margin < 1.0:
         raise cli.UsageError(f"--margin must be in [0, 1), got {args.margin}")
     if args.out != "-":
-        cli.check_output_file(args.out, overwrite=True, what="--out")  # its folder exists and is writable
+        cli.check_output_file(args.out, args.overwrite, "--out")  # nothing replaced without --overwrite
     cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
     t0 = time.perf_counter()
     cmd = (

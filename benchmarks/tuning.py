@@ -17,14 +17,14 @@ Carlo (tune/validate.py: mean RMSE_Tc, diverged, fraction within the torque limi
 plant on `--eval-seeds` noise seeds of S1 and S2. Every jitted function a method
 uses is compiled before its timed run (compilation is reported separately). Wall time
 counts everything the method does after that: its rollouts, Jacobians and bookkeeping.
-Prints a markdown section for benchmarks/RESULTS.md, writes the traces (--json) and a plot of
-loss against wall time (--fig).
+Prints a markdown section for benchmarks/RESULTS.md, writes the traces (--json: {"program",
+"traces": [...]}) and a plot of loss against wall time (--fig); an existing file is replaced only
+with --overwrite (a --json file only if this benchmark wrote it), and never through a link.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -33,6 +33,9 @@ import numpy as np
 
 from dcaljax import cli
 
+from . import output
+
+PROG = "python -m benchmarks.tuning"
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
@@ -114,9 +117,11 @@ def run_one(obj, label, u0, seconds, seed):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m benchmarks.tuning", description=__doc__.split("\n\n")[0], allow_abbrev=False
-    )
+    return output.run(PROG, _main, argv)  # one-line errors (exit 2), signals
+
+
+def _main(argv) -> int:
+    p = cli.Parser(prog=PROG, description=__doc__.split("\n\n")[0])  # its errors: UsageError, one line
     p.add_argument("--time", default="30,45", help="seconds per run, one per size (default 30,45)")
     p.add_argument(
         "--methods",
@@ -148,6 +153,9 @@ def main(argv=None) -> int:
     p.add_argument("--validate", type=int, default=64, help="hw: held-out Monte Carlo draws per final (default 64)")
     p.add_argument("--json", default=None, help="write every trace to this JSON file")
     p.add_argument("--fig", default=os.path.join(HERE, "figures", "tuning.png"))
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace an existing --fig file (and a --json file of this benchmark)"
+    )
     p.add_argument("--n-steps", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument(
         "--devices",
@@ -157,10 +165,9 @@ def main(argv=None) -> int:
         help="host devices each loss's scenarios and batches are sharded over (default: one per core)",
     )
     a = p.parse_args(argv)
-    try:
-        cli.use_devices(a.devices, a.devices is not None)  # before any JAX computation
-    except cli.UsageError as e:
-        p.error(str(e))
+    json_path = output.check_json(a, PROG)  # before any work: nothing replaced without --overwrite
+    fig_path = cli.check_output_file(a.fig, a.overwrite, "--fig", create_folder=True)
+    cli.use_devices(a.devices, a.devices is not None)  # before any JAX computation
     sizes, times = _ints(a.sizes), [float(x) for x in a.time.split(",")]
     if len(times) == 1:
         times *= len(sizes)
@@ -220,10 +227,8 @@ def main(argv=None) -> int:
                     f"{tr['t'][-1]:.0f} s (compile {tr['compile_s']:.0f} s); held-out RMSE_Tc "
                     f"{tr['heldout_rmse_tc']} mm, peak {tr['peak_motor']:.1f} N m"
                 )
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(results, f, indent=1)
-    _plot(results, sizes, a.fig)
+    output.write_json(json_path, {"traces": results}, PROG)
+    _plot(results, sizes, fig_path)
     print(_markdown(results, sizes, methods, a, jax))
     return 0
 
@@ -373,8 +378,9 @@ def _plot(results, sizes, path):
         ax.legend()
     fig.suptitle("RDCAL-AG tuning: every method for the same wall time, same cores")
     fig.tight_layout()
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    fig.savefig(path, dpi=110)
+    cli.make_folder(path)
+    with cli.atomic_open(path, "wb") as f:
+        fig.savefig(f, dpi=110, format=os.path.splitext(path)[1][1:] or "png")
     plt.close(fig)
 
 

@@ -128,6 +128,87 @@ def test_a_foreign_file_under_every_write_path_is_kept(tmp_path, capsys, prog, a
     assert not (tmp_path / "o").exists()
 
 
+def test_a_link_is_never_written_through_or_replaced(tmp_path):
+    """Issue 31: a symbolic link given as the output was replaced (a file) or written through (a
+    folder: OUT's results went to the link's target). Refused, with --overwrite too."""
+    target = tmp_path / "target.json"
+    target.write_text(json.dumps({"program": PAPER}))  # even a file the program wrote, behind a link
+    os.symlink(target, tmp_path / "link.json")
+    (tmp_path / "dir").mkdir()
+    os.symlink(tmp_path / "dir", tmp_path / "dirlink")
+    for overwrite in (False, True):
+        with pytest.raises(cli.UsageError, match="is a symbolic link"):
+            cli.check_output_file(tmp_path / "link.json", overwrite, "--json", prog=PAPER)
+        with pytest.raises(cli.UsageError, match="is a symbolic link"):
+            cli.check_output_file(tmp_path / "link.json", overwrite, "--out")
+        with pytest.raises(cli.UsageError, match="is a symbolic link"):
+            cli.OutputFolder(tmp_path / "dirlink", MC, overwrite=overwrite)
+    os.symlink(tmp_path / "dir", tmp_path / "out.partial")  # an OUT.partial that is a link
+    with pytest.raises(cli.UsageError, match="is a symbolic link"):
+        cli.OutputFolder(tmp_path / "out", MC, overwrite=True)
+    assert os.listdir(tmp_path / "dir") == [] and json.loads(target.read_text()) == {"program": PAPER}
+
+
+WRITERS = {  # every benchmark that writes a file, and how its file is named
+    "identify_plant": ["--out", "{f}"],
+    "model_report": ["--out", "{f}"],
+    "tuning": ["--fig", "{f}", "--time", "1", "--sizes", "8"],
+    "deflection": ["--json", "{f}", "--n", "1"],
+    "throughput": ["--json", "{f}"],
+}
+
+
+@pytest.mark.parametrize("bench", list(WRITERS))
+@pytest.mark.parametrize("case", ["exists", "link"])
+def test_every_benchmark_follows_the_output_policy(tmp_path, monkeypatch, capsys, bench, case):
+    """Issue 31: benchmarks.identify_plant --out FILE replaced an existing file and a link. Every
+    benchmark that writes refuses an existing file without --overwrite (a JSON file also with
+    it, unless the benchmark wrote it) and a link always: one line, exit 2, before any work."""
+    import importlib
+
+    monkeypatch.chdir(tmp_path)
+    f = tmp_path / "users.file"
+    f.write_text('{"mine": true}')
+    if case == "link":
+        os.symlink(f, tmp_path / "link")
+        f = tmp_path / "link"
+    argv = [a.format(f=f) for a in WRITERS[bench]] + (["--overwrite"] if case == "link" else [])
+    rc = importlib.import_module(f"benchmarks.{bench}").main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, (rc, err)
+    assert ("symbolic link" if case == "link" else "exists") in err[0], err
+    assert (tmp_path / "users.file").read_text() == '{"mine": true}' and os.path.islink(f) == (case == "link")
+
+
+@pytest.mark.slow
+def test_identify_plant_makes_its_folder_and_replaces_only_its_own_file(tmp_path, capsys, monkeypatch):
+    """Issue 31: the README workflow's first command failed in a fresh clone (no out/) with a
+    traceback naming a temporary file. The folder is made; a read-only one is one line; --overwrite
+    replaces only a file it wrote."""
+    from benchmarks.identify_plant import main
+
+    f = tmp_path / "out" / "deeper" / "plant.json"
+    assert main(["--seed", "7", "--out", str(f)]) == 0
+    first = f.read_text()
+    assert dj.load_scenario(str(f)).delay_steps is not None and json.loads(first)["provenance"]["config"]["seed"] == 7
+    assert main(["--seed", "8", "--out", str(f)]) == 2 and "--overwrite" in capsys.readouterr().err
+    assert main(["--seed", "8", "--out", str(f), "--overwrite"]) == 0 and f.read_text() != first
+    (tmp_path / "a_file").write_text("x")
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    access = os.access
+    monkeypatch.setattr(os, "access", lambda p, m: access(p, m) and not str(p).startswith(str(ro)))  # read-only (root)
+    for out, msg in (
+        (ro / "p.json", "not writable"),
+        (ro / "new" / "p.json", "not writable"),
+        (tmp_path / "a_file" / "p.json", "not a folder"),
+    ):
+        assert main(["--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and msg in err[0] and "Traceback" not in err[0], err
+    assert os.listdir(ro) == []
+
+
 # ---------------------------------------------------------------------- strict JSON
 
 

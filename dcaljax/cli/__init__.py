@@ -47,9 +47,13 @@ Pieces, one module per concern (all re-exported here: `cli.OutputFolder` etc.):
   interrupted run is refused unless `resume` (continue in it, when `prog` wrote it) or
   `overwrite` (start again); `resumable` makes the refusal advise `--resume PATH`.
   `finished()` tells whether PATH holds a finished run of `prog` (`--resume` of a finished run).
-- `check_output_file(path, overwrite, what, prog)`: an output file outside the folder (e.g.
-  `--json`): not a folder, in an existing writable folder, an existing file only with
-  `overwrite` and, given `prog`, only a JSON file whose "program" is `prog` (`written_by`).
+- `check_output_file(path, overwrite, what, prog, create_folder)`: an output file outside the
+  folder (e.g. `--json`): not a folder, not a symbolic link, in an existing writable folder
+  (`create_folder`: or one `make_folder` can create), an existing file only with `overwrite`
+  and, given `prog`, only a JSON file whose "program" is `prog` (`written_by`). Every program
+  and benchmark that writes a file goes through it or `OutputFolder`: nothing is replaced
+  without `--overwrite`, and nothing is written through or over a link (an `--out` folder that
+  is a link is refused too).
 - `read_json(path, remedy)`: a JSON file or a UsageError naming the file, the problem and
   `remedy` (what to do); `config_from_json(cls, doc, source)`: a frozen dataclass from a JSON
   object, every field present and of its annotated type (int, float, bool, str, tuple,
@@ -94,7 +98,7 @@ from .args import (
 )
 from .config import config_from_json, config_to_json, read_json
 from .errors import Interrupted, Stop, UsageError, quit_on_signal, run_main
-from .output import MANIFEST, PARTIAL, OutputFolder, check_name, check_output_file, written_by
+from .output import MANIFEST, PARTIAL, OutputFolder, check_name, check_output_file, make_folder, written_by
 from .progress import Progress
 from .runtime import (
     compile_cache,
@@ -140,5 +144,6 @@ __all__ = [
     "MAX_SEED",
     "check_name",
     "written_by",
+    "make_folder",
     "quit_on_signal",
 ]

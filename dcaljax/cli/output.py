@@ -24,21 +24,37 @@ def _nearest_existing(path) -> str:
     return path
 
 
-def check_output_file(path, overwrite: bool = False, what: str = "output file", prog: str | None = None) -> str:
+def _no_link(path, what, given):
+    """UsageError if `path` is a symbolic link: a program writes neither through one nor over one."""
+    if os.path.islink(path):
+        raise UsageError(
+            f"{what} {given} is a symbolic link (to {os.readlink(path)}); the programs never write through "
+            "or replace a link they did not make: name the file or folder itself"
+        )
+
+
+def check_output_file(
+    path, overwrite: bool = False, what: str = "output file", prog: str | None = None, create_folder: bool = False
+) -> str:
     """The absolute `path` of an output file written at the end; UsageError now if it is empty,
-    a folder, in a missing or unwritable folder, or an existing file without `overwrite`. With
-    `prog`, `overwrite` replaces only a file `prog` wrote: a JSON object whose "program" is
-    `prog` (`written_by`), which is how the programs mark the JSON files they write."""
+    a folder, a symbolic link (never written through or replaced), in a missing (unless
+    `create_folder`: then its nearest existing folder must be writable, and the caller makes
+    the missing ones, `make_folder`) or unwritable folder, or an existing file without
+    `overwrite`. With `prog`, `overwrite` replaces only a file `prog` wrote: a JSON object whose
+    "program" is `prog` (`written_by`), which is how the programs mark the JSON files they write."""
     if not path or not str(path).strip():
         raise UsageError(f"{what} is empty")
     a = os.path.abspath(path)
+    _no_link(a, what, path)
     if os.path.isdir(a) or str(path).endswith(os.sep):
         raise UsageError(f"{what} {path} is a folder; name a file")
     d = os.path.dirname(a)
-    if not os.path.isdir(d):
+    if not os.path.isdir(d) and not create_folder:
         raise UsageError(f"{what} {path}: folder {os.path.dirname(path) or '.'} does not exist")
-    if not _writable_dir(d):
-        raise UsageError(f"{what} {path}: folder {os.path.dirname(path) or '.'} is not writable")
+    anc = _nearest_existing(d)
+    if not _writable_dir(anc):
+        where = (os.path.dirname(path) or ".") if anc == d else anc
+        raise UsageError(f"{what} {path}: folder {where} is not {'writable' if os.path.isdir(anc) else 'a folder'}")
     if os.path.lexists(a):
         if not overwrite:
             raise UsageError(
@@ -53,6 +69,12 @@ def check_output_file(path, overwrite: bool = False, what: str = "output file", 
                 + "; move it away or name another file"
             )
     return a
+
+
+def make_folder(path) -> None:
+    """The folder of output file `path` and those above it that are missing (`check_output_file`
+    with create_folder checked that they can be made)."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
 
 
 def written_by(path) -> str | None:
@@ -143,6 +165,7 @@ class OutputFolder:
         if not path or not str(path).strip():
             raise UsageError(f"{option} is empty; name an output folder")
         self.given, self.prog, self.overwrite, self.resume, self.option = str(path), prog, overwrite, resume, option
+        _no_link(os.path.normpath(os.path.abspath(path)), option, path)
         self.path = os.path.realpath(path)
         self.partial = self.path + PARTIAL
         self._files = []
@@ -154,6 +177,7 @@ class OutputFolder:
         anc = _nearest_existing(os.path.dirname(self.path))
         if not _writable_dir(anc):
             raise UsageError(f"{option} {path} is not writable ({anc} is not a writable folder)")
+        _no_link(self.partial, "the run's work folder", self.partial)
         if resume:
             if not os.path.isdir(self.partial) and not self.finished():
                 raise UsageError(f"--resume {path}: no unfinished run there ({self.partial} does not exist)")
