@@ -42,12 +42,12 @@ def run(prog: str, fn, argv=None) -> int:
     return cli.run_main(prog, fn, argv)
 
 
-def comma_ints(text: str, what: str, minimum: int = 1) -> list[int]:
-    """The integers of a comma list, each >= minimum; UsageError naming option `what`."""
+def comma_ints(text: str, what: str, minimum: int = 1, maximum: int = cli.MAX_COUNT) -> list[int]:
+    """The integers of a comma list, each in minimum..maximum; UsageError naming option `what`."""
     try:
         v = [int(s) for s in text.split(",")]
     except ValueError:
         raise cli.UsageError(f"{what} must be comma-separated integers, got {text!r}") from None
-    if any(x < minimum or x > cli.MAX_COUNT for x in v):
-        raise cli.UsageError(f"{what} must be integers from {minimum} to {cli.MAX_COUNT}, got {text!r}")
+    if any(x < minimum or x > maximum for x in v):
+        raise cli.UsageError(f"{what} must be integers from {minimum}, at most {maximum}, got {text!r}")
     return v

@@ -20,6 +20,7 @@ import subprocess
 import sys
 
 from dcaljax import cli
+from dcaljax.checks import max_cpu_devices
 
 from . import output
 
@@ -91,7 +92,7 @@ def _main(argv) -> int:
     a = p.parse_args(argv)
     json_path = output.check_json(a, PROG)
     cli.use_float64()  # the programs' precision (DCALJAX_X64=0: float32), before any JAX array
-    counts = output.comma_ints(a.devices, "--devices")
+    counts = output.comma_ints(a.devices, "--devices", maximum=max_cpu_devices())  # what this machine can run
     from benchmarks.timing import fmt_rate, machine
 
     R = dict(machine=machine(), args=vars(a), runs=[])

@@ -18,7 +18,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .checks import positive_int
+from .checks import MAX_PER_CORE, max_cpu_devices, positive_int
 
 
 def _started() -> bool:
@@ -33,9 +33,16 @@ def _started() -> bool:
 def use_cpu_devices(n: int | None = None) -> int:
     """Ask JAX for n host (CPU) devices (default: the number of cores); returns the number JAX
     will show. Call before the first JAX computation: once the backend has started the count is
-    fixed, and a different n raises RuntimeError (the count it has is returned when equal)."""
+    fixed, and a different n raises RuntimeError (the count it has is returned when equal).
+    ValueError for n above `max_cpu_devices()` (a count the machine cannot honour: every batch
+    would be padded to n runs)."""
     n = (os.cpu_count() or 1) if n is None else n
     positive_int(n, "the number of devices")
+    if n > max_cpu_devices():
+        raise ValueError(
+            f"{n} host devices is more than this machine can run: at most {max_cpu_devices()} "
+            f"({MAX_PER_CORE} per core, {os.cpu_count() or 1} cores; one per core, the default, is the fastest)"
+        )
     if _started():
         have = len(jax.devices("cpu"))
         if have != n:

@@ -71,3 +71,33 @@ def test_use_cpu_devices_refuses_bad_counts_and_late_changes():
     assert dj.use_cpu_devices(have) == have
     with pytest.raises(RuntimeError, match="already started"):
         dj.use_cpu_devices(have + 1)
+
+
+# every program with --devices, and what else it needs to get that far
+DEVICES_PROGRAMS = {
+    "dcaljax.cli.montecarlo": ["--n", "2", "--out", "{o}"],
+    "dcaljax.cli.paper": ["--out", "{o}"],
+    "tune.optimize": ["--out", "{o}"],
+    "benchmarks.throughput": [],
+    "benchmarks.tangent_cost": [],
+    "benchmarks.tuning": ["--fig", "{o}.png"],
+    "benchmarks.sharding": [],
+}
+
+
+@pytest.mark.parametrize("module", list(DEVICES_PROGRAMS))
+def test_a_device_count_the_machine_cannot_honour_is_refused(tmp_path, capsys, module):
+    """Issue 31: --devices 100000 was accepted (a Monte Carlo ran over 10 minutes, grew to 8 GB and
+    ignored SIGINT and SIGTERM). Every program with --devices refuses it in one line naming the
+    limit, before any work."""
+    import importlib
+
+    from dcaljax.checks import max_cpu_devices
+
+    argv = [a.format(o=tmp_path / "o") for a in DEVICES_PROGRAMS[module]] + ["--devices", "100000"]
+    assert importlib.import_module(module).main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "100000" in err[0] and f"at most {max_cpu_devices()}" in err[0], err
+    assert os.listdir(tmp_path) == []
+    with pytest.raises(ValueError, match=f"at most {max_cpu_devices()}"):
+        dj.use_cpu_devices(max_cpu_devices() + 1)

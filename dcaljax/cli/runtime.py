@@ -34,8 +34,22 @@ def compile_cache() -> str | None:
     return d
 
 
+def _check_count(n, what):
+    """UsageError naming `what` for a device count above `checks.max_cpu_devices()` (no JAX)."""
+    from ..checks import MAX_PER_CORE, max_cpu_devices
+
+    if n is not None and n > max_cpu_devices():
+        raise UsageError(
+            f"{what} {n}: more host devices than this machine can run; at most {max_cpu_devices()} "
+            f"({MAX_PER_CORE} per core, {os.cpu_count() or 1} cores; the default, one per core, is the fastest)"
+        )
+
+
 def use_devices(
-    n: int | None = None, explicit: bool = False, what: str = "--devices", distributed: dict | None = None
+    n: int | None = None,
+    explicit: bool = False,
+    what: str = "--devices",
+    distributed: dict | None = None,
 ) -> int:
     """Ask for n host devices per process (None: one per core), then start JAX's distributed
     runtime when `distributed` is given (keyword arguments of `jax.distributed.initialize`; {}
@@ -44,7 +58,9 @@ def use_devices(
     Both must happen before JAX's backend starts. Where it already started (a caller in the same
     process) with another count, an explicit n is refused (UsageError naming `what`: where n
     came from) and a default one takes what there is. A runtime that cannot start (no
-    coordinator, a cluster not detected) is a UsageError naming the options."""
+    coordinator, a cluster not detected) is a UsageError naming the options, and so is an n
+    above `checks.max_cpu_devices()` (refused at once, before the rendezvous)."""
+    _check_count(n, what)
     if distributed and "coordinator_address" in distributed:  # every process there within 20 s, or a refusal;
         rendezvous(
             distributed["coordinator_address"],
