@@ -196,6 +196,29 @@ def test_rendezvous_gathers_every_process():
     assert errors == [None, None]
 
 
+def test_rendezvous_refuses_every_process_when_a_digest_differs():
+    """Issue 31: the processes of one run must agree on the work's options; one digest apart,
+    every process gets a UsageError (none goes on to pair its results with another's)."""
+    from dcaljax.cli.rendezvous import rendezvous
+
+    addr, errors = f"127.0.0.1:{_free_port()}", {}
+
+    def peer(i, digest):
+        try:
+            rendezvous(addr, 3, i, timeout=20, digest=digest)
+        except cli.UsageError as e:
+            errors[i] = str(e)
+
+    peers = [threading.Thread(target=peer, args=(i, d)) for i, d in ((1, "abc"), (2, "xyz"))]
+    for t in peers:
+        t.start()
+    peer(0, "abc")
+    for t in peers:
+        t.join()
+    assert sorted(errors) == [0, 1, 2], errors
+    assert "process(es) 2 of 3" in errors[0] and all("other options" in e for e in errors.values()), errors
+
+
 @pytest.mark.slow
 def test_program_refuses_a_closed_coordinator_port(tmp_path):
     r = subprocess.run(

@@ -116,6 +116,45 @@ def test_two_processes_equal_one(tmp_path):
     assert "[rdcal_ag] 8/8 runs" in out["p0"][2] and "runs/s" not in out["p1"][2]
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "change",
+    [
+        ["--seed", "3"],  # each process would draw other conditions
+        ["--n-steps", "200"],
+        ["--a-max-g", "4.2", "6"],
+        ["--gains", "{gains}"],  # the same law, other gains
+    ],
+)
+def test_processes_started_with_other_study_options_all_refuse(tmp_path, change):
+    """Issue 31: processes of one study started with different options (seed, horizon, ranges,
+    gains) all exited 0 and the results paired process 0's conditions with process 1's RMSEs.
+    The study's digest is compared at the rendezvous: every process refuses in one line, exit 2,
+    nothing written."""
+    import dcaljax as dj
+
+    gains = tmp_path / "g.json"
+    dj.save_gains(gains, "dcal", {**dj.paper_gains("dcal"), "K": 123.0})
+    addr = f"127.0.0.1:{_free_port()}"
+    dist = ["--devices", "1", "--coordinator", addr, "--num-processes", "2"]
+    procs = {}
+    for i, extra in ((0, []), (1, [a.format(gains=gains) for a in change])):
+        (tmp_path / f"p{i}").mkdir()
+        procs[i] = subprocess.Popen(
+            [sys.executable, *STUDY, *dist, "--process-id", str(i), *extra],
+            cwd=tmp_path / f"p{i}",
+            env=_env(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+    out = {i: p.communicate(timeout=300) for i, p in procs.items()}
+    for i, p in procs.items():
+        err = out[i][1].strip().splitlines()
+        assert p.returncode == 2 and len(err) == 1 and "other options" in err[0], (i, p.returncode, out[i][1][-2000:])
+        assert os.listdir(tmp_path / f"p{i}") == []
+
+
 @pytest.mark.parametrize(
     "args, msg",
     [

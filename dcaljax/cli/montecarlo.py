@@ -15,13 +15,16 @@ uses the noise key fold_in(key, i), so the numbers do not depend on the device c
 reassociation across batch shapes), but a resumed study must use as many devices as it started
 with. Several processes (on one machine or several: docs/DISTRIBUTED.md) form one run on JAX's
 distributed runtime: `--coordinator/--num-processes/--process-id`, or `--distributed` where JAX
-detects the cluster (SLURM, Open MPI). Every process is given the same options and runs its
+detects the cluster (SLURM, Open MPI). Every process is given the same options (their digest,
+`study_digest`, is compared at the rendezvous: all refuse otherwise) and runs its
 share of every chunk; process 0 alone writes OUT (a resumed one must see OUT: a shared disk).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import os
 import sys
 from typing import Optional
@@ -162,6 +165,29 @@ def _study_options(a):
     return [k for k, v in vars(a).items() if v not in (None, False) and k not in RUNTIME]
 
 
+def _file_digest(path) -> str:
+    try:
+        with open(path, "rb") as f:
+            return hashlib.sha256(f.read()).hexdigest()
+    except OSError as e:
+        return f"unreadable: {e.strerror}"  # refused later, with its own message
+
+
+def study_digest(a, resumed=None) -> str:
+    """A digest of the study a command line asks for, which every process of a multi-process run
+    must share (compared at the rendezvous, before any work): the study options (defaults filled
+    in; not the runtime ones, --out or --overwrite), with the contents of the gains and scenario
+    files rather than their paths; for --resume, the `resumed` study configuration."""
+    if resumed is not None:
+        doc = {"resume": resumed}
+    else:
+        doc = {k: v for k, v in vars(a).items() if k not in (*RUNTIME, "out", "overwrite")}
+        doc.update({k: DEFAULTS[k] for k in ("n", "controllers", "seed", "chunk") if doc.get(k) is None})
+        doc["gains"] = sorted(map(_file_digest, a.gains or ()))
+        doc["scenario_file"] = a.scenario_file and _file_digest(a.scenario_file)
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
 def config_from_args(a) -> Config:
     """The Config of a fresh study (devices filled in later); UsageError on bad input."""
     from .. import controllers as ctl
@@ -289,7 +315,7 @@ def _setup(a, dist):
         src = os.path.join(out.partial, STATE, "config.json")
         remedy = f"the study cannot be resumed; delete {out.partial} and start it again"
         doc = cli.read_json(src, remedy, "study configuration")
-        nd = cli.use_devices(*_resume_devices(a, doc, dist), distributed=dist)
+        nd = cli.use_devices(*_resume_devices(a, doc, dist), distributed=dist, digest=study_digest(a, doc))
         cfg = cli.config_from_json(Config, doc, src)
         if cfg.devices != nd:
             raise cli.UsageError(
@@ -298,7 +324,7 @@ def _setup(a, dist):
             )
         return out, cfg, nd, a.resume
     out = cli.OutputFolder(a.out or DEFAULTS["out"], PROG, overwrite=a.overwrite, resumable=True)
-    nd = cli.use_devices(a.devices, a.devices is not None, distributed=dist)
+    nd = cli.use_devices(a.devices, a.devices is not None, distributed=dist, digest=study_digest(a))
     return out, dataclasses.replace(config_from_args(a), devices=nd), nd, a.out or DEFAULTS["out"]
 
 

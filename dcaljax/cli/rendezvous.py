@@ -3,8 +3,11 @@ distributed runtime starts, within a timeout: XLA's runtime, left to find a miss
 itself, waits 300 s and then aborts the process with a C++ stack trace (SIGABRT).
 
 Process 0 listens on the coordinator's port; each other process connects (retrying while
-process 0 starts) and says `dcaljax-rendezvous ID N`; when all N - 1 have come, process 0
-answers `go` to each and closes the port, which XLA's coordination service then opens."""
+process 0 starts) and says `dcaljax-rendezvous ID N DIGEST`; when all N - 1 have come, process 0
+answers `go` to each and closes the port, which XLA's coordination service then opens. DIGEST is
+a digest of the options of the work (a study's seed, horizon, ranges, gains...): when a process's
+differs from process 0's, process 0 answers `differ` to every process instead and every process
+refuses in one line, rather than pairing one process's conditions with another's results."""
 
 from __future__ import annotations
 
@@ -35,17 +38,37 @@ def _split(address):
     return host.strip("[]"), int(port)
 
 
-def rendezvous(address: str, num_processes: int, process_id: int, timeout: float | None = None) -> None:
-    """Return once every process of the run has reached the coordinator; UsageError otherwise
-    (port taken, unknown host, no coordinator, a process missing) within `timeout` seconds
-    (default: TIMEOUT after the process started, at least MIN_WAIT from now)."""
+def rendezvous(
+    address: str, num_processes: int, process_id: int, timeout: float | None = None, digest: str = "-"
+) -> None:
+    """Return once every process of the run has reached the coordinator with the same `digest`
+    (a word: a digest of the options every process must share); UsageError otherwise (port
+    taken, unknown host, no coordinator, a process missing, another digest) within `timeout`
+    seconds (default: TIMEOUT after the process started, at least MIN_WAIT from now)."""
     if timeout is None:
         timeout = max(MIN_WAIT, TIMEOUT - _age())
+    if not digest or len(digest.split()) != 1:
+        raise ValueError(f"rendezvous: the digest must be one word, got {digest!r}")
     if num_processes > 1:
-        (_serve if process_id == 0 else _join)(address, num_processes, process_id, time.monotonic() + timeout)
+        run = _serve if process_id == 0 else _join
+        run(address, num_processes, process_id, time.monotonic() + timeout, digest.encode())
 
 
-def _serve(address, n, _, end):
+def _differ(address, peers, digest):
+    """Answer `differ` to every peer when one's digest is not process 0's; UsageError then."""
+    other = sorted(pid for pid, (_, d) in peers.items() if d != digest)
+    if not other:
+        return
+    for c, _ in peers.values():
+        c.sendall(b"differ\n")
+    raise UsageError(
+        f"--coordinator {address}: process(es) {', '.join(map(str, other))} of {len(peers) + 1} were started with "
+        "other options of the work than process 0 (seed, horizon, ranges, gains, ...); start every process "
+        "with the same options, each with its own --process-id"
+    )
+
+
+def _serve(address, n, _, end, digest):
     host, port = _split(address)
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -79,29 +102,37 @@ def _serve(address, n, _, end):
                 except OSError:
                     c.close()
                     continue
-                ok = len(words) == 3 and words[0] == HELLO and words[1].isdigit() and words[2] == str(n).encode()
+                ok = len(words) == 4 and words[0] == HELLO and words[1].isdigit() and words[2] == str(n).encode()
                 pid = int(words[1]) if ok else -1
                 if not ok or not 0 < pid < n or pid in peers:
                     c.close()  # not one of ours, or a repeated id: that process is refused (its own message)
                     continue
-                peers[pid] = c
-            for c in peers.values():
+                peers[pid] = (c, words[3])
+            _differ(address, peers, digest)
+            for c, _ in peers.values():
                 c.sendall(b"go\n")
         finally:
-            for c in peers.values():
+            for c, _ in peers.values():
                 c.close()
 
 
-def _join(address, n, pid, end):
+def _join(address, n, pid, end, digest):
     host, port = _split(address)
     last = "connection refused"
     while time.monotonic() < end:
         try:
             with socket.create_connection((host, port), timeout=max(0.1, min(5.0, end - time.monotonic()))) as c:
-                c.sendall(HELLO + f" {pid} {n}\n".encode())
+                c.sendall(HELLO + f" {pid} {n} ".encode() + digest + b"\n")
                 c.settimeout(max(0.1, end - time.monotonic()))
-                if c.recv(16).startswith(b"go"):
+                answer = c.recv(16)
+                if answer.startswith(b"go"):
                     return
+                if answer.startswith(b"differ"):
+                    raise UsageError(
+                        f"--coordinator {address}: this process (--process-id {pid}) was started with other "
+                        "options of the work than process 0 (seed, horizon, ranges, gains, ...); start every "
+                        "process with the same options"
+                    )
                 last = "the coordinator refused this process (another --num-processes, or --process-id taken)"
         except socket.gaierror as e:
             raise UsageError(f"--coordinator {address}: unknown host {host} ({e.strerror or e})") from None

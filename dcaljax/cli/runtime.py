@@ -50,6 +50,7 @@ def use_devices(
     explicit: bool = False,
     what: str = "--devices",
     distributed: dict | None = None,
+    digest: str = "-",
 ) -> int:
     """Ask for n host devices per process (None: one per core), then start JAX's distributed
     runtime when `distributed` is given (keyword arguments of `jax.distributed.initialize`; {}
@@ -57,7 +58,9 @@ def use_devices(
 
     Both must happen before JAX's backend starts. Where it already started (a caller in the same
     process) with another count, an explicit n is refused (UsageError naming `what`: where n
-    came from) and a default one takes what there is. A runtime that cannot start (no
+    came from) and a default one takes what there is. `digest`: a word every process of a
+    multi-process run must give alike (a digest of the work's options; `rendezvous` refuses
+    the run in every process otherwise). A runtime that cannot start (no
     coordinator, a cluster not detected) is a UsageError naming the options, and so is an n
     above `checks.max_cpu_devices()` (refused at once, before the rendezvous)."""
     _check_count(n, what)
@@ -66,6 +69,7 @@ def use_devices(
             distributed["coordinator_address"],
             distributed["num_processes"],  # before JAX is imported
             distributed["process_id"],
+            digest=digest,
         )
     import jax
 
