@@ -189,3 +189,29 @@ def test_training_corner_is_the_unfavourable_end_of_every_range():
     dj.scenarios.validate(c)
     with pytest.raises(ValueError, match="hardware"):
         plant.corner(dj.scenario("S2"))
+
+
+@pytest.mark.parametrize("delay", [0, 2])
+def test_the_margins_report_the_nominal_delay_of_the_plant_validated(tmp_path, monkeypatch, delay):
+    """Issue 31: report.md said "largest delay (samples, nominal 1)" for a scenario file's plant
+    whose nominal delay is 0; it gives the delay of the plant in question (held-out runs and
+    bisection stood in for: the text is what is checked)."""
+    from types import SimpleNamespace
+
+    from tune import report, robust
+
+    p = str(tmp_path / "plant.json")
+    dj.save_scenario(p, dj.scenario("S1-hw", delay_steps=delay))
+    fake = lambda *a, **k: {"rmse_tc": np.ones(2), "peak_motor": np.ones(2), "diverged": np.zeros(2, bool)}
+    monkeypatch.setattr(robust.validate, "held_out", fake)
+    monkeypatch.setattr(
+        robust.margins, "margins", lambda *a, **k: dict(delay=3, stiffness=0.3, alpha_lo=0.1, alpha_hi=9)
+    )
+    cfg = SimpleNamespace(scenario_file=p, seed=0, validate=2, n_steps=50, schedule=None)
+    g = dj.paper_gains("rdcal_ag")
+    v = robust.validation(cfg, "rdcal_ag", g, {**g, "K": 1.0})
+    text = "\n".join(report._validation_md(v, robust.verdict(v), 28.9, ["plant.json"]))
+    assert f"(samples, nominal {delay})" in text and "nominal 1" not in text, text
+    assert v["nominal_delay"] == [delay]
+    v = robust.validation(SimpleNamespace(**{**vars(cfg), "scenario_file": None}), "rdcal_ag", g, {**g, "K": 1.0})
+    assert "(samples, nominal 1)" in "\n".join(report._validation_md(v, robust.verdict(v), 28.9, ["S1-hw", "S2-hw"]))

@@ -3,7 +3,8 @@
     m = margins(robot, law, gains)   {"delay": samples, "stiffness": ratio, "alpha_lo", "alpha_hi"}
 
 On S1-hw and S2-hw (n_keys noise keys each, the full task), with one change at a time:
-    delay      the largest computation delay (whole samples, nominal 1) with no run diverged
+    delay      the largest computation delay (whole samples, from the nominal scenarios': S1-hw's 1)
+               with no run diverged
     stiffness  the lowest joint-stiffness ratio k / k_nominal that stays stable
     alpha      the interval [alpha_lo, alpha_hi] of a common scale on every feedback gain
                (FEEDBACK: the gains that multiply a tracking error in the torque) that stays stable

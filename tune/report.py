@@ -220,6 +220,12 @@ def _risk_text(cfg) -> str:
     return "mean" if r == "mean" else "max" if r == "max" else f"CVaR (mean of the worst {r.split(':')[1]} fraction)"
 
 
+def _nominal_delay(v) -> str:
+    """', nominal D' (or 'D1 / D2') of the validated nominal scenarios ('' for a results file without it)."""
+    d = v.get("nominal_delay")
+    return f", nominal {' / '.join(map(str, d))}" if d else ""
+
+
 def _validation_md(v, targets, tm, nominal) -> list:
     """The held-out hardware Monte Carlo and margins table of report.md (margins about the
     `nominal` scenarios: S1-hw and S2-hw, or a scenario file's)."""
@@ -230,7 +236,7 @@ def _validation_md(v, targets, tm, nominal) -> list:
         "",
         "RMSE_Tc over the draws that did not diverge; within the limit: draws stable with the peak motor torque "
         f"<= {tm:g} N m. Margins by bisection on {_and(nominal)}, one change at a time: the largest delay "
-        "(samples, nominal 1), the lowest joint-stiffness ratio, the scale interval of every feedback gain "
+        f"(samples{_nominal_delay(v)}), the lowest joint-stiffness ratio, the scale interval of every feedback gain "
         "(0.05, 1/16 and 16 are the ends of the search: stable there).",
         "",
         "| gains | diverged | RMSE_Tc mean / p95 / max (mm) | p95 / mean | within the limit | peak max (N m) "

@@ -77,8 +77,9 @@ def validation(cfg, name, start, best, log=_LOG.info, should_stop=lambda: False)
     `plant.validation_around` the scenario file's plant, on its robot: a stream the training
     never sees; the full task unless cfg.n_steps) and the margins (`margins.margins`, about the
     nominal S1-hw and S2-hw or the file's scenario) of each gain set; {"n", "sets": {label:
-    summary}, "margins": {label: margins}, "runs": {label: per-draw arrays as lists}, "elapsed_s"}.
-    None when should_stop() turns true."""
+    summary}, "margins": {label: margins}, "runs": {label: per-draw arrays as lists},
+    "nominal_delay": [the nominal scenarios' delays, samples], "elapsed_s"}. None when
+    should_stop() turns true."""
     rb = robot(cfg)
     t0 = time.perf_counter()
     if getattr(cfg, "scenario_file", None) is not None:  # around the file's plant
@@ -88,7 +89,8 @@ def validation(cfg, name, start, best, log=_LOG.info, should_stop=lambda: False)
         scs, key = plant.validation_draws(cfg.seed, cfg.validate)
         nominal = ("S1-hw", "S2-hw")
     schedule = "carry" if cfg.schedule else None
-    out = {"n": cfg.validate, "seed": cfg.seed, "sets": {}, "margins": {}, "runs": {}}
+    delays = {int(np.asarray(s.delay_steps)) for s in (dj.scenario(x) if isinstance(x, str) else x for x in nominal)}
+    out = {"n": cfg.validate, "seed": cfg.seed, "sets": {}, "margins": {}, "runs": {}, "nominal_delay": sorted(delays)}
     for lab, g in _sets(name, start, best).items():
         sch = schedule if lab == "tuned" else None
         prog = lambda d, n, lab=lab: log(f"validation {lab}: {d}/{n} draws, {time.perf_counter() - t0:.0f} s")
