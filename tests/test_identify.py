@@ -1,5 +1,6 @@
-"""Identification: the fit's model is simulate's closed loop; planted parameters come back within
-their intervals, the delay exactly; the covariance is the spread over noise seeds; what a short
+"""Identification: the fit's model is simulate's closed loop; planted parameters (away from the
+fit's starts) come back within their intervals, the delay (neither the first candidate nor the
+header's) exactly; the covariance is the spread over noise seeds; what a short
 log cannot see is reported as not identified."""
 
 import jax
@@ -21,7 +22,9 @@ TRUTH = dict(
     tau_dist=np.array([0.6, -0.4, 0.2, -0.7]),
     joint_stiffness=4.4e4,
 )
-DELAY = 0  # S1-hw has 1: the fit must find the other
+DELAY = 1  # neither the first candidate (0) nor the log header's delay (HEADER_DELAY): only a working fit finds it
+HEADER_DELAY = 3  # the log's scenario as the fit is given it: its delay must play no part
+DELAYS = [0, 1, 2, 3]
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +34,7 @@ def setup():
     task = pick_and_throw(sc.a_max, rb, n_steps=N)
     I_hat = controller_inertia(rb, sc)
     log = lambda seed: closed_loop(rbt, "dcal", g, sct, jax.random.key(seed), task, I_hat).q_m
-    pr = idf.problem(rb, "dcal", g, sc, log(0))
+    pr = idf.problem(rb, "dcal", g, sc._replace(delay_steps=jnp.asarray(HEADER_DELAY, jnp.int32)), log(0))
     f, jac, _ = idf.compiled([pr], NAMES, idf.to_x(idf.initial(NAMES), NAMES), True)
     return dict(
         rb=rb,
@@ -69,15 +72,25 @@ def test_the_fit_reads_the_encoder_of_simulate(name):
 
 @pytest.mark.slow
 def test_fit_recovers_planted_parameters_and_delay(setup):
+    """Issue 31: the planted delay was 0, the first candidate, so that a fit simulating every
+    candidate with one delay passed. The delay planted now is neither the first candidate nor
+    the header's, and every identified value starts outside its interval (a fit that stayed at
+    its start, or simulated every candidate alike, fails: measured with every candidate simulated
+    at delay 0, or at the header's, each candidate's cost is then equal and delay 0 is chosen)."""
     s = setup
     fit, names, profile, _ = idf.identify(
-        [s["pr"]], delays=[0, 1, 2], starts=1, iters=8, prefix=N, prefix_iters=8, names=NAMES
+        [s["pr"]], delays=DELAYS, starts=1, iters=8, prefix=N, prefix_iters=8, names=NAMES
     )
     assert fit.delay == DELAY and min(profile, key=profile.get) == DELAY
+    assert min(c for d, c in profile.items() if d != DELAY) > 100 * profile[DELAY]  # the delay is told apart
     S = st.summary(fit, names, [N])
     assert 0.9 < S["residual_over_noise"] < 1.2  # the fit reaches the noise floor
     truth = np.concatenate([np.ravel(np.broadcast_to(TRUTH[k], idf.PARAMS[k][0])) for k in NAMES])
-    for (lab, p), t in zip(S["params"].items(), truth):
+    start = idf.initial(NAMES)
+    start = np.concatenate([np.ravel(np.broadcast_to(start[k], idf.PARAMS[k][0])) for k in NAMES])
+    for (lab, p), t, s0 in zip(S["params"].items(), truth, start):
+        if p["identified"]:
+            assert not p["ci95"][0] <= s0 <= p["ci95"][1], (lab, s0, p)  # the fit moved it: its start is excluded
         if lab.startswith("payloads[") and lab != "payloads[0]":
             assert not p["identified"] and p["ci95"] is None, lab  # never carried in this log
             continue
