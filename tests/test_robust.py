@@ -215,3 +215,51 @@ def test_the_margins_report_the_nominal_delay_of_the_plant_validated(tmp_path, m
     assert v["nominal_delay"] == [delay]
     v = robust.validation(SimpleNamespace(**{**vars(cfg), "scenario_file": None}), "rdcal_ag", g, {**g, "K": 1.0})
     assert "(samples, nominal 1)" in "\n".join(report._validation_md(v, robust.verdict(v), 28.9, ["S1-hw", "S2-hw"]))
+
+
+def test_a_start_over_the_torque_limit_is_named_as_such():
+    """Issue 31: the default run began with "starting gains give a non-finite loss (diverged
+    run)", though Table 2 with K x 0.1 diverges on no training scenario: its peak torque on the
+    S2-hw corner is over the constraint (measured: 32.3 N m > 28.9 N m). The line says which."""
+    from tune.methods import Eval
+
+    class Obj:
+        names, tau_cap = ("S1-hw", "S2-hw-corner"), 28.9
+
+        def batch_loss(self, U):
+            return np.where(np.arange(len(U)) == 2, 1.5, np.inf)
+
+    class Method:
+        def init(self, obj, u0, opts):
+            bad = bool(np.allclose(u0, 0.0))  # the start; the rescued point is elsewhere
+            terms = {"diverged": [0.0, 0.0], "peak_motor": [11.6, 32.3 if bad else 20.0]}
+            return {"u": list(u0)}, Eval(not bad, bad, np.inf if bad else 1.5, terms, 2, 0, "")
+
+    said = []
+    st = loop.start("lm", Method(), Obj(), np.zeros(3), {}, log=said.append)
+    assert st["rescued"] and "torque constraint" in said[0] and "S2-hw-corner 32.3 N m" in said[0], said
+    assert "diverged" not in said[0] and "torque constraint" in st["rescued_why"]
+    why = loop.why_not_finite(Obj(), {"diverged": [1.0, 0.0], "peak_motor": [np.nan, 20.0]})
+    assert why == "diverged on S1-hw"
+
+
+def test_the_held_out_result_is_printed_as_the_readme_shows():
+    """Issue 31: the README's workflow showed the held-out Monte Carlo on stdout, which only
+    report.md had; the program prints it."""
+    from tune import report
+
+    s = lambda v: {"rmse_tc": v, "peak_motor": 20.0}
+    tuned = dict(n=256, n_diverged=0, within_limit=1.0, rmse_tc_mean=1.204)
+    res = dict(
+        controller="rdcal_ag",
+        before={"scenario.json": s(1.306)},
+        after={"scenario.json": s(0.8443)},
+        improvement_rmse_tc_pct={"scenario.json": 35.35},
+        validation={"sets": {"tuned": tuned, "table2_k01": {**tuned, "rmse_tc_mean": 1.971}}},
+    )
+    lines = report.result_lines(res)
+    assert lines[0].startswith("rdcal_ag scenario.json: RMSE_Tc 1.306 -> 0.8443 mm (35.4 %)"), lines
+    assert lines[1] == (
+        "rdcal_ag: 256 held-out hardware draws: 0 diverged, 100.0 % within the torque limit, RMSE_Tc mean "
+        "1.204 mm (Table 2 with K x 0.1: 1.971 mm); report.md has the margins"
+    ), lines

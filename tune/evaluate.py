@@ -186,6 +186,7 @@ def finish(cfg, name, space, obj, start, best, state, log=_LOG.info, should_stop
         tuned=list(space.names),
         start_gains=before,
         rescued_start=start if state.get("rescued") else None,
+        rescued_why=state.get("rescued_why"),
         tuned_gains=best,
         before=sb,
         after=sa,

@@ -76,15 +76,36 @@ def _row(step, ev: Eval, names, lr_like, elapsed, rollouts, jacobians):
     )
 
 
+def why_not_finite(obj, terms) -> str:
+    """Why a loss is not finite, from its per-scenario terms: the scenarios that diverged, else
+    those over the objective's torque constraint (`tau_cap`: the loss is +inf there, stable runs
+    or not), else "a non-finite term"."""
+    names = list(getattr(obj, "names", ()))
+    t = {k: np.atleast_1d(np.asarray(v, float)) for k, v in (terms or {}).items()}
+    label = lambda i: names[i] if i < len(names) else f"scenario {i}"
+    if "diverged" in t and t["diverged"].any():
+        return "diverged on " + ", ".join(label(i) for i in np.flatnonzero(t["diverged"] > 0))
+    cap, peak = getattr(obj, "tau_cap", None), t.get("peak_motor")
+    if cap is not None and peak is not None and (peak > cap).any():
+        over = ", ".join(f"{label(i)} {peak[i]:.3g} N m" for i in np.flatnonzero(peak > cap))
+        return f"stable, but over the {cap:g} N m torque constraint of the training scenarios on {over}"
+    return "a non-finite term"
+
+
 def start(method_name: str, method: Method, obj, u0, opts: dict, *, rescue_seed: int = 0, log=_LOG.info) -> dict:
-    """Loop state at u0 (step 0). If the loss at u0 is not finite, a stable start is searched
-    (`rescue_start`) and used instead; ValueError if none is found."""
+    """Loop state at u0 (step 0). If the loss at u0 is not finite, the reason is logged and kept
+    (state["rescued_why"]: the scenarios that diverge, or those over the torque constraint) and a
+    start with a finite loss is searched (`rescue_start`) and used instead; ValueError if none is found."""
     t0 = time.perf_counter()
     u0 = np.asarray(u0, np.float64)
     m, ev = method.init(obj, u0, opts)  # every init scores the loss at u0 (ev.loss)
     rescued = not np.isfinite(ev.loss)
+    why = why_not_finite(obj, ev.terms) if rescued else None
     if rescued:
-        log("starting gains give a non-finite loss (diverged run); searching for a stable start")
+        log(
+            f"the starting gains give an infinite loss ({why}); starting from the nearest of a few "
+            "perturbations of them with a finite loss"
+        )
         u0 = np.asarray(rescue_start(obj, u0, np.random.default_rng(rescue_seed), log), np.float64)
         m, ev = method.init(obj, u0, opts)
     if ev.rejected or not np.isfinite(ev.loss):
@@ -107,6 +128,7 @@ def start(method_name: str, method: Method, obj, u0, opts: dict, *, rescue_seed:
         compile_s=el,
         stopped=None,
         rescued=rescued,
+        rescued_why=why,
         history=[_row(0, ev, names, _lr_like(m), 0.0, ev.rollouts, ev.jacobians)],
     )
 

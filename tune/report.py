@@ -32,13 +32,23 @@ def write_law(cfg, res, files, train_names, schedule=None):
 
 
 def result_lines(res) -> list:
-    """One line per held-out scenario: RMSE_Tc and peak torque before -> after."""
+    """One line per held-out scenario: RMSE_Tc and peak torque before -> after; then, after a
+    hardware run, the held-out Monte Carlo of the tuned gains against Table 2 with K x 0.1."""
     sb, sa, imp = res["before"], res["after"], res["improvement_rmse_tc_pct"]
-    return [
+    lines = [
         f"{res['controller']} {s}: RMSE_Tc {_fmt(sb[s]['rmse_tc'])} -> {_fmt(sa[s]['rmse_tc'])} mm "
         f"({_fmt(imp[s], 3)} %), peak motor torque {_fmt(sb[s]['peak_motor'])} -> {_fmt(sa[s]['peak_motor'])} N m"
         for s in sb
     ]
+    v = res.get("validation")
+    if v:
+        t, ref = v["sets"]["tuned"], v["sets"]["table2_k01"]
+        lines.append(
+            f"{res['controller']}: {t['n']} held-out hardware draws: {t['n_diverged']} diverged, "
+            f"{100 * t['within_limit']:.1f} % within the torque limit, RMSE_Tc mean {_fmt(t['rmse_tc_mean'])} mm "
+            f"(Table 2 with K x 0.1: {_fmt(ref['rmse_tc_mean'])} mm); report.md has the margins"
+        )
+    return lines
 
 
 def _cell(st, k, sd=None):
@@ -108,11 +118,20 @@ def _summary_md(cfg, r, train_names) -> list:
     if r["stopped"]:
         L.append(f"Stopped early: {r['stopped']}.")
     if r["rescued_start"]:
+        why = f" ({r['rescued_why']})" if r.get("rescued_why") else ""
         L.append(
-            "The starting gains diverge, so the run started from the most stable of a few perturbations "
-            "of them (see results.json, rescued_start)."
+            f"The starting gains give an infinite loss{why}, so the run started from the nearest of a few "
+            'perturbations of them with a finite loss (the "start" below; results.json, rescued_start).'
         )
     return L
+
+
+def _start_label(cfg, r) -> str:
+    """The start's row label: --init, Table 2 (K x 0.1 on the hardware plant), or the rescued start."""
+    base = "--init" if cfg.init else ("Table 2, K x 0.1" if cfg.plant == "hw" else "Table 2")
+    if r["rescued_start"]:  # the gains of the row are the rescued start's, not those named
+        return f"start (rescued from {base})"
+    return "--init" if cfg.init else f"start ({base})" if cfg.plant == "hw" else base
 
 
 def _before_after_md(cfg, r) -> list:
@@ -137,7 +156,7 @@ def _before_after_md(cfg, r) -> list:
         "| gains | " + " | ".join(cols) + " |",
         "|---" * (len(cols) + 1) + "|",
     ]
-    start = "--init" if cfg.init else ("start (Table 2, K x 0.1)" if cfg.plant == "hw" else "Table 2")
+    start = _start_label(cfg, r)
     for lab, st in ((start, sb), ("tuned", sa)):
         L.append(
             f"| {lab} | "
