@@ -74,7 +74,7 @@ def __getattr__(name):
     elif name in _WHERE:
         value = getattr(_import_module(f".{_WHERE[name]}", __name__), name)
     elif not name.startswith("_") and _find_spec(f"{__name__}.{name}") is not None:
-        value = _import_module(f".{name}", __name__)  # a submodule: dj.controllers, dj.trajectory, ...
+        value = _import_module(f".{name}", __name__)  # a submodule: dj.sim, dj.model, ...
     else:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     globals()[name] = value

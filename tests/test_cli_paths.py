@@ -200,7 +200,7 @@ def test_tuner_controller_all(tmp_path, monkeypatch):
     from tune import optimize as opt
 
     laws = ("dcal", "dcal_sliding")
-    monkeypatch.setattr(dj.controllers, "NAMES", laws)
+    monkeypatch.setattr(dj.sim.controllers, "NAMES", laws)
     out = tmp_path / "all"
     assert (
         opt.main(

@@ -11,10 +11,11 @@ from typing import Optional
 import numpy as np
 
 from dcaljax import cli
+from dcaljax.files.json_file import is_number
+from dcaljax.model.trajectory import default_horizon
 from dcaljax.sim import controllers as ctl
 from dcaljax.sim.scenarios import NAMES as SCENARIOS, hw_value
 from dcaljax.sim.simulation import schedule_phases
-from dcaljax.model.trajectory import default_horizon
 
 from dcaljax.tuning.methods import NAMES as METHODS
 from dcaljax.tuning.methods import get
@@ -155,7 +156,7 @@ def _pos(v) -> bool:
 
 
 def _fin(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    return is_number(v) and math.isfinite(v)
 
 
 def _check_numbers(c: Config, file):

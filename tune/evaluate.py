@@ -157,6 +157,7 @@ def _results(cfg, pb, state, start, best, before, sb, sa, mc) -> dict:
         tuned=list(pb.space.names),
         start_gains=before,
         rescued_start=start if state.get("rescued") else None,
+        rescued_why=state.get("rescued_why"),
         tuned_gains=best,
         before=sb,
         after=sa,

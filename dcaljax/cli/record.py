@@ -98,6 +98,9 @@ def _main(argv):
             seed=a.seed,
             scenario_source=label,
             diverged=bool(roll.diverged),
+            provenance=cli.provenance(
+                dict(controller=law, scenario=label, gains=a.gains, seed=a.seed, n_steps=task.t.shape[0])
+            ),
         )
         out.commit()
     from ..sim.metrics import summary_rmse

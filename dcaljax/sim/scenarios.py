@@ -11,6 +11,7 @@ import numpy as np
 
 from ..model.robot import G0
 from ..model.trajectory import PAYLOADS
+from ..precision import check_dtype
 from ..rules import FINITE, NON_NEGATIVE, NOT_NAN, POSITIVE, WHOLE, Rule, broken, first_broken, one_of
 
 
@@ -136,7 +137,7 @@ def make_scenario(
 ) -> Scenario:
     """A Scenario from scalars or arrays (broadcast to the field shapes). Hardware and sensing
     fields (`HW_FIELDS`, `SENSING_FIELDS`) are keywords too; left out they are None (absent). `simulate` validates."""
-    dtype = dtype or jnp.result_type(float)
+    dtype = check_dtype(dtype) or jnp.result_type(float)
     bad = set(hw) - set(HW_FIELDS) - set(SENSING_FIELDS)
     if bad:
         raise TypeError(f"make_scenario got unexpected field(s) {', '.join(sorted(bad))}")

@@ -18,8 +18,9 @@ import numpy as np
 
 from ..checks import positive_int
 from ..model.robot import G0
-from ..sim.scenarios import DELAY_MAX, HW_FIELDS, HW_OFF, SENSING_FIELDS, Scenario, scenario
 from ..model.trajectory import default_geometry, min_accel_for
+from ..precision import check_dtype
+from ..sim.scenarios import DELAY_MAX, HW_FIELDS, HW_OFF, SENSING_FIELDS, Scenario, scenario
 
 # Default sampling ranges (lo, hi), each drawn uniformly and independently per run (and per
 # object / per joint for the vector fields). Units: kg, G (9.81 m/s^2), relative, rad,
@@ -155,7 +156,7 @@ def sample_scenarios(
         float(saturate),
         float(vel_tau),
         float(m_hat0),
-        jnp.dtype(dtype or jnp.result_type(float)),
+        jnp.dtype(check_dtype(dtype) or jnp.result_type(float)),
         fixed,
     )
 

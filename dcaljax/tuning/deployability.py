@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from ..sim.scenarios import scenario
 from .margins import margins
 from .validation import held_out, k01, summarize
 
@@ -31,10 +32,12 @@ def check(problem, start: dict, best: dict, log=_LOG.info, should_stop=lambda: F
     Monte Carlo draws (a stream the training never sees; the problem's horizon) and the margins
     (`margins.margins`, about its nominal scenarios) of each gain set (`_sets`); {"n", "seed",
     "sets": {label: summary}, "margins": {label: margins}, "runs": {label: per-draw lists},
-    "elapsed_s"}. None when should_stop() turns true."""
+    "nominal_delay": [the nominal scenarios' delays, samples], "elapsed_s"}. None when
+    should_stop() turns true."""
     v, rb, name = problem.validation, problem.robot, problem.controller
     t0 = time.perf_counter()
-    out = {"n": v.n, "seed": problem.seed, "sets": {}, "margins": {}, "runs": {}}
+    delays = sorted({int(np.asarray((scenario(x) if isinstance(x, str) else x).delay_steps)) for x in v.nominal})
+    out = {"n": v.n, "seed": problem.seed, "sets": {}, "margins": {}, "runs": {}, "nominal_delay": delays}
     for lab, g in _sets(name, start, best).items():
         sch = problem.space.schedule if lab == "tuned" else None
         prog = lambda d, n, lab=lab: log(f"validation {lab}: {d}/{n} draws, {time.perf_counter() - t0:.0f} s")
