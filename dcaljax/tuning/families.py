@@ -25,7 +25,7 @@ import numpy as np
 import dcaljax as dj
 from dcaljax.studies.montecarlo import sample_scenarios
 from dcaljax.studies.sampling import draws_around  # noqa: F401 -- the tuner's draws about a scenario file
-from dcaljax.sim.scenarios import DELAY_MAX, is_hardware  # noqa: F401
+from dcaljax.sim.scenarios import DELAY_MAX, Scenario, is_hardware  # noqa: F401
 
 from .validation import k01
 
@@ -113,7 +113,7 @@ def training(nominal, seed: int, draws: int = 0, corners: bool = False, label: s
     training draws, or one Scenario `nominal` (a scenario file's, named `label`) plus `draws`
     draws around it (`training_around`); with `corners`, the training corner (`corner`) of each
     nominal scenario last. Named scenarios stay names where nothing is added."""
-    if not isinstance(nominal, (tuple, list)):  # a scenario file's scenario
+    if isinstance(nominal, Scenario):  # a scenario file's scenario (a NamedTuple: a tuple too)
         scs, names = training_around(nominal, seed, draws, label)
         return (scs + [corner(nominal)], names + (f"{label}-corner",)) if corners else (scs, names)
     names = list(nominal)
