@@ -86,6 +86,7 @@ def test_summarize_excludes_diverged():
     nan = np.nan
     runs = dict(
         rmse_cartesian=np.array([1.0, 2.0, nan, 4.0]),
+        rmse_cartesian_measured=np.array([1.5, 2.5, nan, 3.5]),
         rmse_joint=np.array([0.1, 0.2, nan, 0.4]),
         peak_torque=np.array([[1.0, 2, 3, 4], [5, 1, 1, 1], [nan] * 4, [1, 1, 9, 1]]),
         saturation_fraction=np.array([0.0, 0.5, nan, 1.0]),
@@ -95,6 +96,7 @@ def test_summarize_excludes_diverged():
     s = mc.summarize(runs)
     assert s["n_diverged"] == 1 and s["diverged_runs"] == [2] and s["n_runs"] == 4
     assert s["rmse_cartesian_mm"] == dict(mean=7 / 3, median=2.0, p95=pytest.approx(3.8), max=4.0)
+    assert s["rmse_cartesian_measured_mm"] == dict(mean=2.5, median=2.5, p95=pytest.approx(3.4), max=3.5)
     assert s["peak_motor_torque_Nm"]["max"] == 9.0 and s["peak_motor_torque_Nm"]["median"] == 5.0
     assert s["landing_error_mm"]["mean"] == pytest.approx((8 + 14 + 24) / 23)
     assert s["landing_error_worst_mm"]["max"] == 3.0

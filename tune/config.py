@@ -13,6 +13,7 @@ import numpy as np
 from dcaljax import cli
 from dcaljax.files.json_file import is_number
 from dcaljax.model.trajectory import default_horizon
+from dcaljax.mujoco.mjcf import MASS_MODELS
 from dcaljax.sim import controllers as ctl
 from dcaljax.sim.scenarios import NAMES as SCENARIOS, hw_value
 from dcaljax.sim.simulation import schedule_phases
@@ -99,7 +100,8 @@ class Config:
     `scenario_file`: train on the scenario (and robot) of this file instead of `scenarios` (then
     empty), with `draws` hardware draws around it (`plant.training_around`). `deflection`: the laws
     are the deflection-compensated `<law>_defl` (`controller` names it; with 'all', `controllers`
-    are those of ALL_LAWS), k_hat tuned with the other gains.
+    are those of ALL_LAWS), k_hat tuned with the other gains. `validate_mujoco`: a mass model of
+    the MuJoCo robot on which the validation's draws are run too (None: not).
     The defaults of these fields are those of runs made before they existed."""
 
     controller: str
@@ -138,6 +140,7 @@ class Config:
     scenario_file: Optional[str] = None
     deflection: bool = False
     corners: bool = False
+    validate_mujoco: Optional[str] = None
 
     def check(self, file=None):
         """ValueError naming the option of the first bad field (file: the scenario file's
@@ -191,6 +194,16 @@ def _check_robust(c: Config, file):
         _need(isinstance(v, int) and not isinstance(v, bool) and v >= 0, opt, "a non-negative integer", v)
     _need(isinstance(c.constrain_torque, bool), "no_torque_constraint", "a flag", c.constrain_torque)
     _need(isinstance(c.corners, bool), "corners", "a flag", c.corners)
+    _need(
+        c.validate_mujoco in (None, *MASS_MODELS),
+        "validate_mujoco",
+        f"one of {', '.join(MASS_MODELS)}",
+        c.validate_mujoco,
+    )
+    if c.validate_mujoco is not None and not c.validation_draws:
+        raise ValueError(
+            "--validate-mujoco runs the held-out validation's draws on the MuJoCo robot: give --validate N"
+        )
     if c.corners and (c.monte_carlo or not _hardware_training(c, file)):
         raise ValueError("--corners needs hardware training scenarios (S1-hw, S2-hw or a hardware scenario file)")
     try:

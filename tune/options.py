@@ -46,6 +46,7 @@ RUN_OPTIONS = (
     "risk",
     "draws",
     "validate",
+    "validate_mujoco",
     "scenario_file",
     "corners",
 )  # --steps, --time-limit, --no-plots may change
@@ -193,13 +194,7 @@ def _plant_options(p, D=DEFAULTS):
         default=None,
         help=f"hardware training draws besides the scenarios (default: hw {PLANTS['hw']['draws']}, else 0)",
     )
-    p.add_argument(
-        "--validate",
-        type=cli.non_negative_int,
-        default=None,
-        metavar="N",
-        help=f"held-out hardware Monte Carlo draws, and margins (default: hw {PLANTS['hw']['validation_draws']}, else 0)",
-    )
+    _validation_options(p)
     p.add_argument(
         "--scenario-file",
         type=cli.non_empty,
@@ -227,6 +222,25 @@ def _plant_options(p, D=DEFAULTS):
         "--no-torque-constraint",
         action="store_true",
         help="the torque limit as a penalty only (the hardware plant's default is a constraint)",
+    )
+
+
+def _validation_options(p):
+    """The held-out validation: its draws, and the MuJoCo robot they may run on too."""
+    p.add_argument(
+        "--validate",
+        type=cli.non_negative_int,
+        default=None,
+        metavar="N",
+        help=f"held-out hardware Monte Carlo draws, and margins (default: hw {PLANTS['hw']['validation_draws']}, else 0)",
+    )
+    p.add_argument(
+        "--validate-mujoco",
+        choices=("full", "paper"),
+        default=None,
+        metavar="MASSES",
+        help="also run the held-out validation's draws on the MuJoCo robot of that mass model (full: uniform rods, "
+        "the nacelle's bodies; paper: the paper's split), an engine nobody here wrote; report.md gives both",
     )
 
 
@@ -356,6 +370,7 @@ def config_from_args(a, devices: int) -> Config:
         schedule=schedule,
         scenario_file=a.scenario_file,
         deflection=bool(a.deflection),
+        validate_mujoco=a.validate_mujoco,
         **robust,
     )
     try:

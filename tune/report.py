@@ -48,6 +48,14 @@ def result_lines(res) -> list:
             f"{100 * t['within_limit']:.1f} % within the torque limit, RMSE_Tc mean {_fmt(t['rmse_tc_mean'])} mm "
             f"(Table 2 with K x 0.1: {_fmt(ref['rmse_tc_mean'])} mm); report.md has the margins"
         )
+    mj = (v or {}).get("mujoco")
+    if mj:
+        t, ref = mj["sets"]["tuned"], mj["sets"]["table2_k01"]
+        lines.append(
+            f"{res['controller']}: the same draws on the MuJoCo robot ({mj['masses']} masses): {t['n_diverged']} "
+            f"diverged, {100 * t['within_limit']:.1f} % within the torque limit, RMSE_Tc mean {_fmt(t['rmse_tc_mean'])} "
+            f"mm (Table 2 with K x 0.1: {_fmt(ref['rmse_tc_mean'])} mm)"
+        )
     return lines
 
 
@@ -271,7 +279,36 @@ def _validation_md(v, targets, tm, nominal) -> list:
             f"[{f(m['alpha_lo'], 3)}, {f(m['alpha_hi'], 3)}] |"
         )
     L += ["", "Targets: " + "; ".join(f"{k} **{'yes' if ok else 'no'}**" for k, ok in targets.items()) + "."]
-    return L
+    return L + _mujoco_md(v, tm)
+
+
+def _mujoco_md(v, tm) -> list:
+    """The validation's draws on the MuJoCo robot beside dcaljax's plant ([] without them)."""
+    mj = v.get("mujoco")
+    if not mj:
+        return []
+    f = lambda x, d=4: "n/a" if x is None else f"{x:.{d}g}"
+    ratio = lambda a, b: "n/a" if a is None or not b else f"{a / b:.3f}"
+    L = [
+        "",
+        f"## The same draws on the MuJoCo robot ({mj['masses']} masses)",
+        "",
+        "An engine nobody here wrote (docs/MODEL.md, *MuJoCo plant*): the same laws, reference, sensor, delay and "
+        "current loop, MuJoCo's multibody and elastic-joint dynamics. RMSE_Tc of the true platform and through FK of "
+        "the measured joints (what a real robot reports); ratio: MuJoCo's mean over dcaljax's on the same draws.",
+        "",
+        "| gains | diverged | RMSE_Tc mean / p95 / max (mm) | measured mean (mm) | within the limit | peak max (N m) "
+        "| MuJoCo / dcaljax mean |",
+        "|---|---:|---|---:|---:|---:|---:|",
+    ]
+    for lab, s in mj["sets"].items():
+        ref = v["sets"][lab]["rmse_tc_mean"]
+        L.append(
+            f"| {lab} | {s['n_diverged']}/{s['n']} | {f(s['rmse_tc_mean'])} / {f(s['rmse_tc_p95'])} / "
+            f"{f(s['rmse_tc_max'])} | {f(s.get('rmse_tc_measured_mean'))} | {100 * s['within_limit']:.1f} % | "
+            f"{f(s['peak_motor_max'], 3)} | {ratio(s['rmse_tc_mean'], ref)} |"
+        )
+    return L + ["", f"Within the limit: stable with the peak motor torque <= {tm:g} N m."]
 
 
 def write_comparison(cfg, results: dict, files):

@@ -81,9 +81,9 @@ def _validation(cfg: Config, file: TrainingFile | None) -> Validation | None:
         return None
     if file is not None:
         scs, key = families.validation_around(file.scenario, cfg.seed, cfg.validation_draws)
-        return Validation(cfg.validation_draws, scs, key, (file.scenario,))
+        return Validation(cfg.validation_draws, scs, key, (file.scenario,), cfg.validate_mujoco)
     scs, key = families.validation_draws(cfg.seed, cfg.validation_draws)
-    return Validation(cfg.validation_draws, scs, key, families.NOMINAL["hw"])
+    return Validation(cfg.validation_draws, scs, key, families.NOMINAL["hw"], cfg.validate_mujoco)
 
 
 def problem(cfg: Config, name: str, file: TrainingFile | None) -> Problem:

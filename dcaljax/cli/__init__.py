@@ -85,7 +85,9 @@ from __future__ import annotations
 
 from ..files.json_file import atomic_open, write_json
 from .args import (
+    MASSES,
     MAX_COUNT,
+    PLANTS,
     MAX_SEED,
     Parser,
     finite_float,
@@ -94,6 +96,8 @@ from .args import (
     non_empty,
     non_negative_int,
     output_options,
+    plant_of,
+    plant_options,
     positive_float,
     positive_int,
 )
@@ -121,6 +125,10 @@ __all__ = [
     "positive_float",
     "non_empty",
     "output_options",
+    "plant_options",
+    "plant_of",
+    "PLANTS",
+    "MASSES",
     "names",
     "check_output_file",
     "foreign",

@@ -107,3 +107,34 @@ def output_options(p, prog: str, shown=None, *, default=None, required=False, re
     p.add_argument("--overwrite", action="store_true", help=f"replace an output folder{also} written by {prog}")
     if resume is not None:
         p.add_argument("--resume", type=non_empty, default=None, metavar="DIR", help=resume)
+
+
+PLANTS = ("dcaljax", "mujoco")  # the library's plant; the MuJoCo robot (docs/MODEL.md, "MuJoCo plant")
+MASSES = ("full", "paper")  # the MuJoCo robot's mass models (dcaljax.mujoco.mjcf.MASS_MODELS)
+
+
+def plant_options(p, what: str = "the runs are made on"):
+    """--plant and --masses: the robot `what` (dcaljax's plant or the MuJoCo robot) and its mass model."""
+    p.add_argument(
+        "--plant",
+        choices=PLANTS,
+        default=None,
+        help=f"the robot {what}: dcaljax's own plant (default) or the MuJoCo robot, an engine nobody here wrote, "
+        "with the same laws, reference, sensor, delay and current loop (docs/MODEL.md)",
+    )
+    p.add_argument(
+        "--masses",
+        choices=MASSES,
+        default=None,
+        help="with --plant mujoco: its mass model, full (uniform forearm rods, the nacelle's bars and link as "
+        "bodies; default) or paper (the paper's split: reproduces dcaljax)",
+    )
+
+
+def plant_of(a) -> tuple[str, str]:
+    """(plant, masses) of --plant/--masses; UsageError for --masses without --plant mujoco."""
+    from .errors import UsageError
+
+    if a.masses is not None and a.plant != "mujoco":
+        raise UsageError("--masses is the MuJoCo robot's mass model: give it with --plant mujoco")
+    return a.plant or "dcaljax", a.masses or "full"

@@ -35,6 +35,7 @@ PROG = "python -m dcaljax.cli.montecarlo"
 NAME = "montecarlo"
 DEFAULTS = dict(n=100, controllers="dcal,arise,rdcal_ag", seed=0, out=os.path.join("out", "montecarlo"), chunk=128)
 STATE = "resume"  # OUT.partial/resume/: config.json and one .npz per finished chunk (montecarlo_files.STATE)
+MUJOCO_CHUNK = 32  # --plant mujoco's default chunk: the runs one MuJoCo batch steps together
 RUNTIME = ("resume", "devices", "distributed", "coordinator", "num_processes", "process_id")  # not study settings
 
 
@@ -44,7 +45,9 @@ class Config:
     where no file was given), scenarios drawn from `ranges` ({name: (lo, hi)}) with `seed`,
     `chunk` runs per vmapped call on `devices` devices, task horizon `n_steps` (None: full);
     `hw`: the hardware plant of S1-hw, joint stiffness and delay drawn from `ranges` too;
-    `scenario_file`: the runs drawn around that file's scenario on its robot (`draws_around`)."""
+    `scenario_file`: the runs drawn around that file's scenario on its robot (`draws_around`);
+    `plant`: "dcaljax" (the library's plant) or "mujoco" (the MuJoCo robot of mass model `masses`,
+    an engine nobody here wrote: `dcaljax.mujoco.loop`)."""
 
     n: int
     controllers: tuple[str, ...]
@@ -59,6 +62,8 @@ class Config:
     devices: int
     hw: bool = False
     scenario_file: Optional[str] = None
+    plant: str = "dcaljax"
+    masses: str = "full"
 
     def check(self):
         from ..sim import controllers as ctl
@@ -79,11 +84,12 @@ class Config:
         check_ranges(hw=self.hw, **{k: tuple(v) for k, v in self.ranges.items()})
         if self.scenario_file is not None and self.hw:
             raise ValueError("--scenario-file brings its own plant; it cannot be combined with --hw")
+        if self.plant not in cli.PLANTS or self.masses not in cli.MASSES:
+            raise ValueError(f"plant must be one of {', '.join(cli.PLANTS)}, masses one of {', '.join(cli.MASSES)}")
 
 
 def _parser():
     from ..studies import montecarlo
-    from ..studies.montecarlo import HW_RANGES, RANGES
 
     p = cli.Parser(prog=PROG, description=montecarlo.__doc__.split("\n\n")[0])
     D = DEFAULTS
@@ -116,6 +122,24 @@ def _parser():
     )
     cli.distributed_args(p)
     p.add_argument("--no-plots", action="store_true", default=None)
+    _range_args(p)
+    p.add_argument(
+        "--scenario-file",
+        type=cli.non_empty,
+        default=None,
+        metavar="FILE",
+        help="draw the runs around the scenario of FILE (python -m tune.identify, dcaljax.save_scenario), "
+        "on its robot: its stiffness +-30 %%, delay +-1 sample, its encoder, damping and sensing; "
+        "payloads, a_max, ... as usual (the range options above apply); not with --hw",
+    )
+    cli.plant_options(p)
+    return p
+
+
+def _range_args(p):
+    """--NAME LO HI of every sampled condition, --hw and the hardware ranges."""
+    from ..studies.montecarlo import HW_RANGES, RANGES
+
     for name, (lo, hi) in RANGES.items():
         p.add_argument(
             "--" + name.replace("_", "-"),
@@ -141,16 +165,6 @@ def _parser():
             help=f"with --hw: range of {name} (default {lo:g} {hi:g}"
             + (" N m/rad; inf inf: rigid joints)" if name == "joint_stiffness" else ", integers)"),
         )
-    p.add_argument(
-        "--scenario-file",
-        type=cli.non_empty,
-        default=None,
-        metavar="FILE",
-        help="draw the runs around the scenario of FILE (python -m tune.identify, dcaljax.save_scenario), "
-        "on its robot: its stiffness +-30 %%, delay +-1 sample, its encoder, damping and sensing; "
-        "payloads, a_max, ... as usual (the range options above apply); not with --hw",
-    )
-    return p
 
 
 def _study_options(a):
@@ -183,7 +197,7 @@ def study_digest(a, resumed=None) -> str:
 def config_from_args(a) -> Config:
     """The Config of a fresh study (devices filled in later); UsageError on bad input."""
     from ..sim import controllers as ctl
-    from ..files.gains_file import gains_to_json, load_schedule
+    from ..files.gains_file import gains_to_json
     from ..studies.montecarlo import HW_RANGES, RANGES, check_ranges
 
     names = cli.names(
@@ -192,22 +206,10 @@ def config_from_args(a) -> Config:
         "--controllers",
         "controller",
     )
-    gains = {}
-    for path in a.gains or ():
-        c, g, schedule = load_schedule(path)  # ValueError naming the file
-        if schedule is not None:
-            raise cli.UsageError(
-                f"gains file {path} holds gains scheduled over the task's phases ({schedule!r}); a "
-                "Monte Carlo study runs constant gains: give a file of constant gains, or run the "
-                f"schedule on the paper's scenarios with python -m dcaljax.cli.paper --gains {path}"
-            )
-        if c not in names:
-            raise cli.UsageError(f"gains file {path} is for {c!r}, which is not in --controllers {','.join(names)}")
-        if c in gains:
-            raise cli.UsageError(f"two gains files for {c!r}: {gains[c][0]} and {path}")
-        gains[c] = (path, g)
+    gains = _gains_files(a.gains or (), names)
     used = {c: gains_to_json(gains[c][1] if c in gains else ctl.paper_gains(c)) for c in names}
     ranges = {k: tuple(getattr(a, k)) for k in (*RANGES, *HW_RANGES) if getattr(a, k) is not None}
+    plant, masses = cli.plant_of(a)
     if a.scenario_file is not None:
         hw_given = [k for k in ("hw", *HW_RANGES) if getattr(a, k) not in (None, False)]
         if hw_given:
@@ -227,7 +229,7 @@ def config_from_args(a) -> Config:
         gains=used,
         gains_files=tuple(a.gains or ()),
         seed=pick("seed"),
-        chunk=pick("chunk"),
+        chunk=a.chunk if a.chunk is not None else MUJOCO_CHUNK if plant == "mujoco" else DEFAULTS["chunk"],
         n_steps=a.n_steps,
         saturate=bool(a.saturate),
         ranges={k: tuple(v) for k, v in full.items()},
@@ -235,9 +237,32 @@ def config_from_args(a) -> Config:
         devices=1,
         hw=bool(a.hw),
         scenario_file=a.scenario_file,
+        plant=plant,
+        masses=masses,
     )
     cfg.check()
     return cfg
+
+
+def _gains_files(paths, names) -> dict:
+    """{law: (path, gains)} of the --gains files, at most one per law of `names`; UsageError."""
+    from ..files.gains_file import load_schedule
+
+    gains = {}
+    for path in paths:
+        c, g, schedule = load_schedule(path)  # ValueError naming the file
+        if schedule is not None:
+            raise cli.UsageError(
+                f"gains file {path} holds gains scheduled over the task's phases ({schedule!r}); a "
+                "Monte Carlo study runs constant gains: give a file of constant gains, or run the "
+                f"schedule on the paper's scenarios with python -m dcaljax.cli.paper --gains {path}"
+            )
+        if c not in names:
+            raise cli.UsageError(f"gains file {path} is for {c!r}, which is not in --controllers {','.join(names)}")
+        if c in gains:
+            raise cli.UsageError(f"two gains files for {c!r}: {gains[c][0]} and {path}")
+        gains[c] = (path, g)
+    return gains
 
 
 def _scenario_file(path):
@@ -315,6 +340,10 @@ def _setup(a, dist):
                 "resume it on as many (chunks must be computed alike)"
             )
         return out, cfg, nd, a.resume
+    if a.plant == "mujoco" and dist is not None:
+        raise cli.UsageError(
+            "--plant mujoco runs in one process (a thread per core); leave out the distributed options"
+        )
     out = cli.OutputFolder(a.out or DEFAULTS["out"], PROG, overwrite=a.overwrite, resumable=True)
     nd = cli.use_devices(a.devices, a.devices is not None, distributed=dist, digest=study_digest(a))
     return out, dataclasses.replace(config_from_args(a), devices=nd), nd, a.out or DEFAULTS["out"]
@@ -346,7 +375,8 @@ def _main(argv) -> int:
         )
         print(
             f"{c}: diverged {s['n_diverged']}/{s['n_runs']}; RMSE_Tc mm mean/median/p95/max "
-            f"{fmt(s['rmse_cartesian_mm'])}; RMSE_J deg {fmt(s['rmse_joint_deg'])}"
+            f"{fmt(s['rmse_cartesian_mm'])} (through FK of the measured joints {fmt(s['rmse_cartesian_measured_mm'])}); "
+            f"RMSE_J deg {fmt(s['rmse_joint_deg'])}"
         )
     n_proc = jax.process_count()
     print(f"wrote {target}" + (f" ({n_proc} processes, {nd} devices)" if n_proc > 1 else ""))
@@ -360,7 +390,6 @@ def _run(a, out, cfg, nd, target, sc, key, stop, robot=None):
     import numpy as np
 
     from ..studies.batch import chunk_size
-    from ..studies.montecarlo import monte_carlo
     from . import montecarlo_files as files
 
     lead, n_proc = jax.process_index() == 0, jax.process_count()
@@ -371,15 +400,7 @@ def _run(a, out, cfg, nd, target, sc, key, stop, robot=None):
             out.write_json(f"{STATE}/config.json", cli.config_to_json(cfg))
     done = files.load_done(out.partial, cfg) if a.resume is not None else {}
     n_chunks = len(cfg.controllers) * -(-cfg.n // chunk_size(cfg.n, cfg.chunk, nd))
-    kept = [sum(len(v) for v in done.values())]
-    seen = _agree(kept[0])
-    if len(set(seen.tolist())) > 1:
-        raise cli.UsageError(
-            f"--resume {target}: the processes found {', '.join(map(str, seen))} finished "
-            f"chunk(s) in {out.partial}; every process must see that folder (a shared filesystem)"
-        )
-    if kept[0] and lead:
-        print(f"resuming {target}: {kept[0]} chunk(s) already done", file=sys.stderr, flush=True)
+    kept = [_kept(done, out, target, lead)]
     stop.check(hint)
     bars = {}
 
@@ -400,18 +421,12 @@ def _run(a, out, cfg, nd, target, sc, key, stop, robot=None):
         stop.requested = bool(_agree(int(stop.requested)).any())  # every process stops at the same chunk
         stop.check(f"{kept[0]} of {n_chunks} chunks kept {'' if lead else 'by process 0 '}in {out.partial}; {hint}")
 
-    res = monte_carlo(
-        list(cfg.controllers),
-        cfg.gains,
-        sc,
-        key,
-        cfg.chunk,
-        n_steps=cfg.n_steps,
-        robot=robot,
-        progress=progress,
-        done=done,
-        on_chunk=on_chunk,
-    )
+    from ..mujoco.loop import Stopped
+
+    try:
+        res = _study(cfg, sc, key, robot, progress, done, on_chunk, lambda: stop.requested)
+    except Stopped:  # within a MuJoCo chunk: those finished are kept
+        stop.check(f"{kept[0]} of {n_chunks} chunks kept in {out.partial}; {hint}")
     if not lead:
         print(f"process {jax.process_index()} of {n_proc}: ran its share of the runs; process 0 writes {target}")
         return None
@@ -419,6 +434,31 @@ def _run(a, out, cfg, nd, target, sc, key, stop, robot=None):
     out.forget(STATE)
     out.commit()
     return res
+
+
+def _study(cfg, sc, key, robot, progress, done, on_chunk, should_stop):
+    """The MonteCarlo of cfg on the plant it names (`monte_carlo`)."""
+    from ..studies.montecarlo import monte_carlo
+
+    return monte_carlo(
+        list(cfg.controllers), cfg.gains, sc, key, cfg.chunk, n_steps=cfg.n_steps, robot=robot,
+        mujoco=cfg.masses if cfg.plant == "mujoco" else None, progress=progress, done=done, on_chunk=on_chunk,
+        should_stop=should_stop,
+    )  # fmt: skip
+
+
+def _kept(done, out, target, lead) -> int:
+    """The chunks a resumed study finds done, which every process must find alike (UsageError)."""
+    kept = sum(len(v) for v in done.values())
+    seen = _agree(kept)
+    if len(set(seen.tolist())) > 1:
+        raise cli.UsageError(
+            f"--resume {target}: the processes found {', '.join(map(str, seen))} finished "
+            f"chunk(s) in {out.partial}; every process must see that folder (a shared filesystem)"
+        )
+    if kept and lead:
+        print(f"resuming {target}: {kept} chunk(s) already done", file=sys.stderr, flush=True)
+    return kept
 
 
 def main(argv=None) -> int:

@@ -36,6 +36,7 @@ def metric_columns(name, r):
     worst = np.where(fin.any(1), np.max(np.where(fin, land, -np.inf), 1), np.nan)
     return {
         f"{name}_rmse_cartesian_mm": r["rmse_cartesian"],
+        f"{name}_rmse_cartesian_measured_mm": r["rmse_cartesian_measured"],
         f"{name}_rmse_joint_deg": r["rmse_joint"],
         f"{name}_peak_motor_torque_Nm": np.max(r["peak_torque"], 1),
         f"{name}_saturation_fraction": r["saturation_fraction"],
@@ -115,6 +116,8 @@ def write_outputs(out: cli.OutputFolder, cfg, sc, res, jax_version, platform, pr
             hw=cfg.hw,
             **(dict(hw_fixed=hw_fixed()) if cfg.hw else {}),
             **({"scenario_file": cfg.scenario_file} if cfg.scenario_file else {}),
+            plant=cfg.plant,
+            **({"masses": cfg.masses} if cfg.plant == "mujoco" else {}),
         ),
         "summary": res.summary,
         "timing": res.timing,

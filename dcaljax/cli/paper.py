@@ -1,11 +1,14 @@
 """`python -m dcaljax.cli.paper`: Table 3 and Figs. 2-11 of the paper, written to a folder.
 
     python -m dcaljax.cli.paper [--scenarios S1,S2] [--controllers ...] [--seeds 3] [--out out/paper] [--devices N]
+                                [--plant mujoco [--masses full|paper]]
 
 Writes OUT/table3.json (or --json FILE) and the figures, working in OUT.partial. Ctrl-C or
 SIGTERM stops after the current (law, scenario); the finished ones are then written to
 OUT.partial/table3.json (marked "interrupted") and the run can be started again with
---overwrite. A gains file scheduled over the task's phases (tune.optimize --schedule carry)
+--overwrite. --plant mujoco: the runs on the MuJoCo robot (an engine nobody here wrote). Table 3
+gives RMSE_Tc of the true platform (what the paper's is compared to) and, in table3.json,
+through FK of the measured joints (rmse_tc_measured_mm, what a real robot reports). A gains file scheduled over the task's phases (tune.optimize --schedule carry)
 runs with its schedule. Every JSON file it writes says "program": "python -m dcaljax.cli.paper",
 and `--json FILE --overwrite` replaces only such a file.
 """
@@ -35,6 +38,8 @@ class Config:
     figures: bool
     model: str = "default"
     schedules: dict = dataclasses.field(default_factory=dict)  # {law: gain schedule} of scheduled gains files
+    plant: str = "dcaljax"  # or "mujoco": the MuJoCo robot of mass model `masses`
+    masses: str = "full"
 
 
 def _parser():
@@ -64,6 +69,7 @@ def _parser():
         default="default",
         help="fit: the model calibrated against Table 3 (dj.paper_fit(), docs/RESULTS.md section 8)",
     )
+    cli.plant_options(p)
     p.add_argument("--no-figures", action="store_true")
     p.add_argument(
         "--devices",
@@ -96,6 +102,9 @@ def config_from_args(a) -> tuple[Config, dict]:
             )
         if any(x not in ("S1", "S2") for x in scen):
             raise cli.UsageError("--model fit has the scenarios S1 and S2 only")
+        if a.plant == "mujoco":
+            raise cli.UsageError("--model fit is the calibrated model of dcaljax's plant: not with --plant mujoco")
+    plant, masses = cli.plant_of(a)
     files, gains, schedules = {}, {}, {}
     for path in a.gains:
         name, g, schedule = load_schedule(path)  # ValueError naming the file
@@ -106,7 +115,7 @@ def config_from_args(a) -> tuple[Config, dict]:
         files[name], gains[name] = path, g
         if schedule is not None:
             schedules[name] = schedule
-    return Config(scen, laws, a.seeds, files, a.k_scale, not a.no_figures, a.model, schedules), gains
+    return Config(scen, laws, a.seeds, files, a.k_scale, not a.no_figures, a.model, schedules, plant, masses), gains
 
 
 def _json_target(a, out):
@@ -144,6 +153,7 @@ def _main(argv) -> int:
         f"each (jax {jax.__version__}, {jnp.zeros(()).dtype}, {nd} device(s))"
         + (f", K x {cfg.k_scale:g}" if cfg.k_scale != 1 else "")
         + (", model: the calibrated fit (docs/RESULTS.md section 8)" if cfg.model == "fit" else "")
+        + (f", on the MuJoCo robot ({cfg.masses} masses)" if cfg.plant == "mujoco" else "")
     )
     g = study_gains(cfg.laws, gains, cfg.k_scale)
     if cfg.model == "fit":
@@ -181,6 +191,7 @@ def _run(a, cfg, out, robot, g, kw, nd, json_in_out, json_path, stop) -> list:
         progress=lambda k, n: bar.update(k),
         stop=lambda: stop.requested,
         schedules=cfg.schedules,
+        mujoco=cfg.masses if cfg.plant == "mujoco" else None,
         **kw,
     )
     doc = {
@@ -190,6 +201,7 @@ def _run(a, cfg, out, robot, g, kw, nd, json_in_out, json_path, stop) -> list:
         "seeds": cfg.seeds,
         "k_scale": cfg.k_scale,
         "model": cfg.model,
+        "plant": cfg.plant if cfg.plant == "dcaljax" else f"mujoco:{cfg.masses}",
         "devices": nd,
         **({"controllers": dict(kw["controllers"])} if kw else {}),
         **({"schedules": cfg.schedules} if cfg.schedules else {}),

@@ -1,11 +1,14 @@
 """`python -m dcaljax.cli.record`: one closed-loop run written as a log (dcaljax/files/log_file.py, docs/LOGS.md).
 
     python -m dcaljax.cli.record --controller LAW --scenario NAME [--scenario-file FILE] [--gains FILE]
-                             [--seed N] [--n-steps N] --out DIR [--overwrite]
+                             [--seed N] [--n-steps N] [--plant mujoco [--masses full|paper]]
+                             --out DIR [--overwrite]
 
 Writes DIR/log.csv and DIR/log.json (its header) and the manifest, working in DIR.partial.
 --scenario-file: a scenario file (`dj.save_scenario`, `tune.identify`'s output) instead of a
-named scenario: its robot too. --gains: a gains file of LAW (default Table 2's).
+named scenario: its robot too. --gains: a gains file of LAW (default Table 2's). --plant mujoco:
+the run is made on the MuJoCo robot (`dcaljax.mujoco.loop`; the header's `plant` says which), the
+log an independent robot's, for `tune.identify`.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ def _parser():
     p.add_argument("--gains", default=None, help="gains file of the law (default: Table 2)")
     p.add_argument("--seed", type=cli.non_negative_int, default=0, help="sensor-noise seed")
     p.add_argument("--n-steps", type=cli.positive_int, default=None, help="samples (default: the full task)")
+    cli.plant_options(p, "the run is made on")
     cli.output_options(p, PROG, required=True)
     return p
 
@@ -69,6 +73,7 @@ def _main(argv):
     a = _parser().parse_args(argv)
     cli.use_float64()  # the program's precision, before any JAX array
     robot, law, gains, sc, label = _inputs(a)
+    plant, masses = cli.plant_of(a)
     out = cli.OutputFolder(a.out, NAME, overwrite=a.overwrite)
     cli.compile_cache()  # a program run again loads what it compiled
     import jax
@@ -81,7 +86,12 @@ def _main(argv):
     with cli.Stop(PROG) as stop:
         task = pick_and_throw(sc.a_max, robot, n_steps=a.n_steps or default_horizon())
         key = jax.random.key(a.seed)
-        roll = simulate(robot, law, gains, sc, key, task)
+        if plant == "mujoco":
+            from ..mujoco.loop import simulate_mujoco
+
+            roll = simulate_mujoco(robot, law, gains, sc, key, masses=masses, n_steps=task.t.shape[0])
+        else:
+            roll = simulate(robot, law, gains, sc, key, task)
         I_hat = controller_inertia(robot, sc)
         stop.check(f"start again with: {PROG} ... --out {a.out} --overwrite")
         out.begin()
@@ -98,17 +108,21 @@ def _main(argv):
             seed=a.seed,
             scenario_source=label,
             diverged=bool(roll.diverged),
+            plant=plant if plant == "dcaljax" else f"mujoco:{masses}",
             provenance=cli.provenance(
-                dict(controller=law, scenario=label, gains=a.gains, seed=a.seed, n_steps=task.t.shape[0])
+                dict(controller=law, scenario=label, gains=a.gains, seed=a.seed, n_steps=task.t.shape[0], plant=plant)
+                | ({"masses": masses} if plant == "mujoco" else {})
             ),
         )
         out.commit()
-    from ..sim.metrics import summary_rmse
+    from ..sim.metrics import rmse_cartesian_measured, summary_rmse
 
-    rmse = float(summary_rmse(roll.summary)[0])
+    rmse, rmse_m = float(summary_rmse(roll.summary)[0]), float(rmse_cartesian_measured(roll))
+    where = f" on the MuJoCo robot ({masses} masses)" if plant == "mujoco" else ""
     print(
-        f"{PROG}: {law} on {label}, {task.t.shape[0]} samples ({task.t.shape[0] * float(task.dt):.3f} s), "
-        f"RMSE_Tc {rmse:.4f} mm{' (diverged)' if bool(roll.diverged) else ''} -> {out.given}/log.csv, log.json"
+        f"{PROG}: {law} on {label}{where}, {task.t.shape[0]} samples ({task.t.shape[0] * float(task.dt):.3f} s), "
+        f"RMSE_Tc {rmse:.4f} mm (through FK of the measured joints {rmse_m:.4f} mm)"
+        f"{' (diverged)' if bool(roll.diverged) else ''} -> {out.given}/log.csv, log.json"
     )
     return 0
 

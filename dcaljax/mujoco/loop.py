@@ -132,6 +132,13 @@ def _flat_period(consts, flat, rows, obs, *, controller, cspec, kspec, **kw):
     return flatten(carry)[0], back
 
 
+def check_masses(masses, none_ok: bool = False) -> None:
+    """ValueError unless `masses` names a mass model of the MuJoCo robot (`mjcf.MASS_MODELS`) or,
+    with none_ok, is None (the library's plant)."""
+    if masses not in mjcf.MASS_MODELS and not (none_ok and masses is None):
+        raise ValueError(f"unknown MuJoCo mass model {masses!r}; choose one of {', '.join(mjcf.MASS_MODELS)}")
+
+
 def model_of(robot, sc, masses: str, dt: float):
     """The MuJoCo model of one run's robot under scenario sc (its elastic joints, rotor inertia,
     friction and constant torque; the current loop and the sensor stay the library's)."""
@@ -271,13 +278,21 @@ def _reduced(robot, summaries, scs, *, n_steps, reduce):
     return jax.vmap(one)(summaries, scs)
 
 
-def mujoco_reduced(robot, controller, gains, scs, keys, n, *, masses, n_steps, schedule, exact_sign, reduce):
+class Stopped(Exception):
+    """should_stop() turned true during MuJoCo runs: they were left unfinished."""
+
+
+def mujoco_reduced(
+    robot, controller, gains, scs, keys, n, *, masses, n_steps, schedule, exact_sign, reduce, should_stop=None
+):
     """What `reduce` (a batched driver's reducer, `dcaljax.studies.batch`) keeps of each of n runs
-    on the MuJoCo robot (`run_mujoco`, record=False)."""
-    end, _, _ = run_mujoco(
-        robot, controller, gains, scs, keys, n, masses=masses, n_steps=n_steps, schedule=schedule, exact_sign=exact_sign
-    )
-    return _reduced(robot, end.summary, scs, n_steps=n_steps, reduce=reduce)
+    on the MuJoCo robot (`run_mujoco`, record=False). Stopped when should_stop() turns true
+    (polled every 256 periods)."""
+    kw = dict(masses=masses, n_steps=n_steps, schedule=schedule, exact_sign=exact_sign, should_stop=should_stop)
+    done = run_mujoco(robot, controller, gains, scs, keys, n, **kw)
+    if done is None:
+        raise Stopped("the MuJoCo runs were stopped")
+    return _reduced(robot, done[0].summary, scs, n_steps=n_steps, reduce=reduce)
 
 
 def simulate_mujoco(
@@ -297,8 +312,7 @@ def simulate_mujoco(
     same law, reference, sensor, delay and current loop, MuJoCo's rigid-body and elastic-joint
     dynamics (`masses`: "paper", eq. 9 exactly, or "full", docs/MODEL.md). A Rollout (record: the
     trajectories too). ValueError for bad names, gains, scenario fields or mass model."""
-    if masses not in mjcf.MASS_MODELS:
-        raise ValueError(f"unknown mass model {masses!r}; choose one of {', '.join(mjcf.MASS_MODELS)}")
+    check_masses(masses)
     robot, gains, scenario, _, _ = checked(robot, controller, gains, scenario, None, record=False, schedule=schedule)
     scs = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], scenario)
     keys = jnp.asarray(key)[None] if jnp.ndim(key) == 0 else key

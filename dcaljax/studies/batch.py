@@ -110,6 +110,7 @@ def run_batch(
     progress: Callable | None = None,
     host: bool = True,
     mujoco: str | None = None,
+    should_stop: Callable | None = None,
 ) -> tuple[dict, dict]:
     """n record=False runs of one law with one set of gains, in chunks (module doc).
 
@@ -124,7 +125,8 @@ def run_batch(
     progress(done, n, elapsed_s) after each chunk. host: results as numpy arrays, all-gathered
     across processes (False: the device arrays, one chunk only). mujoco: None (the library's plant)
     or a mass model of the MuJoCo robot ("paper", "full": `dcaljax.mujoco.loop`, each run on a
-    MuJoCo model of its scenario). Returns (the reducer's pytree with a leading axis n,
+    MuJoCo model of its scenario; should_stop() is polled every 256 of their periods, and
+    `dcaljax.mujoco.loop.Stopped` raised once it is true: the chunks finished are kept). Returns (the reducer's pytree with a leading axis n,
     {"compile_s", "run_s", "ran"}). Inputs are not checked here."""
     devices = list(devices or jax.devices())
     c = chunk_size(n, chunk, len(devices))
@@ -137,7 +139,7 @@ def run_batch(
     if mujoco is None:
         run = _jax_runner(*common, task, substeps, devices, todo, **kw)
     else:
-        run = _mujoco_runner(*common, mujoco, **kw)
+        run = _mujoco_runner(*common, mujoco, should_stop=should_stop, **kw)
     t1 = time.perf_counter()
     for start in todo:
         m = min(c, n - start)
@@ -165,7 +167,9 @@ def _jax_runner(robot, controller, g, scenarios, keys, n, c, task, substeps, dev
     return lambda start: fn(robot, g, *(first if start == todo[0] else batch(start)), task)
 
 
-def _mujoco_runner(robot, controller, g, scenarios, keys, n, c, masses, *, n_steps, schedule, exact_sign, reduce):
+def _mujoco_runner(
+    robot, controller, g, scenarios, keys, n, c, masses, *, should_stop, n_steps, schedule, exact_sign, reduce
+):
     """start -> the reduced chunk of the runs from `start` on MuJoCo robots of mass model `masses`
     (`dcaljax.mujoco.loop`: one process, a thread per core; no padding), MUJOCO_RUNS at a time (the
     streamed reference of a run holds the whole task)."""
@@ -175,7 +179,7 @@ def _mujoco_runner(robot, controller, g, scenarios, keys, n, c, masses, *, n_ste
         sc = jax.tree_util.tree_map(lambda a: a[idx], host)
         return mujoco_reduced(
             robot, controller, g, sc, _key_at(keys, idx), len(idx), masses=masses, n_steps=n_steps,
-            schedule=schedule, exact_sign=exact_sign, reduce=reduce,
+            schedule=schedule, exact_sign=exact_sign, reduce=reduce, should_stop=should_stop,
         )  # fmt: skip
 
     def run(start):

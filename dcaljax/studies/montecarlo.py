@@ -31,9 +31,16 @@ import numpy as np
 
 from ..checks import positive_int
 from ..model.robot import G0, T3KR
-from ..mujoco.mjcf import MASS_MODELS
+from ..mujoco.loop import check_masses
 from ..sim import controllers as ctl
-from ..sim.metrics import landing_error, peak_torque, rmse_cartesian, rmse_joint, saturation_fraction
+from ..sim.metrics import (
+    landing_error,
+    peak_torque,
+    rmse_cartesian,
+    rmse_cartesian_measured,
+    rmse_joint,
+    saturation_fraction,
+)
 from ..sim.plant import substeps_for
 from ..sim.scenarios import Scenario, validate
 from ..sim.simulation import schedule_phases
@@ -41,20 +48,30 @@ from .batch import chunk_size, run_batch
 from .statistics import describe
 from .sampling import HW_OPTIONAL, HW_RANGES, RANGES, check_ranges, hw_fixed, min_a_max_g, sample_scenarios  # noqa: F401
 
-METRICS = ("rmse_cartesian", "rmse_joint", "peak_torque", "saturation_fraction", "landing_error", "diverged")
+METRICS = (
+    "rmse_cartesian",
+    "rmse_cartesian_measured",
+    "rmse_joint",
+    "peak_torque",
+    "saturation_fraction",
+    "landing_error",
+    "diverged",
+)
 
 
 # --------------------------------------------------------------------------- the runs
 
 
 def run_metrics(out, task):
-    """What a study keeps of one run (`batch.run_batch`'s reducer): RMSE_Tc, RMSE_J, peak torque,
-    saturation, landing error (NaN for a throw past a short horizon) and diverged."""
+    """What a study keeps of one run (`batch.run_batch`'s reducer): RMSE_Tc (of the true platform,
+    and through FK of the measured joints), RMSE_J, peak torque, saturation, landing error (NaN
+    for a throw past a short horizon) and diverged."""
     rc, rj = rmse_cartesian(out), rmse_joint(out)
     released = (task.release_index >= 0) & (task.release_index < task.n_steps)  # a short horizon may cut throws
     diverged = out.diverged | ~jnp.isfinite(rc) | ~jnp.isfinite(rj)
     return dict(
         rmse_cartesian=rc,
+        rmse_cartesian_measured=rmse_cartesian_measured(out),
         rmse_joint=rj,
         peak_torque=peak_torque(out),
         saturation_fraction=saturation_fraction(out),
@@ -158,6 +175,7 @@ def monte_carlo(
     on_chunk: Callable | None = None,
     schedule: str | None = None,
     mujoco: str | None = None,
+    should_stop: Callable | None = None,
 ) -> MonteCarlo:
     """Simulate every scenario of the batch with every law of `controllers` (`batch.run_batch`).
 
@@ -178,36 +196,39 @@ def monte_carlo(
     Two-mass joints get the RK4 substeps of the stiffest run (`substeps_for`: 1 for S1-hw's
     range). schedule: every law's gains over the task's phases (`dj.load_schedule`). mujoco: the
     runs on the MuJoCo robot of that mass model ("paper", "full") instead of the library's plant
-    (`dcaljax.mujoco.loop`). ValueError for bad controllers, gains or scenarios (`check_scenarios`).
+    (`dcaljax.mujoco.loop`; should_stop() polled within its chunks: `Stopped` once true).
+    ValueError for bad controllers, gains or scenarios (`check_scenarios`).
     """
     controllers = _law_names(controllers)
-    if mujoco is not None and mujoco not in MASS_MODELS:
-        raise ValueError(f"unknown MuJoCo mass model {mujoco!r}; choose one of {', '.join(MASS_MODELS)}")
+    check_masses(mujoco, none_ok=True)
     gains = _gains_for(controllers, gains, schedule_phases(schedule))
     robot = robot or T3KR()
     n = check_scenarios(scenarios)
     n_sub = substeps_for(robot, scenarios)  # RK4 substeps that resolve the stiffest run's joint mode (1: rigid)
     positive_int(n_steps, "n_steps", none_ok=True)
     devices = list(devices or jax.devices())
-    nd = len(devices)
-    c = chunk_size(n, chunk, nd)
+    c = chunk_size(n, chunk, len(devices))
     done = _check_done(done or {}, controllers, n, c)
     runs, summary, timing = {}, {}, {}
     for name in controllers:
         prior = {s: {k: np.asarray(v) for k, v in m.items()} for s, m in done.get(name, {}).items()}
-        hooks = dict(
-            on_chunk=None if on_chunk is None else (lambda start, m, name=name: on_chunk(name, start, m)),
-            progress=None if progress is None else (lambda d, total, el, name=name: progress(name, d, total, el)),
-        )
         runs[name], tm = run_batch(
             robot, name, gains[name], scenarios, key, n, n_steps=n_steps, chunk=c, schedule=schedule,
             exact_sign=exact_sign, substeps=n_sub, reduce=run_metrics, devices=devices, done=prior, mujoco=mujoco,
-            **hooks
+            should_stop=should_stop, **_hooks(name, on_chunk, progress)
         )  # fmt: skip
         summary[name] = summarize(runs[name])
         rate = tm["ran"] / tm["run_s"] if tm["ran"] else None
         timing[name] = dict(compile_s=tm["compile_s"], run_s=tm["run_s"], runs_per_s=rate)
-    return MonteCarlo(runs, summary, timing, nd, c)
+    return MonteCarlo(runs, summary, timing, len(devices), c)
+
+
+def _hooks(name, on_chunk, progress) -> dict:
+    """run_batch's on_chunk and progress of law `name` from the study's (which take the name)."""
+    return dict(
+        on_chunk=None if on_chunk is None else (lambda start, m: on_chunk(name, start, m)),
+        progress=None if progress is None else (lambda d, total, el: progress(name, d, total, el)),
+    )
 
 
 def summarize(runs: dict) -> dict:
@@ -224,6 +245,7 @@ def summarize(runs: dict) -> dict:
         "n_diverged": int(div.sum()),
         "diverged_runs": np.flatnonzero(div).tolist(),
         "rmse_cartesian_mm": describe(runs["rmse_cartesian"][ok]),
+        "rmse_cartesian_measured_mm": describe(runs["rmse_cartesian_measured"][ok]),
         "rmse_joint_deg": describe(runs["rmse_joint"][ok]),
         "peak_motor_torque_Nm": describe(np.max(runs["peak_torque"][ok], axis=-1) if ok.any() else []),
         "saturation_fraction": describe(runs["saturation_fraction"][ok]),

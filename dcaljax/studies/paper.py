@@ -17,7 +17,8 @@ import numpy as np
 
 from ..sim import controllers as ctl
 from ..devices import shard_batch
-from ..sim.metrics import landing_error, peak_torque, rmse_cartesian, rmse_joint
+from ..mujoco.loop import rollout_of, run_mujoco, simulate_mujoco
+from ..sim.metrics import landing_error, peak_torque, rmse_cartesian, rmse_cartesian_measured, rmse_joint
 from ..model.robot import T3KR
 from ..sim.scenarios import scenario
 from ..sim.simulation import simulate
@@ -64,13 +65,17 @@ def run_study(
     scenarios=None,
     controllers=None,
     schedules=None,
+    mujoco=None,
 ):
     """Simulate every (law, scenario) on n_seeds noise seeds with gains[law]; return (results,
     the recorded rollouts of the first seed for the figures, empty unless `record`).
     scenarios: {name: Scenario} in place of `scenario(name)`; controllers: {law: controller
     name simulating it} (e.g. a RISE variant; `dj.paper_fit()` gives both); schedules: {law:
     `simulate` gain schedule} for gains scheduled over the task's phases (e.g. "carry").
-    A run with a NaN or infinite RMSE counts as diverged.
+    mujoco: the runs on the MuJoCo robot of that mass model ("paper", "full"; `dcaljax.mujoco.loop`).
+    RMSE_Tc of the true platform (rmse_tc_mm, what Table 3 is compared to: the paper's simulation
+    had the true platform) and through FK of the measured joints (rmse_tc_measured_mm, what a
+    real robot reports). A run with a NaN or infinite RMSE counts as diverged.
     progress(done, total) is called after each (law, scenario); when stop() is then True the
     study ends early and returns the finished ones (results[law][scenario] holds only those)."""
     results, rollouts = {}, {}
@@ -83,22 +88,11 @@ def run_study(
         for law in laws:
             g, name, sched = gains[law], (controllers or {}).get(law, law), (schedules or {}).get(law)
             t0 = time.time()
-            lean = jax.vmap(lambda k: simulate(robot, name, g, sc, k, task, record=False, schedule=sched))(keys)
-            tc, tj = np.asarray(rmse_cartesian(lean)), np.asarray(rmse_joint(lean))
-            div = np.asarray(lean.diverged) | ~np.isfinite(tc) | ~np.isfinite(tj)
-            pk = np.asarray(jax.vmap(peak_torque)(lean))
-            land = np.asarray(jax.vmap(landing_error)(lean))
-            ok = ~div
-            stat = lambda a: [float(np.mean(a[ok])), float(np.std(a[ok]))] if ok.any() else None
-            results.setdefault(law, {})[sn] = {
-                "rmse_tc_mm": stat(tc),
-                "rmse_j_deg": stat(tj),
-                "diverged": int(div.sum()),
-                "seeds": n_seeds,
-                "peak_motor_torque_Nm": float(np.max(pk[ok])) if ok.any() else None,
-                "landing_error_mm": stat(land.mean(1)) if ok.any() else None,
-            }
-            if record:
+            lean = _lean(robot, name, g, sc, keys, task, sched, mujoco)
+            results.setdefault(law, {})[sn] = _stats(lean, n_seeds)
+            if record and mujoco is not None:
+                rollouts[(law, sn)] = simulate_mujoco(robot, name, g, sc, keys[0], masses=mujoco, schedule=sched)
+            elif record:
                 rollouts[(law, sn)] = simulate(robot, name, g, sc, keys[0], task, schedule=sched)
             log(f"  {sn} {law:13s} {time.time() - t0:6.1f} s  " + _fmt(results[law][sn], "rmse_tc_mm") + " mm")
             k += 1
@@ -107,6 +101,37 @@ def run_study(
             if stop is not None and k < total and stop():
                 return results, rollouts
     return results, rollouts
+
+
+def _stats(lean, n_seeds) -> dict:
+    """Table 3's numbers of one (law, scenario) from its batched record=False Rollouts: mean and
+    std over the seeds that did not diverge (None if every one did), the diverged count."""
+    tc, tj = np.asarray(rmse_cartesian(lean)), np.asarray(rmse_joint(lean))
+    div = np.asarray(lean.diverged) | ~np.isfinite(tc) | ~np.isfinite(tj)
+    pk = np.asarray(jax.vmap(peak_torque)(lean))
+    land = np.asarray(jax.vmap(landing_error)(lean))
+    ok = ~div
+    stat = lambda a: [float(np.mean(a[ok])), float(np.std(a[ok]))] if ok.any() else None
+    return {
+        "rmse_tc_mm": stat(tc),
+        "rmse_tc_measured_mm": stat(np.asarray(rmse_cartesian_measured(lean))),
+        "rmse_j_deg": stat(tj),
+        "diverged": int(div.sum()),
+        "seeds": n_seeds,
+        "peak_motor_torque_Nm": float(np.max(pk[ok])) if ok.any() else None,
+        "landing_error_mm": stat(land.mean(1)) if ok.any() else None,
+    }
+
+
+def _lean(robot, name, g, sc, keys, task, sched, mujoco):
+    """The record=False Rollouts (batched) of law `name` on scenario sc under noise keys: on the
+    library's plant (vmapped) or on the MuJoCo robot of mass model `mujoco`."""
+    if mujoco is None:
+        return jax.vmap(lambda k: simulate(robot, name, g, sc, k, task, record=False, schedule=sched))(keys)
+    n = int(keys.shape[0])
+    scs = jax.tree_util.tree_map(lambda a: np.broadcast_to(np.asarray(a), (n, *np.shape(a))), sc)
+    end, _, _ = run_mujoco(robot, name, g, scs, keys, n, masses=mujoco, n_steps=int(task.t.shape[0]), schedule=sched)
+    return jax.vmap(lambda s: rollout_of(robot, task, sc, s))(end.summary)
 
 
 def _fmt(r, key, digits=4):

@@ -32,8 +32,9 @@ def check(problem, start: dict, best: dict, log=_LOG.info, should_stop=lambda: F
     Monte Carlo draws (a stream the training never sees; the problem's horizon) and the margins
     (`margins.margins`, about its nominal scenarios) of each gain set (`_sets`); {"n", "seed",
     "sets": {label: summary}, "margins": {label: margins}, "runs": {label: per-draw lists},
-    "nominal_delay": [the nominal scenarios' delays, samples], "elapsed_s"}. None when
-    should_stop() turns true."""
+    "nominal_delay": [the nominal scenarios' delays, samples], "elapsed_s"} and, when the
+    validation names a MuJoCo mass model, "mujoco": the same draws on the MuJoCo robot
+    (`_on_mujoco`). None when should_stop() turns true."""
     v, rb, name = problem.validation, problem.robot, problem.controller
     t0 = time.perf_counter()
     delays = sorted({int(np.asarray((scenario(x) if isinstance(x, str) else x).delay_steps)) for x in v.nominal})
@@ -57,7 +58,29 @@ def check(problem, start: dict, best: dict, log=_LOG.info, should_stop=lambda: F
         )
         if should_stop():
             return None
+    if v.mujoco is not None:
+        out["mujoco"] = _on_mujoco(problem, start, best, log, should_stop)
+        if out["mujoco"] is None:
+            return None
     out["elapsed_s"] = time.perf_counter() - t0
+    return out
+
+
+def _on_mujoco(problem, start, best, log, should_stop) -> dict | None:
+    """The validation's draws on the MuJoCo robot (`Validation.mujoco`), every gain set:
+    {"masses", "sets": {label: summary}, "runs": {label: per-draw lists}}; None when stopped."""
+    v, rb, name = problem.validation, problem.robot, problem.controller
+    out, t0 = {"masses": v.mujoco, "sets": {}, "runs": {}}, time.perf_counter()
+    for lab, g in _sets(name, start, best).items():
+        sch = problem.space.schedule if lab == "tuned" else None
+        prog = lambda d, n, lab=lab: log(f"MuJoCo validation {lab}: {d}/{n} draws, {time.perf_counter() - t0:.0f} s")
+        runs = held_out(
+            rb, name, g, v.scenarios, v.key, n_steps=problem.n_steps, schedule=sch, progress=prog, mujoco=v.mujoco
+        )
+        out["sets"][lab] = summarize(runs, float(rb.tau_max))
+        out["runs"][lab] = {k: np.asarray(x, float).tolist() for k, x in runs.items()}
+        if should_stop():
+            return None
     return out
 
 

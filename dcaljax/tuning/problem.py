@@ -44,12 +44,14 @@ class HeldOut(NamedTuple):
 class Validation(NamedTuple):
     """The held-out hardware Monte Carlo and the margins: n draws (batched Scenario `scenarios`,
     noise keys fold_in(key, i)) and the nominal scenarios (names or Scenario objects) the margins
-    are bisected about."""
+    are bisected about; mujoco: a mass model of the MuJoCo robot ("full", "paper") on which the
+    same draws are run too (an engine nobody here wrote), or None."""
 
     n: int
     scenarios: object
     key: object
     nominal: tuple
+    mujoco: str | None = None
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,12 +19,14 @@ from dcaljax.studies.statistics import describe
 
 
 def draw_metrics(out, task):
-    """What the validation keeps of a draw (`run_batch`'s reducer): RMSE_Tc (NaN if diverged),
-    the peak motor torque (max over joints), diverged."""
+    """What the validation keeps of a draw (`run_batch`'s reducer): RMSE_Tc of the true platform
+    and through FK of the measured joints (NaN if diverged), the peak motor torque (max over
+    joints), diverged."""
     rc = dj.rmse_cartesian(out)
     bad = out.diverged | ~jnp.isfinite(rc)
     return {
         "rmse_tc": jnp.where(bad, jnp.nan, rc),
+        "rmse_tc_measured": jnp.where(bad, jnp.nan, dj.rmse_cartesian_measured(out)),
         "peak_motor": jnp.where(bad, jnp.nan, jnp.max(dj.peak_torque(out))),
         "diverged": bad,
     }
@@ -70,12 +72,13 @@ def held_out(
 
 def summarize(runs: dict, tau_max: float) -> dict:
     """n, n_diverged, RMSE_Tc mean / p95 (linear interpolation) / max over the draws that did not
-    diverge (None if all did), p95 / mean, and within_limit: the fraction of all draws that did
+    diverge (None if all did), the mean of RMSE_Tc through FK of the measured joints, p95 / mean, and within_limit: the fraction of all draws that did
     not diverge and kept the peak motor torque <= tau_max."""
     div = np.asarray(runs["diverged"], bool)
     pk = np.asarray(runs["peak_motor"], float)
     ok = ~div & (np.where(div, np.inf, pk) <= tau_max)
     d = describe(np.asarray(runs["rmse_tc"], float)[~div], ("mean", "p95", "max"))
+    dm = describe(np.asarray(runs.get("rmse_tc_measured", np.full(div.size, np.nan)), float)[~div], ("mean",))
     mean, p95 = d["mean"], d["p95"]
     return dict(
         n=int(div.size),
@@ -83,6 +86,7 @@ def summarize(runs: dict, tau_max: float) -> dict:
         rmse_tc_mean=mean,
         rmse_tc_p95=p95,
         rmse_tc_max=d["max"],
+        rmse_tc_measured_mean=dm["mean"],
         p95_over_mean=(p95 / mean if mean else None),
         within_limit=float(ok.mean()),
         peak_motor_max=float(np.max(pk[~div])) if (~div).any() else None,
