@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import dcaljax as dj
+from dcaljax.sim.metrics import summary_rmse
 from dcaljax.sim.scenarios import stack
 from dcaljax.mujoco import loop, state
 
@@ -97,3 +98,24 @@ def test_bad_input(robot):
         )
     with pytest.raises(ValueError, match="gain K"):
         loop.simulate_mujoco(robot, "dcal", {**dj.paper_gains("dcal"), "K": -1.0}, dj.scenario("S1"), jax.random.key(0))
+
+
+LAWS = ("dcal", "arise", "rdcal_ag", "dcal_sliding")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("law", LAWS)
+def test_every_law_on_the_whole_task_gives_dcaljax_s_rmse(robot, law):
+    """The four laws with Table 2 and with K x 0.1 on S1 and S2, the whole task, the paper's
+    masses: RMSE_Tc within 0.5 % of dcaljax's (the issue's target; ~1e-5 measured), and a run
+    diverges on one robot exactly when it does on the other (Table 2's ARISE diverges on S1)."""
+    scs = stack([dj.scenario("S1"), dj.scenario("S2")])
+    for g in (dj.paper_gains(law), _k01(law)):
+        keys = jax.random.split(jax.random.key(0), 2)
+        end, _, _ = loop.run_mujoco(robot, law, g, scs, keys, 2)
+        for i, name in enumerate(("S1", "S2")):
+            ref = dj.simulate(robot, law, g, dj.scenario(name), keys[i], record=False)
+            theirs = float(summary_rmse(jax.tree_util.tree_map(lambda a: a[i], end.summary))[0])
+            assert bool(end.summary.diverged[i]) == bool(ref.diverged), (law, name)
+            if not bool(ref.diverged):
+                np.testing.assert_allclose(theirs, float(dj.rmse_cartesian(ref)), rtol=5e-3, err_msg=f"{law} {name}")
