@@ -261,20 +261,22 @@ def _validation_md(v, targets, tm, nominal) -> list:
         "",
         f"## Held-out hardware Monte Carlo ({v['n']} draws, seed {v['seed']}, a stream training never sees)",
         "",
-        "RMSE_Tc over the draws that did not diverge; within the limit: draws stable with the peak motor torque "
+        "RMSE_Tc over the draws that did not diverge (measured: through FK of the measured joints, what a real robot "
+        "reports); within the limit: draws stable with the peak motor torque "
         f"<= {tm:g} N m. Margins by bisection on {_and(nominal)}, one change at a time: the largest delay "
         f"(samples{_nominal_delay(v)}), the lowest joint-stiffness ratio, the scale interval of every feedback gain "
         "(0.05, 1/16 and 16 are the ends of the search: stable there).",
         "",
-        "| gains | diverged | RMSE_Tc mean / p95 / max (mm) | p95 / mean | within the limit | peak max (N m) "
-        "| delay margin | stiffness ratio | feedback scale |",
-        "|---|---:|---|---:|---:|---:|---:|---:|---|",
+        "| gains | diverged | RMSE_Tc mean / p95 / max (mm) | measured mean (mm) | p95 / mean | within the limit "
+        "| peak max (N m) | delay margin | stiffness ratio | feedback scale |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---|",
     ]
     for lab, s in v["sets"].items():
         m = v["margins"][lab]
         L.append(
             f"| {lab} | {s['n_diverged']}/{s['n']} | {f(s['rmse_tc_mean'])} / {f(s['rmse_tc_p95'])} / "
-            f"{f(s['rmse_tc_max'])} | {f(s['p95_over_mean'], 3)} | {100 * s['within_limit']:.1f} % | "
+            f"{f(s['rmse_tc_max'])} | {f(s.get('rmse_tc_measured_mean'))} | {f(s['p95_over_mean'], 3)} | "
+            f"{100 * s['within_limit']:.1f} % | "
             f"{f(s['peak_motor_max'], 3)} | {m['delay']} | {f(m['stiffness'], 3)} | "
             f"[{f(m['alpha_lo'], 3)}, {f(m['alpha_hi'], 3)}] |"
         )
