@@ -52,6 +52,84 @@ def test_risk_gradient_is_the_weighted_scenario_gradient():
     np.testing.assert_allclose(g, np.asarray(risk.weights(v, 0.3)), atol=1e-15)
 
 
+def test_smooth_risk_specs():
+    assert risk.smooth("softcvar:0.25:0.1") == ("softcvar", 0.25, 0.1) and risk.parse("softcvar:0.25:0.1") == 0.25
+    assert risk.smooth("entropic:2") == ("entropic", 2.0) and risk.smooth("cvar:0.25") is None
+    assert risk.label(0.25, risk.smooth("softcvar:0.25:0.1")) == "softcvar:0.25:0.1"
+    for bad in ("softcvar:1:0.1", "softcvar:0:0.1", "softcvar:0.5", "softcvar:0.5:0", "entropic:0", "entropic:inf"):
+        with pytest.raises(ValueError, match="risk"):
+            risk.parse(bad)
+
+
+def _softcvar_by_grid(v, alpha, tau):
+    """min over t of t + 1/(alpha S) sum tau log(1 + exp((v - t)/tau)), on a fine grid of t (numpy)."""
+    t = np.linspace(v.min() - 5, v.max() + 5, 2_000_001)[:, None]
+    return np.min(t[:, 0] + np.sum(tau * np.logaddexp(0.0, (v - t) / tau), axis=1) / (alpha * v.size))
+
+
+def test_smooth_risks_by_hand():
+    """Soft CVaR: at v = (0, 0, 2, 2), alpha 1/2 the minimiser is t = 1 by symmetry, so R = 1 +
+    tau (log(1 + e^(-1/tau)) + log(1 + e^(1/tau))); at an asymmetric v, a grid search over t.
+    Entropic: log mean exp(theta v) / theta and its weights softmax(theta v)."""
+    sym = np.array([0.0, 0.0, 2.0, 2.0])
+    for tau in (1.0, 0.3):
+        hand = 1 + tau * (np.log1p(np.exp(-1 / tau)) + np.log1p(np.exp(1 / tau)))
+        assert float(risk.smooth_aggregate(sym, ("softcvar", 0.5, tau))) == pytest.approx(hand, rel=1e-12)
+    v = np.array([1.0, 5.0, 3.0, 2.0])
+    for alpha, tau in ((0.3, 1.0), (0.6, 0.2)):
+        got = float(risk.smooth_aggregate(v, ("softcvar", alpha, tau)))
+        assert got == pytest.approx(_softcvar_by_grid(v, alpha, tau), rel=1e-10)
+    th = 1.5
+    assert float(risk.smooth_aggregate(v, ("entropic", th))) == pytest.approx(np.log(np.mean(np.exp(th * v))) / th)
+    e = np.exp(th * v)
+    np.testing.assert_allclose(np.asarray(risk.smooth_weights(v, ("entropic", th))), e / e.sum(), rtol=1e-12)
+
+
+@pytest.mark.parametrize("sm", [("softcvar", 0.3, 0.5), ("softcvar", 0.5, 1.0), ("entropic", 0.7)])
+def test_smooth_risk_weights_and_curvature(sm):
+    """The weights are dR/dl (central differences), sum to 1 and are >= 0; the curvature is
+    d2R/dl2 (differences of the weights), PSD, and R(l + c) = R(l) + c makes its rows sum to 0."""
+    v = np.array([1.0, 5.0, 3.0, 2.0])
+    R = lambda x: float(risk.smooth_aggregate(x, sm))
+    w, C = np.asarray(risk.smooth_weights(v, sm)), np.asarray(risk.smooth_curvature(v, sm))
+    h, E = 1e-5, np.eye(4)
+    np.testing.assert_allclose(w, [(R(v + h * e) - R(v - h * e)) / (2 * h) for e in E], rtol=1e-6)
+    W = lambda x: np.asarray(risk.smooth_weights(x, sm))
+    np.testing.assert_allclose(C, np.array([(W(v + h * e) - W(v - h * e)) / (2 * h) for e in E]), atol=1e-7)
+    assert w.sum() == pytest.approx(1.0) and np.all(w >= 0)
+    np.testing.assert_allclose(C.sum(axis=1), 0.0, atol=1e-12)
+    assert np.min(np.linalg.eigvalsh(C)) > -1e-12 and np.max(np.linalg.eigvalsh(C)) > 1e-3
+    assert np.isnan(float(risk.smooth_aggregate(np.array([1.0, np.nan, 2.0]), sm)))
+
+
+def test_smooth_risks_reach_the_hard_ones_in_their_limits():
+    """softcvar -> CVaR_alpha as tau -> 0 (within tau log 2 / alpha: softplus exceeds (x)_+ by at
+    most tau log 2 at one point), with fractional weights; entropic -> the mean as theta -> 0 and
+    -> the max as theta -> inf (within log(S) / theta)."""
+    v = np.array([1.0, 5.0, 3.0, 2.0, 4.5, 0.5])
+    for alpha in (0.25, 0.3, 0.5, 0.75):
+        hard = float(risk.aggregate(v, alpha))
+        for tau in (1e-2, 1e-4, 1e-7):
+            soft = float(risk.smooth_aggregate(v, ("softcvar", alpha, tau)))
+            assert hard <= soft <= hard + tau * np.log(2) / alpha + 1e-12, (alpha, tau, soft, hard)
+        w = np.asarray(risk.smooth_weights(v, ("softcvar", alpha, 1e-7)))
+        np.testing.assert_allclose(w, np.asarray(risk.weights(v, alpha)), atol=1e-9)
+    assert float(risk.smooth_aggregate(v, ("entropic", 1e-8))) == pytest.approx(v.mean(), rel=1e-7)
+    for th in (10.0, 1e3):
+        ent = float(risk.smooth_aggregate(v, ("entropic", th)))
+        assert v.max() - np.log(v.size) / th <= ent <= v.max() + 1e-12
+
+
+def test_smooth_risk_under_jit_vmap_grad():
+    sm = ("softcvar", 0.25, 0.1)
+    V = np.array([[1.0, 5.0, 3.0, 2.0], [0.0, 0.0, 2.0, 2.0]])
+    f = jax.jit(jax.vmap(jax.value_and_grad(lambda x: risk.smooth_aggregate(x, sm))))
+    val, g = f(V)
+    for i in range(2):
+        assert float(val[i]) == pytest.approx(float(risk.smooth_aggregate(V[i], sm)), rel=1e-14)
+        np.testing.assert_allclose(np.asarray(g[i]), np.asarray(risk.smooth_weights(V[i], sm)), rtol=1e-12)
+
+
 # ------------------------------------------------------------------ the robust objective
 
 
@@ -122,6 +200,28 @@ def test_torque_constraint_holds_on_every_training_scenario(rigid_pair):
         assert peaks.shape == (2,) and np.all(peaks <= cap), peaks
     scored = [r["peak_motor"] for r in st["history"] if r["accepted"] and "peak_motor" in r]
     assert scored and max(scored) <= cap  # every accepted LM point (its max over the scenarios)
+
+
+@pytest.mark.slow
+def test_smooth_risk_gauss_newton_gradient_is_the_loss_gradient(rigid_pair):
+    """With a smooth risk the Gauss-Newton model's gradient is the loss's (forward mode), its
+    matrix PSD and its curvature term G^T (d2R/dl2) G non-zero: three scenarios of different
+    losses (S1, S2, S1 with a delay) so that the soft CVaR's weights are spread."""
+    space, u = rigid_pair
+    scs = (dj.scenario("S1"), dj.scenario("S2"), dj.scenario("S1", delay_steps=1))
+    kw = dict(names=("S1", "S2", "S1-d1"), n_steps=N_SHORT, w_tv=0.1)
+    obj = Objective(space, scs, risk="softcvar:0.5:0.05", **kw)
+    loss, g, H, t = obj.gauss_newton(u)
+    l_ref, g_ref, _ = obj.value_and_grad("forward")(u)
+    np.testing.assert_allclose(float(loss), float(l_ref), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-6, atol=1e-6 * float(np.max(np.abs(g_ref))))
+    w = np.asarray(risk.smooth_weights(t["total"], obj.cfg.smooth))
+    assert np.sum((w > 1e-3) & (w < 0.9)) >= 2, w  # not one scenario alone: the risk is smooth here
+    H = np.asarray(H)
+    np.testing.assert_allclose(H, H.T, rtol=1e-12, atol=1e-14 * np.max(np.abs(H)))
+    assert np.min(np.linalg.eigvalsh(H)) >= -1e-10 * np.max(np.abs(H))
+    hard = Objective(space, scs, risk="cvar:0.5", **kw)
+    assert hard.cfg.smooth is None and obj.risk == "softcvar:0.5:0.05"
 
 
 # ------------------------------------------------------------------------ the margins

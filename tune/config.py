@@ -195,7 +195,7 @@ def _check_robust(c: Config, file):
     try:
         parse_risk(c.risk)
     except (ValueError, TypeError):
-        _need(False, "risk", "mean, cvar:ALPHA (0 < ALPHA <= 1) or max", c.risk)
+        _need(False, "risk", "mean, cvar:ALPHA (0 < ALPHA <= 1), max, softcvar:ALPHA:TAU or entropic:THETA", c.risk)
     if c.draws and c.monte_carlo:
         raise ValueError(
             "--monte-carlo samples its own training scenarios; it cannot be combined with --draws or --plant hw"

@@ -184,8 +184,10 @@ def _plant_options(p, D=DEFAULTS):
     p.add_argument(
         "--risk",
         default=None,
-        metavar="mean|cvar:ALPHA|max",
-        help=f"aggregate of the training scenarios (default: hw {PLANTS['hw']['risk']}, else mean)",
+        metavar="mean|cvar:ALPHA|max|softcvar:ALPHA:TAU|entropic:THETA",
+        help=f"aggregate of the training scenarios (default: hw {PLANTS['hw']['risk']}, else mean); "
+        "softcvar smooths CVaR at scale TAU (mm) and entropic is (1/THETA) log mean exp(THETA l): "
+        "smooth risks whose Gauss-Newton model holds where the worst scenarios change",
     )
     p.add_argument(
         "--draws",

@@ -4,7 +4,8 @@ For log-gain parameters u (see `parameterization`) and training scenarios i = 1.
 
     loss(u) = R_i [ l_i ],   l_i = m_i + w_tau P_i + w_tv C_i
 
-    R        the risk over the scenarios (`risk`: mean, CVaR_alpha of the worst alpha fraction, max)
+    R        the risk over the scenarios (`risk`: mean, CVaR_alpha of the worst alpha fraction, max,
+             or a smooth one: soft CVaR, entropic)
 
     m_i  RMSE_Tc = 1e3 sqrt(se_cart / n) (mm, eq. 15), or RMSE_J (deg, eq. 16), or MSE (mm^2)
     P_i  = over2 / (tau_lim^2 n dt): mean square of the torque above the joint-side limit,
@@ -85,6 +86,7 @@ class _Cfg(NamedTuple):
     exact_sign: bool
     alpha: float = 1.0  # risk: 1 mean, 0 max, else CVaR_alpha (`risk.parse`)
     tau_cap: float | None = None  # motor-side torque constraint (N m) on every scenario, None: off
+    smooth: tuple | None = None  # a smooth risk (`risk.smooth`) in place of alpha's, None: off
 
 
 def _summaries(cfg: _Cfg, data, gains, keys, **sim_kw):
@@ -131,7 +133,10 @@ def _terms(cfg: _Cfg, data, s):
 
 def _aggregate(cfg: _Cfg, t):
     """The risk of the per-scenario totals; +inf where the torque constraint is violated."""
-    loss = _risk.aggregate(t["total"], cfg.alpha)
+    if cfg.smooth is None:
+        loss = _risk.aggregate(t["total"], cfg.alpha)
+    else:
+        loss = _risk.smooth_aggregate(t["total"], cfg.smooth)
     if cfg.tau_cap is None:
         return loss
     over = jnp.any(jnp.where(t["diverged"], False, t["peak_motor"] > cfg.tau_cap))
@@ -197,6 +202,9 @@ def _gauss_newton(cfg: _Cfg, data, keys, u):
         wr, gr = 1.0 / m, rho / m[:, None]
     ad = jnp.maximum(jnp.abs(d), jnp.mean(jnp.abs(d), axis=1, keepdims=True))
     ein = jnp.einsum
+    if cfg.smooth is not None:
+        g, H = _smooth_model(cfg, t["total"], (Jr, Jp, Jd), (gr, pi, jnp.sign(d)), (wr, 1.0 / ad))
+        return _aggregate(cfg, t), g, H, t
     if cfg.alpha >= 1:  # the mean: 1/S on every scenario (the arithmetic of the original mean loss)
         g = (
             ein("skn,sk->n", Jr, gr)
@@ -221,6 +229,23 @@ def _gauss_newton(cfg: _Cfg, data, keys, u):
         + cfg.w_tv * ein("skn,skm,sk,s->nm", Jd, Jd, 1.0 / ad, w)
     )
     return _aggregate(cfg, t), g, H, t
+
+
+def _smooth_model(cfg: _Cfg, total, J, r, c):
+    """(gradient, matrix) of a smooth risk R(l) over the scenarios' models (`_gauss_newton`):
+    G_s = dl_s/du and H_s per scenario, g = G^T w, H = sum_s w_s H_s + G^T (d2R/dl2) G with
+    w = dR/dl at the current l (exact, not a ranking held fixed). Non-finite l: the loss is NaN."""
+    (Jr, Jp, Jd), (gr, pi, sd), (wr, iad) = J, r, c
+    ein = jnp.einsum
+    G = ein("skn,sk->sn", Jr, gr) + 2 * cfg.w_tau * ein("skn,sk->sn", Jp, pi) + cfg.w_tv * ein("skn,sk->sn", Jd, sd)
+    Hs = (
+        ein("skn,skm,s->snm", Jr, Jr, wr)
+        + 2 * cfg.w_tau * ein("skn,skm->snm", Jp, Jp)
+        + cfg.w_tv * ein("skn,skm,sk->snm", Jd, Jd, iad)
+    )
+    v = jnp.where(jnp.isfinite(total), total, 0.0)
+    w, C = _risk.smooth_weights(v, cfg.smooth), _risk.smooth_curvature(v, cfg.smooth)
+    return G.T @ w, ein("s,snm->nm", w, Hs) + G.T @ C @ G
 
 
 @partial(jax.jit, static_argnums=0)
@@ -264,7 +289,8 @@ class Objective:
     the task (tests, short benchmarks); seed: training keys; metric: one of METRICS.
     tau_margin: penalise torque above (1 - tau_margin) times the limit (a safety margin; the
     reported peak torques and `evaluate` always use the true limit).
-    risk: 'mean', 'cvar:ALPHA' or 'max' over the scenarios (`risk.parse`). constrain_torque: the
+    risk: 'mean', 'cvar:ALPHA', 'max', 'softcvar:ALPHA:TAU' or 'entropic:THETA' over the
+    scenarios (`risk.parse`, `risk.smooth`). constrain_torque: the
     peak motor torque of every scenario must stay within the robot's limit (loss +inf outside).
     """
 
@@ -308,9 +334,10 @@ class Objective:
         self.n_steps = int(self.tasks.t.shape[-1])
         self.keys = training_keys(seed, len(self.names)) if keys is None else keys
         self.lim = float(self.robot.tau_limit)
-        self.risk, self.alpha = _risk.label(_risk.parse(risk)), _risk.parse(risk)
+        self.alpha, sm = _risk.parse(risk), _risk.smooth(risk)
+        self.risk = _risk.label(self.alpha, sm)
         self.tau_cap = float(self.robot.tau_max) if constrain_torque else None
-        self.cfg = _Cfg(space, metric, float(w_tau), float(w_tv), bool(exact_sign), self.alpha, self.tau_cap)
+        self.cfg = _Cfg(space, metric, float(w_tau), float(w_tv), bool(exact_sign), self.alpha, self.tau_cap, sm)
         train_robot = self.robot.replace(tau_max=self.robot.tau_max * (1 - tau_margin)) if tau_margin else self.robot
         # Scenarios (and their keys) sharded over the host devices: S rollouts on S cores.
         S = len(self.names)
