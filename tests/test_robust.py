@@ -224,6 +224,56 @@ def test_smooth_risk_gauss_newton_gradient_is_the_loss_gradient(rigid_pair):
     assert hard.cfg.smooth is None and obj.risk == "softcvar:0.5:0.05"
 
 
+@pytest.mark.slow
+def test_torque_residual_keeps_every_training_scenario_within_the_limit(rigid_pair):
+    """The torque limit as least squares (no barrier): from Table 2 with the feedback gains x 0.3,
+    a short LM run without any torque term raises the peak above 1.02 x the start's; with the
+    limit lowered to that and the torque residual on, the loss stays finite beyond the limit
+    (no +inf: the residual is what holds it), and the run ends, and accepts every point, with
+    every training scenario within the limit while lowering the loss."""
+    space, u = rigid_pair
+    u = u.copy()
+    u[:6] -= np.log(1 / 0.3)
+    m = get("lm")
+    opts = dict(m.defaults, warmup=1, popsize=8)
+
+    def run(robot, w_c):
+        obj = Objective(space, ("S1", "S2"), robot=robot, n_steps=N_SHORT, w_tau=0.0, torque_residual=w_c)
+        st = loop.start("lm", m, obj, u, opts, log=lambda s: None)
+        return obj, loop.run(m, obj, st, 5, opts=opts, log=lambda s: None)
+
+    obj, free = run(dj.T3KR(), 0.0)
+    peak0 = float(np.max(np.asarray(obj.loss(u)[1]["peak_motor"])))
+    cap = 1.02 * peak0
+    over = np.asarray(free["best_u"])
+    assert np.max(np.asarray(obj.loss(over)[1]["peak_motor"])) > cap, "without a torque term the peak stayed low"
+    obj, st = run(dj.T3KR().replace(tau_max=cap), 1e3)
+    assert obj.tau_cap is None and obj.cfg.tau_res == (1e3, cap)
+    loss_over, t_over = obj.loss(over)
+    assert np.isfinite(float(loss_over)) and float(np.sum(t_over["con"])) > 0  # finite beyond the cap
+    assert float(loss_over) > float(risk.aggregate(t_over["total"], 1.0))  # the residual term counts
+    assert st["best_step"] > 0 and st["best_loss"] < st["history"][0]["loss"], "the run made no progress"
+    for p in (np.asarray(st["best_u"]), np.asarray(st["m"]["u"])):
+        peaks = np.asarray(obj.loss(p)[1]["peak_motor"])
+        assert peaks.shape == (2,) and np.all(peaks <= cap), (peaks, cap)
+    scored = [r["peak_motor"] for r in st["history"] if r["accepted"] and "peak_motor" in r]
+    assert scored and max(scored) <= cap, (scored, cap)
+
+
+@pytest.mark.slow
+def test_torque_residual_gauss_newton_gradient_is_the_loss_gradient(rigid_pair):
+    """The residuals' Jacobian gives the loss's gradient (forward mode) with the residual active."""
+    space, u = rigid_pair
+    obj0 = Objective(space, ("S1", "S2"), n_steps=N_SHORT)
+    cap = 0.9 * float(np.max(np.asarray(obj0.loss(u)[1]["peak_motor"])))
+    obj = Objective(space, ("S1", "S2"), robot=dj.T3KR().replace(tau_max=cap), n_steps=N_SHORT, torque_residual=10.0)
+    loss, g, H, t = obj.gauss_newton(u)
+    l_ref, g_ref, _ = obj.value_and_grad("forward")(u)
+    assert float(np.sum(t["con"])) > 0
+    np.testing.assert_allclose(float(loss), float(l_ref), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-6, atol=1e-6 * float(np.max(np.abs(g_ref))))
+
+
 # ------------------------------------------------------------------------ the margins
 
 

@@ -134,6 +134,7 @@ class Config:
     risk: str = "mean"
     constrain_torque: bool = False
     validation_draws: int = 0
+    torque_residual: float = 0.0
     scenario_file: Optional[str] = None
     deflection: bool = False
     corners: bool = False
@@ -174,7 +175,7 @@ def _check_numbers(c: Config, file):
     for k in ("sigma", "time_limit"):
         v = getattr(c, k)
         _need(v is None or (_fin(v) and v > 0), k, "finite and positive", v)
-    for k in ("w_tau", "w_tv"):
+    for k in ("w_tau", "w_tv", "torque_residual"):
         _need(_fin(getattr(c, k)) and getattr(c, k) >= 0, k, "finite and non-negative", getattr(c, k))
     _need(_fin(c.tau_margin) and 0 <= c.tau_margin < 1, "tau_margin", "in [0, 1)", c.tau_margin)
     _need(c.box is None or (_fin(c.box) and c.box > 1), "box", "finite and > 1", c.box)

@@ -35,6 +35,7 @@ RUN_OPTIONS = (
     "w_tau",
     "w_tv",
     "tau_margin",
+    "torque_residual",
     "box",
     "n_steps",
     "checkpoint_every",
@@ -230,6 +231,15 @@ def _plant_options(p, D=DEFAULTS):
         action="store_true",
         help="the torque limit as a penalty only (the hardware plant's default is a constraint)",
     )
+    p.add_argument(
+        "--torque-residual",
+        type=float,
+        default=None,
+        metavar="W",
+        help="the torque limit as least squares instead of the constraint's +inf: W x the sum over every "
+        "training scenario and joint of ((peak - 0.98 limit)+ / limit)^2, a finite loss the Gauss-Newton "
+        "model sees coming (default off)",
+    )
 
 
 def _switches(p):
@@ -358,6 +368,7 @@ def config_from_args(a, devices: int) -> Config:
         schedule=schedule,
         scenario_file=a.scenario_file,
         deflection=bool(a.deflection),
+        torque_residual=a.torque_residual if a.torque_residual is not None else 0.0,
         **robust,
     )
     try:

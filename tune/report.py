@@ -93,7 +93,13 @@ def _summary_md(cfg, r, train_names) -> list:
         + (
             "; the peak motor torque of every training scenario within the limit (a constraint: a step that "
             "leaves it is refused)"
-            if cfg.constrain_torque
+            if cfg.constrain_torque and not cfg.torque_residual
+            else ""
+        )
+        + (
+            f"; the torque limit as residuals: {cfg.torque_residual:g} x sum over every training scenario and "
+            "joint of ((peak - 0.98 limit)+ / limit)^2"
+            if cfg.torque_residual
             else ""
         )
         + "."

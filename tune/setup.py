@@ -97,7 +97,7 @@ def problem(cfg: Config, name: str, file: TrainingFile | None) -> Problem:
         train_names=train_names,
         seed=cfg.seed,
         n_steps=cfg.n_steps,
-        loss=Loss(cfg.w_tau, cfg.w_tv, cfg.tau_margin, cfg.risk, cfg.constrain_torque),
+        loss=Loss(cfg.w_tau, cfg.w_tv, cfg.tau_margin, cfg.risk, cfg.constrain_torque, cfg.torque_residual),
         held_out=HeldOut(names, (file.scenario,) if file is not None else names, cfg.eval_seeds, mc_held),
         validation=_validation(cfg, file),
         label=None if file is None else file.label,

@@ -18,8 +18,11 @@ risk and the optimiser rejects the step. With tau_cap (the torque constraint) th
 wherever the peak motor torque of any training scenario exceeds tau_cap: an extreme barrier, the
 feasible set's indicator, which no short spike can beat (the peak itself is tested, not a mean
 square); the smooth penalty P_i, from (1 - tau_margin) x the limit, steers the gradient and the
-Gauss-Newton model away from the boundary before the barrier is met. Gradients: forward mode (jax.jacfwd, one tangent per log-gain,
-the DiffTune approach) or reverse mode (jax.grad through the scan).
+Gauss-Newton model away from the boundary before the barrier is met. With tau_res instead, the
+limit is least squares: loss += w_c sum_i sum_j c_ij^2, c_ij = max(0, peak_ij - 0.98 cap) / cap
+for every scenario i and joint j (outside the risk), finite on both sides of the cap, so the
+Gauss-Newton model sees the limit coming. Gradients: forward mode (jax.jacfwd, one tangent per
+log-gain, the DiffTune approach) or reverse mode (jax.grad through the scan).
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ METRICS = ("rmse_tc", "rmse_j", "mse")
 GRAD_MODES = ("forward", "reverse")
 W_TAU = 1e3  # mm (or the metric's unit) per unit of mean-square fractional overshoot
 TIME_FIELDS = ("t", "X", "Xd", "Xdd", "q", "qd", "qdd", "payload", "obj", "mask")
+TAU_RES_MARGIN = 0.02  # the torque residuals start at 0.98 x the cap
 _EVAL_SALT = 1_000_003  # evaluation keys are drawn from a different stream than training keys
 
 
@@ -87,6 +91,7 @@ class _Cfg(NamedTuple):
     alpha: float = 1.0  # risk: 1 mean, 0 max, else CVaR_alpha (`risk.parse`)
     tau_cap: float | None = None  # motor-side torque constraint (N m) on every scenario, None: off
     smooth: tuple | None = None  # a smooth risk (`risk.smooth`) in place of alpha's, None: off
+    tau_res: tuple | None = None  # the torque limit as residuals: (weight w_c, motor-side cap), None: off
 
 
 def _summaries(cfg: _Cfg, data, gains, keys, **sim_kw):
@@ -120,7 +125,8 @@ def _terms(cfg: _Cfg, data, s):
     pen_tau = s.over2 / (lim**2 * T)
     pen_tv = s.tv / (lim * s.n)
     total = metric + cfg.w_tau * pen_tau + cfg.w_tv * pen_tv
-    return {
+    con = {} if cfg.tau_res is None else {"con": jnp.sum(_over_cap(cfg, s.tau_peak / robot.gear_ratio) ** 2, -1)}
+    return con | {
         "total": total,
         "rmse_tc": rmse_tc,
         "rmse_j": rmse_j,
@@ -131,12 +137,22 @@ def _terms(cfg: _Cfg, data, s):
     }
 
 
+def _over_cap(cfg: _Cfg, peak):
+    """The torque residuals c_j = max(0, peak_j - (1 - TAU_RES_MARGIN) cap) / cap of motor-side
+    peaks (..., 4): zero until the peak nears the cap, then growing, so that w_c |c|^2 holds the
+    peak inside the cap with a finite loss on both sides of it (no barrier)."""
+    cap = cfg.tau_res[1]
+    return jnp.maximum(peak - (1 - TAU_RES_MARGIN) * cap, 0.0) / cap
+
+
 def _aggregate(cfg: _Cfg, t):
     """The risk of the per-scenario totals; +inf where the torque constraint is violated."""
     if cfg.smooth is None:
         loss = _risk.aggregate(t["total"], cfg.alpha)
     else:
         loss = _risk.smooth_aggregate(t["total"], cfg.smooth)
+    if cfg.tau_res is not None:  # every scenario, whatever its rank
+        loss = loss + cfg.tau_res[0] * jnp.sum(t["con"])
     if cfg.tau_cap is None:
         return loss
     over = jnp.any(jnp.where(t["diverged"], False, t["peak_motor"] > cfg.tau_cap))
@@ -165,7 +181,8 @@ def _value_and_grad(cfg: _Cfg, data, keys, u, mode, sim_kw):
 def _residuals(cfg: _Cfg, data, keys, u):
     """Per-scenario residual vectors of the loss from recorded rollouts, and their Summaries:
     rho (S, 3N) with |rho_i| = the metric's root (RMSE_Tc in mm, RMSE_J in deg), pi (S, 4N) with
-    |pi_i|^2 = P_i, d (S, 4(N-1)) with sum |d_i| = C_i (the chattering penalty is an L1 sum)."""
+    |pi_i|^2 = P_i, d (S, 4(N-1)) with sum |d_i| = C_i (the chattering penalty is an L1 sum), and
+    with `cfg.tau_res` the torque residuals c (S, 4) of the peaks (`_over_cap`)."""
     robot, scs, tasks = data
     gains = from_params(cfg.space, u)
     lim = robot.tau_limit
@@ -179,7 +196,10 @@ def _residuals(cfg: _Cfg, data, keys, u):
         rho = (e * m / jnp.sqrt(s.n)).ravel()
         pi = (jnp.maximum(jnp.abs(o.tau) - lim, 0.0) * m / (lim * jnp.sqrt(s.n))).ravel()
         d = (jnp.diff(o.tau, axis=0) * m[1:] / (lim * s.n)).ravel()
-        return (rho, pi, d), s
+        if cfg.tau_res is None:
+            return (rho, pi, d), s
+        c = _over_cap(cfg, jnp.max(jnp.abs(o.tau) * m, axis=0) / robot.gear_ratio)  # tau_peak's max
+        return (rho, pi, d, c), s
 
     return jax.vmap(one)(scs, keys, tasks)
 
@@ -187,14 +207,26 @@ def _residuals(cfg: _Cfg, data, keys, u):
 @partial(jax.jit, static_argnums=0)
 def _gauss_newton(cfg: _Cfg, data, keys, u):
     """(loss, gradient, Gauss-Newton matrix, terms) at u, from the forward-mode Jacobian of the
-    residuals (`_residuals`). Per scenario: metric m = |rho| (rmse_*) or |rho|^2 (mse), P = |pi|^2,
-    C = sum |d|. The gradient is exact. The matrix majorises the loss to second order: m = |rho|
-    by the tangent bound |rho| <= (|rho|^2 + m0^2) / (2 m0) (curvature J^T J / m0), P by
-    Gauss-Newton (2 J^T J), C = sum |d| by the same bound per element, |d| floored at the
-    mean |d| so that the smallest torque increments do not lock the step."""
-    (rho, pi, d), s = _residuals(cfg, data, keys, u)
-    Jr, Jp, Jd = jax.jacfwd(lambda v: _residuals(cfg, data, keys, v)[0])(u)
+    residuals (`_residuals`; the risk's part `_risk_model`). With the torque limit as residuals c
+    (`cfg.tau_res`), w_c sum_i |c_i|^2 over every scenario by Gauss-Newton (2 w_c J^T J)."""
+    res, s = _residuals(cfg, data, keys, u)
+    J = jax.jacfwd(lambda v: _residuals(cfg, data, keys, v)[0])(u)
     t = _terms(cfg, data, s)
+    g, H = _risk_model(cfg, t, res[:3], J[:3])
+    if cfg.tau_res is not None:
+        w_c, Jc = cfg.tau_res[0], J[3]
+        g = g + 2 * w_c * jnp.einsum("sjn,sj->n", Jc, res[3])
+        H = H + 2 * w_c * jnp.einsum("sjn,sjm->nm", Jc, Jc)
+    return _aggregate(cfg, t), g, H, t
+
+
+def _risk_model(cfg: _Cfg, t, res, J):
+    """(gradient, matrix) of the risk of the per-scenario losses. Per scenario: metric m = |rho|
+    (rmse_*) or |rho|^2 (mse), P = |pi|^2, C = sum |d|. The gradient is exact. The matrix majorises
+    the loss to second order: m = |rho| by the tangent bound |rho| <= (|rho|^2 + m0^2) / (2 m0)
+    (curvature J^T J / m0), P by Gauss-Newton (2 J^T J), C = sum |d| by the same bound per
+    element, |d| floored at the mean |d| so that the smallest torque increments do not lock the step."""
+    (rho, pi, d), (Jr, Jp, Jd) = res, J
     m = jnp.linalg.norm(rho, axis=1)
     if cfg.metric == "mse":
         wr, gr = 2.0 * jnp.ones_like(m), 2.0 * rho
@@ -204,7 +236,7 @@ def _gauss_newton(cfg: _Cfg, data, keys, u):
     ein = jnp.einsum
     if cfg.smooth is not None:
         g, H = _smooth_model(cfg, t["total"], (Jr, Jp, Jd), (gr, pi, jnp.sign(d)), (wr, 1.0 / ad))
-        return _aggregate(cfg, t), g, H, t
+        return g, H
     if cfg.alpha >= 1:  # the mean: 1/S on every scenario (the arithmetic of the original mean loss)
         g = (
             ein("skn,sk->n", Jr, gr)
@@ -216,7 +248,7 @@ def _gauss_newton(cfg: _Cfg, data, keys, u):
             + 2 * cfg.w_tau * ein("skn,skm->nm", Jp, Jp)
             + cfg.w_tv * ein("skn,skm,sk->nm", Jd, Jd, 1.0 / ad)
         ) / m.size
-        return _aggregate(cfg, t), g, H, t
+        return g, H
     w = _risk.weights(t["total"], cfg.alpha)  # per-scenario weights of the risk, held fixed
     g = (
         ein("skn,sk,s->n", Jr, gr, w)
@@ -228,7 +260,7 @@ def _gauss_newton(cfg: _Cfg, data, keys, u):
         + 2 * cfg.w_tau * ein("skn,skm,s->nm", Jp, Jp, w)
         + cfg.w_tv * ein("skn,skm,sk,s->nm", Jd, Jd, 1.0 / ad, w)
     )
-    return _aggregate(cfg, t), g, H, t
+    return g, H
 
 
 def _smooth_model(cfg: _Cfg, total, J, r, c):
@@ -290,7 +322,9 @@ class Objective:
     tau_margin: penalise torque above (1 - tau_margin) times the limit (a safety margin; the
     reported peak torques and `evaluate` always use the true limit).
     risk: 'mean', 'cvar:ALPHA', 'max', 'softcvar:ALPHA:TAU' or 'entropic:THETA' over the
-    scenarios (`risk.parse`, `risk.smooth`). constrain_torque: the
+    scenarios (`risk.parse`, `risk.smooth`). torque_residual: w_c > 0 puts the torque limit in the
+    least squares instead (w_c sum over every scenario and joint of c^2, `_over_cap`), in place of
+    the +inf of constrain_torque. constrain_torque: the
     peak motor torque of every scenario must stay within the robot's limit (loss +inf outside).
     """
 
@@ -311,10 +345,11 @@ class Objective:
         names: Sequence | None = None,
         risk: str = "mean",
         constrain_torque: bool = False,
+        torque_residual: float = 0.0,
     ):
         if metric not in METRICS:
             raise ValueError(f"unknown metric {metric!r}; choose one of {', '.join(METRICS)}")
-        for name, w in (("w_tau", w_tau), ("w_tv", w_tv)):
+        for name, w in (("w_tau", w_tau), ("w_tv", w_tv), ("torque_residual", torque_residual)):
             if not (np.isfinite(w) and w >= 0):
                 raise ValueError(f"{name} must be finite and non-negative, got {w!r}")
         if not (np.isfinite(tau_margin) and 0 <= tau_margin < 1):
@@ -336,8 +371,10 @@ class Objective:
         self.lim = float(self.robot.tau_limit)
         self.alpha, sm = _risk.parse(risk), _risk.smooth(risk)
         self.risk = _risk.label(self.alpha, sm)
-        self.tau_cap = float(self.robot.tau_max) if constrain_torque else None
-        self.cfg = _Cfg(space, metric, float(w_tau), float(w_tv), bool(exact_sign), self.alpha, self.tau_cap, sm)
+        cap = float(self.robot.tau_max)
+        self.tau_cap = cap if constrain_torque and not torque_residual else None
+        res = (float(torque_residual), cap) if torque_residual else None
+        self.cfg = _Cfg(space, metric, float(w_tau), float(w_tv), bool(exact_sign), self.alpha, self.tau_cap, sm, res)
         train_robot = self.robot.replace(tau_max=self.robot.tau_max * (1 - tau_margin)) if tau_margin else self.robot
         # Scenarios (and their keys) sharded over the host devices: S rollouts on S cores.
         S = len(self.names)

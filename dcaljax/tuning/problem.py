@@ -21,13 +21,15 @@ from .parameterization import GainSpace
 
 class Loss(NamedTuple):
     """The training loss's settings (`objective.Objective`): torque-overshoot and chattering
-    weights, the torque margin, the risk over the scenarios, the torque limit as a constraint."""
+    weights, the torque margin, the risk over the scenarios, the torque limit as a constraint, and
+    the weight of the torque limit as residuals (0: off; `Objective`'s torque_residual)."""
 
     w_tau: float
     w_tv: float
     tau_margin: float
     risk: str = "mean"
     constrain_torque: bool = False
+    torque_residual: float = 0.0
 
 
 class HeldOut(NamedTuple):
@@ -90,4 +92,5 @@ class Problem:
             keys=training_keys(self.seed, len(self.train)),
             risk=L.risk,
             constrain_torque=L.constrain_torque,
+            torque_residual=L.torque_residual,
         )
