@@ -131,3 +131,28 @@ def test_deflection_on_a_scenario_file_starts_k_hat_at_its_stiffness(tmp_path):
     assert float(base["k_hat"]) == 4.0e4 and float(base["K"]) == pytest.approx(float(k01["K"]))
     cfg0 = opt.config_from_args(opt.parser().parse_args(["--deflection"]), 1)
     assert float(space_of(cfg0, cfg0.controller).base_gains()["k_hat"]) == K_HAT0
+
+
+def test_time_schedule_and_smooth_loss_options_build_their_space_and_loss():
+    """--schedule time:K: K knots of every tuned gain (8 x K with --per-joint x 4); --risk
+    softcvar / entropic and --torque-residual reach the Problem's loss; bad values exit 2."""
+    from tune.config import space_of
+    from tune.setup import problem
+
+    parse = lambda *a: opt.config_from_args(opt.parser().parse_args(list(a)), 1)
+    cfg = parse("--schedule", "time:8", "--per-joint", "--risk", "softcvar:0.25:0.02", "--torque-residual", "1e3")
+    sp = space_of(cfg, cfg.controller)
+    assert sp.schedule == "time:8" and sp.size == len(sp.names) * 8 * 4 and sp.timed
+    assert cfg.risk == "softcvar:0.25:0.02" and cfg.torque_residual == 1e3
+    L = problem(cfg, cfg.controller, None).loss
+    assert L.risk == "softcvar:0.25:0.02" and L.torque_residual == 1e3
+    assert space_of(parse("--schedule", "carry"), "rdcal_ag").schedule == "carry"
+    assert space_of(parse(), "rdcal_ag").schedule is None and parse().torque_residual == 0.0
+    for bad in (
+        ("--schedule", "time:1"),
+        ("--schedule", "time:x"),
+        ("--risk", "softcvar:1:0.1"),
+        ("--torque-residual", "-1"),
+    ):
+        with pytest.raises(opt.UsageError):
+            parse(*bad)

@@ -14,6 +14,7 @@ from dcaljax import cli
 from dcaljax.sim import controllers as ctl
 from dcaljax.sim.scenarios import NAMES as SCENARIOS, hw_value
 from dcaljax.sim.simulation import schedule_phases
+from dcaljax.sim.step import MAX_KNOTS, knots_of
 from dcaljax.model.trajectory import default_horizon
 
 from dcaljax.tuning.methods import NAMES as METHODS
@@ -237,7 +238,11 @@ def _check_names(c: Config, file):
         raise ValueError("--tune and --init name gains of one law; they cannot be combined with --controller all")
     if c.tune is not None:
         cli.names(",".join(c.tune), ctl.gain_names(c.controller), "--tune", "gain")
-    _need(c.schedule in (None, "carry"), "schedule", "carry (or absent)", c.schedule)
+    try:
+        ok = c.schedule in (None, "carry") or bool(knots_of(c.schedule))
+    except ValueError:
+        ok = False
+    _need(ok, "schedule", f"carry or time:K (2 <= K <= {MAX_KNOTS}), or absent", c.schedule)
     if c.schedule and c.monte_carlo:
         raise ValueError(
             "--schedule cannot be combined with --monte-carlo: the held-out Monte Carlo study "
@@ -289,7 +294,8 @@ def space_of(cfg: Config, name: str, file=None):
         tune=cfg.tune or default_tuned(name),
         box=cfg.box,
         per_joint=cfg.per_joint,
-        phases=schedule_phases(cfg.schedule),
+        phases=1 if knots_of(cfg.schedule) else schedule_phases(cfg.schedule),
+        knots=knots_of(cfg.schedule),
     )
 
 

@@ -167,9 +167,11 @@ def _run_options(p, D=DEFAULTS):
     p.add_argument(
         "--schedule",
         default=None,
-        choices=("carry",),
-        help="schedule every gain over the task's two phases: empty / carrying an object "
-        "(twice the parameters; gains.json is read back with dcaljax.load_schedule)",
+        metavar="carry|time:K",
+        help="carry: schedule every gain over the task's two phases, empty / carrying an object (twice "
+        "the parameters); time:K: every gain a smooth function of time through K knots evenly over the "
+        "task (K times the parameters; equal knots: the constant gains, to round-off); gains.json is read back "
+        "with dcaljax.load_schedule",
     )
 
 

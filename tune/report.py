@@ -10,6 +10,7 @@ import math
 import numpy as np
 
 from dcaljax.files.gains_file import atomic_open, save_gains, write_json
+from dcaljax.sim.step import knots_of
 
 from .evaluate import gain_pct
 
@@ -55,8 +56,9 @@ def _cell(st, k, sd=None):
 def method_text(cfg) -> str:
     """How the gains were tuned, in words."""
     m, n = cfg.method, cfg.steps
-    pj = (", per joint" if cfg.per_joint else "") + (
-        ", scheduled over the task's two phases (empty / carrying)" if cfg.schedule else ""
+    sched = {"carry": ", scheduled over the task's two phases (empty / carrying)", None: ""}
+    pj = (", per joint" if cfg.per_joint else "") + sched.get(
+        cfg.schedule, f", scheduled in time through {knots_of(cfg.schedule)} knots over the task"
     )
     if m == "adam":
         return (

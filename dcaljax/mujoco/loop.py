@@ -28,7 +28,7 @@ from ..model.reference import Ref, Reference, streamed_at
 from ..model.trajectory import DT, default_horizon, pick_and_throw, task_plan
 from ..sim.rollout import Rollout
 from ..sim.simulation import checked
-from ..sim.step import init, law_model, law_with, make_law, step
+from ..sim.step import init, knots_of, law_model, law_with, make_law, step
 from . import mjcf
 from .plant import mujoco_plant
 from .state import layout, set_state
@@ -226,6 +226,8 @@ def run_mujoco(
     or None). progress(k, N) every 256 periods; should_stop() polled there too (None back then);
     inspect(k, robots) after every period (tests: the robots' MuJoCo models and data).
     Inputs are checked by the caller (`simulate_mujoco`, `mujoco_batch`)."""
+    if knots_of(schedule):
+        raise ValueError(f"schedule {schedule!r}: time schedules do not run on the MuJoCo robot yet")
     N = int(n_steps or default_horizon())
     g = {k: jnp.asarray(v) for k, v in gains.items()}
     carry, s0, rows, rel = _start(

@@ -27,17 +27,22 @@ from . import controllers as ctl
 from .plant import make_plant, substeps_for
 from .rollout import Rollout, rollout
 from .scenarios import Scenario, validate
-from .step import init, make_law, step
+from .step import MAX_KNOTS, init, knots_of, make_law, step
 
 
 CHUNK = 16  # time steps per inner loop, see `chunked_scan`
-SCHEDULES = {"carry": 2}  # gain schedules of `simulate`: name -> number of phases
+SCHEDULES = {"carry": 2}  # gain schedules of `simulate`: name -> number of phases (and "time:K")
 
 
 def schedule_phases(schedule: str | None) -> int:
-    """Phases of gain schedule `schedule` (1 for None: constant gains); ValueError for an unknown one."""
+    """Phases of gain schedule `schedule` (1 for None: constant gains; K knots for "time:K");
+    ValueError for an unknown one."""
+    if knots_of(schedule):
+        return knots_of(schedule)
     if schedule is not None and not (isinstance(schedule, str) and schedule in SCHEDULES):
-        raise ValueError(f"unknown gain schedule {schedule!r}; choose None or one of {', '.join(SCHEDULES)}")
+        raise ValueError(
+            f"unknown gain schedule {schedule!r}; choose None, time:K (2 <= K <= {MAX_KNOTS}) or one of {', '.join(SCHEDULES)}"
+        )
     return SCHEDULES.get(schedule, 1)
 
 
@@ -127,7 +132,9 @@ def simulate(
     two-mass joint mode; 1 for a rigid plant).
     schedule: None, or "carry": gains scheduled over the task's phases, each gain with a leading
     axis of SCHEDULES["carry"] = 2 phases: [0] while no object is held, [1] from an object's
-    grip (its pick dwell) to its release (the trajectory generator knows the phase).
+    grip (its pick dwell) to its release (the trajectory generator knows the phase); or "time:K":
+    a leading axis of K knots, evenly over the default horizon, smoothly interpolated in time
+    (`step.knot_gains`).
     Jittable (controller, exact_sign, record, checkpoint, unroll, substeps static) and vmappable
     over gains, scenarios (which hardware fields are None is part of the structure: stack with
     `scenarios.stack`), keys and tasks. Bad names, gains or scenario fields raise ValueError
@@ -182,7 +189,7 @@ def simulate_jit(
     if sc.sensing is not None:  # the link encoder's own noise, [rotor, link] per step
         std = 0.0 if sc.link_noise_std is None else sc.link_noise_std
         noise = jnp.concatenate([noise, std * jax.random.normal(jax.random.fold_in(key, 1), (n, 4), dtype)], -1)
-    law = make_law(robot, controller, gains, sc, noise, task, P, exact_sign, record, bool(schedule))
+    law = make_law(robot, controller, gains, sc, noise, task, P, exact_sign, record, schedule)
     body = lambda c, x: step(P, law, c, x)
     end, ys = chunked_scan(
         jax.checkpoint(body) if checkpoint else body, init(P, law, robot, sc, gains), law.reference.xs, n, unroll

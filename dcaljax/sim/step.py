@@ -25,6 +25,7 @@ import jax.numpy as jnp
 
 from ..model.kinematics import chain_state, inverse_kinematics, pose_of_reading
 from ..model.reference import Reference, Step, reference
+from ..model.trajectory import default_horizon
 from ..model.robot import out_of_domain as robot_out_of_domain
 from . import controllers as ctl
 from .summary import Summary, summary_init, summary_update
@@ -35,7 +36,8 @@ class Law(NamedTuple):
     """The controller side of the loop: controller (init, step, log), gains (each with a leading
     phase axis when `schedule`), model (what the law knows), reference (the desired motion's
     source), alpha = vel_tau / (vel_tau + dt) of the velocity estimate's filter, schedule (the
-    gains are picked per step by phase: an object held or not), record (the step outputs the
+    gains are picked per step by phase, an object held or not: True or "carry"; or in time:
+    "time:K", `knot_gains`), record (the step outputs the
     trajectories; static)."""
 
     controller: ctl.Controller
@@ -43,7 +45,7 @@ class Law(NamedTuple):
     model: ctl.Model
     reference: Reference
     alpha: jax.Array
-    schedule: bool
+    schedule: bool | str | None
     record: bool
 
 
@@ -86,7 +88,7 @@ def make_law(robot, controller: str, gains, sc, noise, task, plant, exact_sign: 
     """The Law of `controller` with `gains` under scenario sc on `plant`: its model (`law_model`) and
     the reference source of `task` (a Task or a TaskPlan) with the sensor's noise (n, 4 or 8)."""
     model = law_model(robot, sc, plant)
-    src = reference(task, robot, model, sc.payloads, noise, plant.grav, schedule)
+    src = reference(task, robot, model, sc.payloads, noise, plant.grav, phased(schedule))
     return law_with(controller, gains, sc, model, src, plant, exact_sign, record, schedule)
 
 
@@ -97,10 +99,43 @@ def law_with(controller: str, gains, sc, model, src: Reference, plant, exact_sig
     return Law(ctl.get(controller, exact_sign), gains, model, src, alpha, schedule, record)
 
 
-def phase_gains(law: Law, held):
-    """The gains of this step: a schedule's phase (held: an object is gripped) or the constant gains."""
+MAX_KNOTS = 64
+
+
+def knots_of(schedule) -> int:
+    """K of a time schedule 'time:K' (2 <= K <= MAX_KNOTS), 0 for any other schedule."""
+    if not (isinstance(schedule, str) and schedule.startswith("time:")):
+        return 0
+    K = schedule[5:]
+    if not (K.isdigit() and 2 <= int(K) <= MAX_KNOTS):
+        raise ValueError(f"gain schedule {schedule!r}: time:K needs an integer 2 <= K <= {MAX_KNOTS}")
+    return int(K)
+
+
+def phased(schedule) -> bool:
+    """Whether `schedule` picks gains by the task's phase (an object held: "carry", or True)."""
+    return bool(schedule) and not knots_of(schedule)
+
+
+def knot_gains(gains, k, K: int):
+    """The gains at step k of a time schedule: K knots g_0..g_K-1 (each gain's leading axis) evenly
+    over the default horizon H, g(k) = g_i + s(a) (g_i+1 - g_i) at x = k (K - 1) / (H - 1) = i + a,
+    s(a) = a^2 (3 - 2 a): C1 in time, between its knots (positive gains stay positive), and
+    exactly g_i where the knots are equal."""
+    x = jnp.clip(k * ((K - 1) / (default_horizon() - 1)), 0.0, K - 1.0)
+    i = jnp.minimum(jnp.floor(x).astype(jnp.int32), K - 2)
+    a = x - i
+    s = a * a * (3.0 - 2.0 * a)
+    return jax.tree_util.tree_map(lambda g: g[i] + s * (g[i + 1] - g[i]), gains)
+
+
+def phase_gains(law: Law, held, k=0):
+    """The gains of step k: a schedule's phase (held: an object is gripped), a time schedule's
+    (`knot_gains`) or the constant gains."""
     if not law.schedule:
         return law.gains
+    if knots_of(law.schedule):
+        return knot_gains(law.gains, k, knots_of(law.schedule))
     return jax.tree_util.tree_map(lambda a: jnp.where(held, a[1], a[0]), law.gains)
 
 
@@ -132,7 +167,7 @@ def control(law: Law, g, c: Carry, st: Step, qm, qv, dt):
 def step(plant, law: Law, c: Carry, inputs):
     """One control period (module doc): (the next Carry, the step's Out or None unless law.record)."""
     st, cur = law.reference.at(c.ref, inputs)  # reference
-    g = phase_gains(law, st.held)
+    g = phase_gains(law, st.held, st.k)
     log = law.controller.log(g, c.law) if law.record else None  # the law's state used at this step
     cs, q = plant.joints(c.X, c.plant)
     qm, qv = plant.read(q, c.plant, st.noise)  # sensor: position reading, velocity source

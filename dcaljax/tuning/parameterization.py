@@ -2,7 +2,8 @@
 
 Each tuned gain g_k > 0 of Table 2 is mapped to one real u_k (or, with `per_joint`, to four, one
 per joint: the gain becomes a (4,) array, 4 n parameters in all; with `phases` = P > 1, to one
-value (or four) per phase of `simulate`'s gain schedule, a leading axis of P):
+value (or four) per phase of `simulate`'s gain schedule, or per knot of a schedule in time, a
+leading axis of P):
 
     unbounded:            g_k = exp(u_k)
     box [lo_k, hi_k]:     log g_k = log lo_k + (log hi_k - log lo_k) sigmoid(u_k)
@@ -21,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dcaljax.sim import controllers as ctl
+from dcaljax.sim.step import knots_of
 
 
 class GainSpace(NamedTuple):
@@ -28,7 +30,8 @@ class GainSpace(NamedTuple):
     bounds ((lo, hi) or None per tuned name); per_joint: each tuned gain is 4 parameters,
     u = [g1 joints 1-4, g2 joints 1-4, ...]; phases: P > 1 schedules every gain over the
     task's phases (`simulate(schedule="carry")`, P = 2), u = [g1 phase 1 (joints), g1 phase 2, ...]
-    and every gain, tuned or not, gets the leading axis P."""
+    and every gain, tuned or not, gets the leading axis P; timed: the P values are knots of a
+    schedule in time (`simulate(schedule="time:P")`), not phases."""
 
     controller: str
     names: tuple
@@ -36,11 +39,12 @@ class GainSpace(NamedTuple):
     bounds: tuple
     per_joint: bool = False
     phases: int = 1
+    timed: bool = False
 
     @property
     def schedule(self):
         """The `simulate` gain schedule of this space (None: gains constant over the task)."""
-        return "carry" if self.phases == 2 else None
+        return f"time:{self.phases}" if self.timed else "carry" if self.phases == 2 else None
 
     @property
     def shape(self) -> tuple:
@@ -107,6 +111,7 @@ def make_space(
     box: float | None = None,
     per_joint: bool = False,
     phases: int = 1,
+    knots: int = 0,
 ) -> GainSpace:
     """The parameter space of law `controller`.
 
@@ -115,12 +120,19 @@ def make_space(
     [g0/F, g0 F] to every tuned gain without an explicit bound (g0 the largest of a per-joint
     gain's values, so every joint's value lies inside); per_joint: tune each gain on each joint;
     phases: 1, or 2 for gains scheduled over the task's phases (base values shared by both, or
-    given per phase: every base gain of shape (phases,) or (phases, 4), as in a schedule's file).
-    ValueError on unknown names, a tuned gain <= 0, bad boxes, a per-joint base gain in a
-    shared space, a phase count other than 1 or 2.
+    given per phase: every base gain of shape (phases,) or (phases, 4), as in a schedule's file);
+    knots: K >= 2 for gains scheduled in time (`simulate(schedule="time:K")`, K values of each gain
+    in place of phases; base values as for phases). ValueError on unknown names, a tuned gain <= 0,
+    bad boxes, a per-joint base gain in a shared space, a phase count other than 1 or 2, knots
+    with phases or out of 2..MAX_KNOTS.
     """
     if isinstance(phases, bool) or phases not in (1, 2):
         raise ValueError(f"phases must be 1 (no schedule) or 2 (the carry schedule), got {phases!r}")
+    if knots:
+        if phases != 1:
+            raise ValueError("knots (a schedule in time) and phases (the carry schedule) exclude each other")
+        knots_of(f"time:{knots}")  # ValueError out of range
+        phases = int(knots)
     ctl.check_name(controller)
     base = dict(ctl.paper_gains(controller) if base is None else base)
     phased = phases > 1 and all(np.shape(v)[:1] == (phases,) for v in base.values())  # a value per phase
@@ -143,7 +155,13 @@ def make_space(
     out = [_bounds_of(k, np.asarray(base[k], float), bounds, box, per_joint, phased) for k in names]
     frozen = lambda v: tuple(frozen(x) for x in np.asarray(v, float)) if np.ndim(v) else float(v)
     return GainSpace(
-        controller, tuple(names), tuple((k, frozen(base[k])) for k in law), tuple(out), bool(per_joint), int(phases)
+        controller,
+        tuple(names),
+        tuple((k, frozen(base[k])) for k in law),
+        tuple(out),
+        bool(per_joint),
+        int(phases),
+        bool(knots),
     )
 
 
