@@ -17,6 +17,7 @@ from dcaljax.mujoco.mjcf import MASS_MODELS
 from dcaljax.sim import controllers as ctl
 from dcaljax.sim.scenarios import NAMES as SCENARIOS, hw_value
 from dcaljax.sim.simulation import schedule_phases
+from dcaljax.sim.step import MAX_KNOTS, knots_of
 
 from dcaljax.tuning.methods import NAMES as METHODS
 from dcaljax.tuning.methods import get
@@ -137,6 +138,7 @@ class Config:
     risk: str = "mean"
     constrain_torque: bool = False
     validation_draws: int = 0
+    torque_residual: float = 0.0
     scenario_file: Optional[str] = None
     deflection: bool = False
     corners: bool = False
@@ -178,7 +180,7 @@ def _check_numbers(c: Config, file):
     for k in ("sigma", "time_limit"):
         v = getattr(c, k)
         _need(v is None or (_fin(v) and v > 0), k, "finite and positive", v)
-    for k in ("w_tau", "w_tv"):
+    for k in ("w_tau", "w_tv", "torque_residual"):
         _need(_fin(getattr(c, k)) and getattr(c, k) >= 0, k, "finite and non-negative", getattr(c, k))
     _need(_fin(c.tau_margin) and 0 <= c.tau_margin < 1, "tau_margin", "in [0, 1)", c.tau_margin)
     _need(c.box is None or (_fin(c.box) and c.box > 1), "box", "finite and > 1", c.box)
@@ -209,7 +211,7 @@ def _check_robust(c: Config, file):
     try:
         parse_risk(c.risk)
     except (ValueError, TypeError):
-        _need(False, "risk", "mean, cvar:ALPHA (0 < ALPHA <= 1) or max", c.risk)
+        _need(False, "risk", "mean, cvar:ALPHA (0 < ALPHA <= 1), max, softcvar:ALPHA:TAU or entropic:THETA", c.risk)
     if c.draws and c.monte_carlo:
         raise ValueError(
             "--monte-carlo samples its own training scenarios; it cannot be combined with --draws or --plant hw"
@@ -250,7 +252,11 @@ def _check_names(c: Config, file):
         raise ValueError("--tune and --init name gains of one law; they cannot be combined with --controller all")
     if c.tune is not None:
         cli.names(",".join(c.tune), ctl.gain_names(c.controller), "--tune", "gain")
-    _need(c.schedule in (None, "carry"), "schedule", "carry (or absent)", c.schedule)
+    try:
+        ok = c.schedule in (None, "carry") or bool(knots_of(c.schedule))
+    except ValueError:
+        ok = False
+    _need(ok, "schedule", f"carry or time:K (2 <= K <= {MAX_KNOTS}), or absent", c.schedule)
     if c.schedule and c.monte_carlo:
         raise ValueError(
             "--schedule cannot be combined with --monte-carlo: the held-out Monte Carlo study "
@@ -302,7 +308,8 @@ def space_of(cfg: Config, name: str, file=None):
         tune=cfg.tune or default_tuned(name),
         box=cfg.box,
         per_joint=cfg.per_joint,
-        phases=schedule_phases(cfg.schedule),
+        phases=1 if knots_of(cfg.schedule) else schedule_phases(cfg.schedule),
+        knots=knots_of(cfg.schedule),
     )
 
 

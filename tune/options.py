@@ -35,6 +35,7 @@ RUN_OPTIONS = (
     "w_tau",
     "w_tv",
     "tau_margin",
+    "torque_residual",
     "box",
     "n_steps",
     "checkpoint_every",
@@ -167,9 +168,11 @@ def _run_options(p, D=DEFAULTS):
     p.add_argument(
         "--schedule",
         default=None,
-        choices=("carry",),
-        help="schedule every gain over the task's two phases: empty / carrying an object "
-        "(twice the parameters; gains.json is read back with dcaljax.load_schedule)",
+        metavar="carry|time:K",
+        help="carry: schedule every gain over the task's two phases, empty / carrying an object (twice "
+        "the parameters); time:K: every gain a smooth function of time through K knots evenly over the "
+        "task (K times the parameters; equal knots: the constant gains, to round-off); gains.json is read back "
+        "with dcaljax.load_schedule",
     )
 
 
@@ -185,8 +188,10 @@ def _plant_options(p, D=DEFAULTS):
     p.add_argument(
         "--risk",
         default=None,
-        metavar="mean|cvar:ALPHA|max",
-        help=f"aggregate of the training scenarios (default: hw {PLANTS['hw']['risk']}, else mean)",
+        metavar="mean|cvar:ALPHA|max|softcvar:ALPHA:TAU|entropic:THETA",
+        help=f"aggregate of the training scenarios (default: hw {PLANTS['hw']['risk']}, else mean); "
+        "softcvar smooths CVaR at scale TAU (mm) and entropic is (1/THETA) log mean exp(THETA l): "
+        "smooth risks whose Gauss-Newton model holds where the worst scenarios change",
     )
     p.add_argument(
         "--draws",
@@ -222,6 +227,15 @@ def _plant_options(p, D=DEFAULTS):
         "--no-torque-constraint",
         action="store_true",
         help="the torque limit as a penalty only (the hardware plant's default is a constraint)",
+    )
+    p.add_argument(
+        "--torque-residual",
+        type=float,
+        default=None,
+        metavar="W",
+        help="the torque limit as least squares instead of the constraint's +inf: W x the sum over every "
+        "training scenario and joint of ((peak - 0.98 limit)+ / limit)^2, a finite loss the Gauss-Newton "
+        "model sees coming (default off)",
     )
 
 
@@ -371,6 +385,7 @@ def config_from_args(a, devices: int) -> Config:
         scenario_file=a.scenario_file,
         deflection=bool(a.deflection),
         validate_mujoco=a.validate_mujoco,
+        torque_residual=a.torque_residual if a.torque_residual is not None else 0.0,
         **robust,
     )
     try:

@@ -10,6 +10,7 @@ import math
 import numpy as np
 
 from dcaljax.files.gains_file import atomic_open, save_gains, write_json
+from dcaljax.sim.step import knots_of
 
 from .evaluate import gain_pct
 
@@ -73,8 +74,9 @@ def _cell(st, k, sd=None):
 def method_text(cfg) -> str:
     """How the gains were tuned, in words."""
     m, n = cfg.method, cfg.steps
-    pj = (", per joint" if cfg.per_joint else "") + (
-        ", scheduled over the task's two phases (empty / carrying)" if cfg.schedule else ""
+    sched = {"carry": ", scheduled over the task's two phases (empty / carrying)", None: ""}
+    pj = (", per joint" if cfg.per_joint else "") + sched.get(
+        cfg.schedule, f", scheduled in time through {knots_of(cfg.schedule)} knots over the task"
     )
     if m == "adam":
         return (
@@ -111,7 +113,13 @@ def _summary_md(cfg, r, train_names) -> list:
         + (
             "; the peak motor torque of every training scenario within the limit (a constraint: a step that "
             "leaves it is refused)"
-            if cfg.constrain_torque
+            if cfg.constrain_torque and not cfg.torque_residual
+            else ""
+        )
+        + (
+            f"; the torque limit as residuals: {cfg.torque_residual:g} x sum over every training scenario and "
+            "joint of ((peak - 0.98 limit)+ / limit)^2"
+            if cfg.torque_residual
             else ""
         )
         + "."
