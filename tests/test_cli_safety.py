@@ -155,6 +155,10 @@ WRITERS = {  # every benchmark that writes a file, and how its file is named
     "tuning": ["--fig", "{f}", "--time", "1", "--sizes", "8"],
     "deflection": ["--json", "{f}", "--n", "1"],
     "throughput": ["--json", "{f}"],
+    "compile_time": ["--json", "{f}"],
+    "mujoco_gap": ["--json", "{f}"],
+    "mujoco_loop": ["--json", "{f}"],
+    "mujoco_equivalence": ["--json", "{f}"],
 }
 
 
