@@ -159,6 +159,7 @@ WRITERS = {  # every benchmark that writes a file, and how its file is named
     "mujoco_gap": ["--json", "{f}"],
     "mujoco_loop": ["--json", "{f}"],
     "mujoco_equivalence": ["--json", "{f}"],
+    "lm_stall": ["--json", "{f}"],
 }
 
 
