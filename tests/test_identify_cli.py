@@ -31,7 +31,7 @@ QUICK = ["--starts", "1", "--iters", "2", "--delays", "0,1", "--prefix", "150"]
 def logs(tmp_path_factory):
     """A short DCAL run on S1-hw, written twice: by `dj.save_log(rollout, path, controller=,
     gains=, scenario=)` alone (no robot, no controller_I_arm, no seed), and with the header items
-    `python -m dcaljax.record` adds (`log`)."""
+    `python -m dcaljax.cli.record` adds (`log`)."""
     rb, sc, g = dj.T3KR(), dj.scenario("S1-hw"), dj.paper_gains("dcal")
     roll = dj.simulate(rb, "dcal", g, sc, jax.random.key(4), pick_and_throw(sc.a_max, rb, n_steps=N))
     lib, full = (str(tmp_path_factory.mktemp(d) / "run.csv") for d in ("lib", "full"))

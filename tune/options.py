@@ -223,6 +223,11 @@ def _plant_options(p, D=DEFAULTS):
         help="also train on each hardware scenario's unfavourable corner: delay + 1, stiffness and "
         f"current-loop bandwidth x 0.7, I_arm error -0.2 (default: hw {'on' if PLANTS['hw']['corners'] else 'off'})",
     )
+    _torque_options(p)
+
+
+def _torque_options(p):
+    """The torque limit: a constraint, a penalty, or least-squares residuals."""
     p.add_argument(
         "--no-torque-constraint",
         action="store_true",

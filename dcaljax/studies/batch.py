@@ -117,17 +117,15 @@ def run_batch(
     scenarios: batched (leading axis n) or one Scenario shared by every run; keys: one key (run i
     gets fold_in(key, i)) or n keys; task: None (each run's P&T task at its a_max on `n_steps`
     samples, planned inside the loop) or a Task / TaskPlan shared by every run; chunk: runs per
-    vmapped call (None: all), rounded up to a multiple of the device count; schedule: gains
-    scheduled over the task's phases (`simulate`); substeps: None, those that resolve the
-    stiffest run (`substeps_for`); reduce(rollout, task) -> pytree: what is kept of each run
+    vmapped call (None: all), rounded up to a multiple of the device count; schedule: `simulate`'s;
+    substeps: None, those of the stiffest run (`substeps_for`); reduce(rollout, task) -> pytree: what is kept of each run
     (static: one compilation per reducer). done: {start: chunk result} computed before (same
     chunk size and devices), not run again; on_chunk(start, result) after each chunk run here;
-    progress(done, n, elapsed_s) after each chunk. host: results as numpy arrays, all-gathered
-    across processes (False: the device arrays, one chunk only). mujoco: None (the library's plant)
-    or a mass model of the MuJoCo robot ("paper", "full": `dcaljax.mujoco.loop`, each run on a
-    MuJoCo model of its scenario; should_stop() is polled every 256 of their periods, and
-    `dcaljax.mujoco.loop.Stopped` raised once it is true: the chunks finished are kept). Returns (the reducer's pytree with a leading axis n,
-    {"compile_s", "run_s", "ran"}). Inputs are not checked here."""
+    progress(done, n, elapsed_s) after each chunk. host: numpy results, all-gathered across
+    processes (False: the device arrays, one chunk only). mujoco: None (the library's plant) or a
+    MuJoCo mass model ("paper", "full": `dcaljax.mujoco.loop`, a MuJoCo model per run; should_stop()
+    polled every 256 periods, `mujoco.loop.Stopped` once true: finished chunks kept). Returns (the
+    reducer's pytree, leading axis n; {"compile_s", "run_s", "ran"}). Inputs are not checked here."""
     devices = list(devices or jax.devices())
     c = chunk_size(n, chunk, len(devices))
     starts, done = range(0, n, c), dict(done or {})

@@ -190,11 +190,9 @@ def monte_carlo(
     chunks run by this call, compilation excluded). done: {controller: {start: metrics}} of
     chunks computed before with the same chunk size and devices (metrics: that chunk's
     per-run arrays, as `on_chunk` received them); they are not run again, so an interrupted
-    study resumed this way ends with the same numbers. on_chunk(controller, start, metrics)
-    is called after each chunk run here (it may raise to stop the study; the chunks passed
-    to it are complete). timing counts only the chunks run here (runs_per_s None if none).
-    Two-mass joints get the RK4 substeps of the stiffest run (`substeps_for`: 1 for S1-hw's
-    range). schedule: every law's gains over the task's phases (`dj.load_schedule`). mujoco: the
+    study resumed this way ends with the same numbers. on_chunk(controller, start, metrics) after
+    each chunk run here (it may raise to stop the study). timing: the chunks run here only.
+    Two-mass joints: the RK4 substeps of the stiffest run (`substeps_for`). schedule: every law's gains over the task's phases (`dj.load_schedule`). mujoco: the
     runs on the MuJoCo robot of that mass model ("paper", "full") instead of the library's plant
     (`dcaljax.mujoco.loop`; should_stop() polled within its chunks: `Stopped` once true).
     ValueError for bad controllers, gains or scenarios (`check_scenarios`).
