@@ -114,7 +114,7 @@ def test_the_tuner_s_validation_on_the_mujoco_robot(monkeypatch):
 
 @pytest.mark.slow
 def test_ctrl_c_stops_a_mujoco_study_within_its_chunk(tmp_path):
-    """SIGINT in the middle of a MuJoCo chunk (32 full-task runs, ~20 s): exit 130 within 10 s,
+    """SIGINT in the middle of a MuJoCo chunk (64 full-task runs, one chunk): exit 130 within 10 s,
     and the hint to resume (resume itself: tests/test_cli.py, the same code path)."""
     import signal
     import time

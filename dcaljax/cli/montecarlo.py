@@ -35,7 +35,7 @@ PROG = "python -m dcaljax.cli.montecarlo"
 NAME = "montecarlo"
 DEFAULTS = dict(n=100, controllers="dcal,arise,rdcal_ag", seed=0, out=os.path.join("out", "montecarlo"), chunk=128)
 STATE = "resume"  # OUT.partial/resume/: config.json and one .npz per finished chunk (montecarlo_files.STATE)
-MUJOCO_CHUNK = 32  # --plant mujoco's default chunk: the runs one MuJoCo batch steps together
+MUJOCO_CHUNK = 128  # --plant mujoco's default chunk: the runs one MuJoCo batch steps together (mujoco.loop.BATCH)
 RUNTIME = ("resume", "devices", "distributed", "coordinator", "num_processes", "process_id")  # not study settings
 
 

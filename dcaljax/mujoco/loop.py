@@ -34,6 +34,7 @@ from .plant import mujoco_plant
 from .state import layout, set_state
 
 MODEL_FIELDS = ("joint_stiffness", "joint_damping", "I_act_motor_side", "viscous", "coulomb", "tau_dist")
+BATCH = 128  # runs stepped together by default (one vmapped step per period: 128 cost ~25 % less per run than 32)
 OBS = 21  # per run and period: X, Xd, q, theta, thetad (4 each) and MuJoCo's instability flag
 BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 
@@ -176,7 +177,8 @@ class _Robots:
         p[:, :2] += self.half_m * e
         pd[:, :2] += self.half_m * de
         rot = L.q if L.rotor is None else L.rotor
-        bad = [d.warning[BADQACC].number > 0 or not np.all(np.isfinite(d.qacc)) for d in self.d]
+        warned = np.fromiter((d.warning[BADQACC].number for d in self.d), int, len(self.d)) > 0
+        bad = warned | ~np.isfinite(np.stack([d.qacc for d in self.d])).all(1)
         return np.concatenate(
             [p, psi[:, None], pd, w[:, None], qp[:, L.q], qp[:, rot], qv[:, rot], np.asarray(bad, float)[:, None]], 1
         )

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import dcaljax as dj
+from dcaljax.mujoco.loop import BATCH
 from dcaljax.studies.batch import run_batch
 from dcaljax.studies.statistics import describe
 
@@ -41,14 +42,15 @@ def held_out(
     *,
     n_steps: int | None = None,
     schedule: str | None = None,
-    chunk: int = 64,
+    chunk: int | None = None,
     substeps: int | None = None,
     progress=None,
     mujoco: str | None = None,
 ) -> dict:
     """Per-draw metrics (numpy (n,)) of `gains` on the batched Scenario scs with noise keys
     fold_in(key, i): rmse_tc (mm, NaN if diverged), peak_motor (N m, max over joints), diverged
-    (`batch.run_batch` in chunks of `chunk`; `mujoco`: on the MuJoCo robot of that mass model).
+    (`batch.run_batch` in chunks of `chunk`, default 64, on MuJoCo `mujoco.loop.BATCH`; `mujoco`: on the
+    MuJoCo robot of that mass model).
     progress(done, total) after each chunk. Not jittable (it loops over chunks on the host)."""
     n = int(np.shape(scs.a_max)[0])
     prog = None if progress is None else (lambda d, total, _: progress(d, total))
@@ -60,7 +62,7 @@ def held_out(
         key,
         n,
         n_steps=n_steps,
-        chunk=chunk,
+        chunk=chunk or (BATCH if mujoco else 64),
         schedule=schedule,
         substeps=substeps,
         reduce=draw_metrics,
