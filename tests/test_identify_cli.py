@@ -148,3 +148,14 @@ def test_the_fit_polls_should_stop_before_every_rollout():
             f, jac, np.zeros(2), -10 * np.ones(2), 10 * np.ones(2), iters=50, should_stop=lambda: flag[0]
         )
     assert calls == ["f", "J", "f"], calls  # the start, a Jacobian, a step: nothing after the stop
+
+
+def test_report_warns_where_the_model_does_not_reproduce_the_logs():
+    """A log of the MuJoCo robot left the residual at 12.9 x the noise floor and report.md said only
+    the ratio; gains tuned on that model were worse on the robot than the default's (docs/RESULTS.md
+    section 11). Beyond MISFIT x the floor the report says the model does not reproduce the logs."""
+    from tune.identify_report import MISFIT, misfit_note
+
+    assert misfit_note(1.43) == "" and misfit_note(MISFIT) == ""
+    note = misfit_note(12.85)
+    assert "does not reproduce these logs" in note and "judged on the robot" in note

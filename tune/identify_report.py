@@ -9,6 +9,7 @@ import numpy as np
 from dcaljax.studies import identification as idf
 
 CORR_SHOWN = 0.9  # report.md lists the pairs correlated beyond this (results.json has the whole matrix)
+MISFIT = 3.0  # a residual beyond this x the noise floor: the model does not reproduce the logs (fits of its own plant: 1.2-1.4)
 
 
 def forward_time(pr, repeats=2) -> float:
@@ -64,6 +65,19 @@ def _fmt(v):
     return f"{v:.6g}"
 
 
+def misfit_note(ratio: float) -> str:
+    """The warning report.md adds where the residual is over MISFIT x the noise floor ("" below)."""
+    if not ratio > MISFIT:
+        return ""
+    return (
+        f" **The model does not reproduce these logs** (over {MISFIT:g} x the noise floor; a fit of the"
+        " model's own plant reaches 1.2-1.4 x): its structure lacks some of the robot's dynamics and the"
+        " fitted values stand in for them, so they may be far from the robot's. It can still predict these"
+        " runs; gains tuned on it must be judged on the robot (docs/RESULTS.md section 11: on the MuJoCo"
+        " robot, at 12.9 x, they were worse than the default's)."
+    )
+
+
 def report_md(logs, fit, profile, times, stats, lost) -> str:
     """report.md: the table of parameters, the delay profile, the residual against the noise floor."""
     L = [
@@ -94,7 +108,7 @@ def report_md(logs, fit, profile, times, stats, lost) -> str:
         "",
         f"Residual RMS {stats['residual_rms_rad']:.4g} rad against the noise floor "
         f"{stats['noise_std_rad']:.4g} rad (the residual's white part): "
-        f"ratio {stats['residual_over_noise']:.4f}.",
+        f"ratio {stats['residual_over_noise']:.4f}." + misfit_note(stats["residual_over_noise"]),
         f"Cost {stats['cost']:.6g} over {stats['n_residuals']} residuals, {stats['iterations']} iterations.",
         f"Time: compilation {times['compile_s']:.1f} s; fit {times['fit_s']:.1f} s = "
         f"{times['fit_over_forward']:.0f} forward rollouts of {times['forward_s']:.3f} s each.",
