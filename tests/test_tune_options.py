@@ -83,6 +83,9 @@ def test_bad_scenario_file_and_conflicts_are_refused_in_one_line(tmp_path, capsy
         ("--scenario-file", str(path), "--monte-carlo", "4"),
         ("--scenario-file", str(path), "--plant", "rigid"),
         ("--deflection", "--controller", "rdcal_ag_defl"),
+        ("--delay", "1"),  # a delay replaces a scenario file's
+        ("--scenario-file", str(rigid), "--delay", "1"),  # which needs one
+        ("--scenario-file", str(path), "--delay", "9"),  # beyond the delay buffer
     ):
         assert _main(*args, "--out", str(tmp_path / "o")) == 2, args
         err = capsys.readouterr().err.strip().splitlines()
@@ -156,3 +159,26 @@ def test_time_schedule_and_smooth_loss_options_build_their_space_and_loss():
     ):
         with pytest.raises(opt.UsageError):
             parse(*bad)
+
+
+def test_delay_replaces_the_scenario_file_s_in_training_and_validation(tmp_path):
+    """A MuJoCo log's identified model chose delay 0 for the robot's 1 and gains tuned around it
+    went over the torque limit in 15 of 256 draws at delay 2, which its family (0-1) never saw
+    (docs/RESULTS.md section 11). --delay N puts a known delay in the file's place: the nominal
+    scenario, its draws (N +- 1), its corner (N + 1) and the validation's draws, named in the label."""
+    from tune.setup import problem
+
+    path, sc = _identified(tmp_path)  # delay 2 in the file
+    runs = {}
+    for extra in ((), ("--delay", "0")):
+        a = opt.parser().parse_args(["--scenario-file", str(path), "--draws", "6", "--validate", "4", *extra])
+        cfg = opt.config_from_args(a, 1)
+        runs[extra] = (cfg, problem(cfg, "rdcal_ag", a.training_file))
+    cfg, pb = runs[("--delay", "0")]
+    assert cfg.scenario_delay == 0 and runs[()][0].scenario_delay is None
+    delays = [int(s.delay_steps) for s in pb.train]
+    assert pb.train_names[0] == "identified.json (delay 0)" and delays[0] == 0
+    assert set(delays[1:-1]) <= {0, 1} and delays[-1] == 1, delays  # draws around 0; the corner at 0 + 1
+    assert float(pb.train[0].joint_stiffness) == 4e4  # the rest of the file kept
+    assert {int(d) for d in pb.validation.scenarios.delay_steps} <= {0, 1}  # validated around delay 0 too
+    assert [int(s.delay_steps) for s in runs[()][1].train][0] == 2 and runs[()][1].train_names[0] == "identified.json"

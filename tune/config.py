@@ -102,7 +102,8 @@ class Config:
     empty), with `draws` hardware draws around it (`plant.training_around`). `deflection`: the laws
     are the deflection-compensated `<law>_defl` (`controller` names it; with 'all', `controllers`
     are those of ALL_LAWS), k_hat tuned with the other gains. `validate_mujoco`: a mass model of
-    the MuJoCo robot on which the validation's draws are run too (None: not).
+    the MuJoCo robot on which the validation's draws are run too (None: not). `scenario_delay`:
+    the scenario file's delay replaced (`--delay`; None: the file's).
     The defaults of these fields are those of runs made before they existed."""
 
     controller: str
@@ -143,6 +144,7 @@ class Config:
     deflection: bool = False
     corners: bool = False
     validate_mujoco: Optional[str] = None
+    scenario_delay: Optional[int] = None
 
     def check(self, file=None):
         """ValueError naming the option of the first bad field (file: the scenario file's

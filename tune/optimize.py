@@ -108,7 +108,7 @@ def _resume(a):
 def _training_file(cfg):
     """The scenario file of a resumed run, read once (UsageError if it cannot be read now)."""
     try:
-        file = read_file(cfg.scenario_file)
+        file = read_file(cfg.scenario_file, cfg.scenario_delay)
         cfg.check(file)
     except ValueError as e:
         raise UsageError(f"--scenario-file: {' '.join(str(e).split())}") from None

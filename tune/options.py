@@ -49,6 +49,7 @@ RUN_OPTIONS = (
     "validate",
     "validate_mujoco",
     "scenario_file",
+    "delay",
     "corners",
 )  # --steps, --time-limit, --no-plots may change
 METHOD_ONLY = {
@@ -211,6 +212,14 @@ def _plant_options(p, D=DEFAULTS):
         "the held-out report and validation run on it",
     )
     p.add_argument(
+        "--delay",
+        type=cli.non_negative_int,
+        default=None,
+        metavar="N",
+        help="with --scenario-file: its delay replaced by N control periods, a delay known from the drive (an "
+        "identified one can stand in for dynamics the model lacks: tune.identify's report says where it misfits)",
+    )
+    p.add_argument(
         "--deflection",
         action="store_true",
         help="tune the deflection-compensated law <controller>_defl: the start gains plus "
@@ -315,6 +324,8 @@ def _check_scenario_file(a) -> None:
     into a.training_file (`setup.TrainingFile`; None without one); a.scenario_file_hw whether its
     scenario has hardware fields."""
     a.scenario_file_hw, a.training_file = None, None
+    if a.delay is not None and a.scenario_file is None:
+        raise UsageError("--delay replaces a scenario file's delay; give it with --scenario-file")
     if a.scenario_file is not None:
         if a.scenarios is not None or a.monte_carlo is not None or a.plant is not None:
             opt = (
@@ -326,7 +337,7 @@ def _check_scenario_file(a) -> None:
             )
             raise UsageError(f"--scenario-file names the training plant; it cannot be combined with {opt}")
         try:
-            a.training_file = read_file(a.scenario_file)
+            a.training_file = read_file(a.scenario_file, a.delay)
         except ValueError as e:
             raise UsageError(f"--scenario-file: {' '.join(str(e).split())}") from None
         a.scenario_file_hw = a.training_file.hardware
@@ -390,6 +401,7 @@ def config_from_args(a, devices: int) -> Config:
         scenario_file=a.scenario_file,
         deflection=bool(a.deflection),
         validate_mujoco=a.validate_mujoco,
+        scenario_delay=a.delay,
         torque_residual=a.torque_residual if a.torque_residual is not None else 0.0,
         **robust,
     )

@@ -11,9 +11,10 @@ import os
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 
 import dcaljax as dj
-from dcaljax.sim.scenarios import HW_FIELDS, Scenario, is_hardware
+from dcaljax.sim.scenarios import HW_FIELDS, Scenario, is_hardware, validate
 from dcaljax.studies.sampling import sample_scenarios
 from dcaljax.tuning import families
 from dcaljax.tuning.problem import HeldOut, Loss, Problem, Validation
@@ -38,11 +39,21 @@ class TrainingFile(NamedTuple):
         return is_hardware(self.scenario)
 
 
-def read_file(path: str | None) -> TrainingFile | None:
-    """The scenario file at `path` (None: none); ValueError naming the file if it cannot be read."""
+def read_file(path: str | None, delay: int | None = None) -> TrainingFile | None:
+    """The scenario file at `path` (None: none), its delay replaced by `delay` (control periods;
+    None: the file's); ValueError naming the file if it cannot be read or has no delay to replace."""
     if path is None:
         return None
-    return TrainingFile(path, os.path.basename(path), dj.load_robot(path), dj.load_scenario(path))
+    sc, label = dj.load_scenario(path), os.path.basename(path)
+    if delay is not None:
+        if sc.delay_steps is None:
+            raise ValueError(f"{path}: its scenario has no hardware delay to replace (--delay needs one)")
+        try:
+            sc = validate(sc._replace(delay_steps=jnp.asarray(delay, jnp.int32)))
+        except ValueError as e:
+            raise ValueError(f"--delay {delay}: {e}") from None
+        label = f"{label} (delay {delay})"
+    return TrainingFile(path, label, dj.load_robot(path), sc)
 
 
 def eval_names(cfg: Config, file: TrainingFile | None) -> tuple:
