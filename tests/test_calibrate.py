@@ -317,7 +317,8 @@ def test_a_stop_comes_within_one_batch(tmp_path, monkeypatch, stop_at):
     table now polls the flag between its batches: no batch starts after it (here a batch is a
     stand-in that counts itself: during the screen, and during a CMA-ES generation)."""
     from dcaljax import cli
-    from tune import calibrate, calibration
+    from dcaljax.studies import calibration
+    from tune import calibrate
 
     calls, flag = [], [False]
 

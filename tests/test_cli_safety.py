@@ -271,6 +271,7 @@ def test_chunk_with_a_nan_metric_counts_as_diverged(tmp_path):
     )
     m = {
         "rmse_cartesian": np.array([1.0, np.nan, 3.0]),
+        "rmse_cartesian_measured": np.array([0.9, np.nan, 2.9]),
         "rmse_joint": np.array([0.1, 0.2, 0.3]),
         "peak_torque": np.ones((3, 4)),
         "saturation_fraction": np.zeros(3),

@@ -196,7 +196,10 @@ def _batcher(scenarios, keys, n: int, c: int, per_run: bool, sharding):
     def batch(start):
         idx = pad_index(n, c, start)
         sc = put_batch(jax.tree_util.tree_map(lambda a: a[idx], host), sharding) if per_run else scenarios
-        return sc, put_batch(_key_at(keys, idx), sharding)
+        k = _key_at(keys, idx)  # placed as host data, shard by shard: a device array cannot span processes
+        return sc, jax.random.wrap_key_data(
+            put_batch(np.asarray(jax.random.key_data(k)), sharding), impl=jax.random.key_impl(k)
+        )
 
     return batch
 
