@@ -107,15 +107,45 @@ LAWS = ("dcal", "arise", "rdcal_ag", "dcal_sliding")
 @pytest.mark.parametrize("law", LAWS)
 def test_every_law_on_the_whole_task_gives_dcaljax_s_rmse(robot, law):
     """The four laws with Table 2 and with K x 0.1 on S1 and S2, the whole task, the paper's
-    masses: RMSE_Tc within 0.5 % of dcaljax's (the issue's target; ~1e-5 measured), and a run
-    diverges on one robot exactly when it does on the other (Table 2's ARISE diverges on S1)."""
+    masses, two MuJoCo steps per period: RMSE_Tc within 0.5 % of dcaljax's (the issue's target),
+    and a run diverges on one robot exactly when it does on the other (Table 2's ARISE diverges on
+    S1). One step per period misses it for Table 2's RDCAL-AG on S1 (next test)."""
     scs = stack([dj.scenario("S1"), dj.scenario("S2")])
     for g in (dj.paper_gains(law), _k01(law)):
         keys = jax.random.split(jax.random.key(0), 2)
-        end, _, _ = loop.run_mujoco(robot, law, g, scs, keys, 2)
+        end, _, _ = loop.run_mujoco(robot, law, g, scs, keys, 2, substeps=2)
         for i, name in enumerate(("S1", "S2")):
             ref = dj.simulate(robot, law, g, dj.scenario(name), keys[i], record=False)
             theirs = float(summary_rmse(jax.tree_util.tree_map(lambda a: a[i], end.summary))[0])
             assert bool(end.summary.diverged[i]) == bool(ref.diverged), (law, name)
             if not bool(ref.diverged):
                 np.testing.assert_allclose(theirs, float(dj.rmse_cartesian(ref)), rtol=5e-3, err_msg=f"{law} {name}")
+
+
+@pytest.mark.slow
+def test_mujoco_converges_to_dcaljax_with_its_substeps(robot):
+    """Table 2's RDCAL-AG on S1 (its loop rings, docs/RESULTS.md section 2) grows MuJoCo's RK4 error
+    at one step per 0.4 ms period (17 coordinates, constraints at a time constant of two steps) to
+    1.5 % of RMSE_Tc; with 2 and 4 steps per period the distance to dcaljax's falls (0.25 %, 0.004 %
+    measured): an integration error of the step, not a difference of the models."""
+    g, sc, key = dj.paper_gains("rdcal_ag"), dj.scenario("S1"), jax.random.split(jax.random.key(0), 2)[0]
+    ref = float(dj.rmse_cartesian(dj.simulate(robot, "rdcal_ag", g, sc, key, record=False)))
+    run = lambda k: float(
+        dj.rmse_cartesian(loop.simulate_mujoco(robot, "rdcal_ag", g, sc, key, record=False, substeps=k))
+    )
+    err = [abs(run(k) / ref - 1) for k in (1, 2, 4)]
+    assert err[0] > 5e-3 and err[1] < 5e-3 and err[2] < 5e-4 and err[2] < err[1] < err[0], err
+    with pytest.raises(ValueError, match="substeps"):
+        loop.simulate_mujoco(robot, "rdcal_ag", g, sc, key, n_steps=10, substeps=0)
+
+
+def test_a_diverged_robot_is_left_where_it_is_and_stays_flagged(robot, capfd):
+    """Table 2's ARISE diverges on S1 within 0.5 s. MuJoCo warned, reset the robot and warned again
+    at every later step (thousands of lines on the terminal of a Monte Carlo); the diverged robot
+    is no longer stepped, a warning or two is all it prints, and the run stays diverged."""
+    r = loop.simulate_mujoco(
+        robot, "arise", dj.paper_gains("arise"), dj.scenario("S1"), jax.random.key(0), n_steps=2000, record=False
+    )
+    assert bool(r.diverged) and not np.isfinite(float(dj.rmse_cartesian(r)))
+    out = capfd.readouterr()
+    assert (out.out + out.err).count("WARNING") <= 4, (out.out + out.err)[:2000]

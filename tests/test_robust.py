@@ -270,7 +270,7 @@ def test_torque_residual_gauss_newton_gradient_is_the_loss_gradient(rigid_pair):
     loss, g, H, t = obj.gauss_newton(u)
     l_ref, g_ref, _ = obj.value_and_grad("forward")(u)
     assert float(np.sum(t["con"])) > 0
-    np.testing.assert_allclose(float(loss), float(l_ref), rtol=1e-12)
+    np.testing.assert_allclose(float(loss), float(l_ref), rtol=1e-10)  # two programs: round-off (1.1e-12 seen)
     np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-6, atol=1e-6 * float(np.max(np.abs(g_ref))))
 
 

@@ -150,7 +150,7 @@ def model_of(robot, sc, masses: str, dt: float):
 class _Robots:
     """B MuJoCo robots: their models, data, layouts and payload bodies, stepped in threads."""
 
-    def __init__(self, robot, scs, B: int, masses: str, dt: float, threads: int):
+    def __init__(self, robot, scs, B: int, masses: str, dt: float, threads: int, substeps: int = 1):
         host = jax.tree_util.tree_map(lambda a: np.asarray(a) if a is not None else None, scs)
         one = lambda i: jax.tree_util.tree_map(lambda a: a[i], host)
         self.m = [model_of(robot, one(i), masses, dt) for i in range(B)]
@@ -158,7 +158,8 @@ class _Robots:
         self.L = layout(self.m[0])
         self.pid = self.m[0].body("payload").id
         self.half_m = float(robot.r * math.cos(robot.alpha0))
-        self.payload = np.full(B, np.nan)
+        self.payload, self.substeps = np.full(B, np.nan), substeps
+        self.dead = np.zeros(B, bool)  # diverged: no longer stepped (MuJoCo would warn at every step)
         self.parts = [range(j, B, threads) for j in range(min(threads, B))]
         self.pool = ThreadPoolExecutor(len(self.parts)) if len(self.parts) > 1 else None
 
@@ -178,21 +179,27 @@ class _Robots:
         pd[:, :2] += self.half_m * de
         rot = L.q if L.rotor is None else L.rotor
         warned = np.fromiter((d.warning[BADQACC].number for d in self.d), int, len(self.d)) > 0
-        bad = warned | ~np.isfinite(np.stack([d.qacc for d in self.d])).all(1)
+        self.dead |= warned | ~np.isfinite(np.stack([d.qacc for d in self.d])).all(1)
+        bad = self.dead  # a robot left where it is stays flagged: its run is diverged
         return np.concatenate(
             [p, psi[:, None], pd, w[:, None], qp[:, L.q], qp[:, rot], qv[:, rot], np.asarray(bad, float)[:, None]], 1
         )
 
     def advance(self, u: np.ndarray, payload: np.ndarray) -> None:
-        """Hold drive u (B, 4) over one step of every robot, with its payload (B,) kg on."""
+        """Hold drive u (B, 4) over one step of every robot, with its payload (B,) kg on; a robot
+        that diverged, or is given a drive that is not finite, is left where it is."""
+        self.dead |= ~np.isfinite(u).all(1)
         for i in np.flatnonzero(payload != self.payload):
             self.m[i].body_mass[self.pid] = max(float(payload[i]), 0.0)
         self.payload = payload
 
         def part(idx):
             for i in idx:
+                if self.dead[i]:
+                    continue
                 self.d[i].ctrl[:] = u[i]
-                mujoco.mj_step(self.m[i], self.d[i])
+                for _ in range(self.substeps):
+                    mujoco.mj_step(self.m[i], self.d[i])
 
         if self.pool is None:
             part(self.parts[0])
@@ -227,13 +234,16 @@ def run_mujoco(
     progress=None,
     should_stop=None,
     inspect=None,
+    substeps: int = 1,
 ):
     """n runs of one law with one set of gains on MuJoCo robots (mass model `masses`), each on its
     own P&T task (planned in the loop) with the noise key fold_in(key, i) (or key[i]), stepped in
     `threads` threads (default one per core). scenarios: batched (leading axis n). Returns
     (final carries (batched), the recorded steps (N, n, 21) or None, the observations (N, n, OBS)
     or None). progress(k, N) every 256 periods; should_stop() polled there too (None back then);
-    inspect(k, robots) after every period (tests: the robots' MuJoCo models and data).
+    inspect(k, robots) after every period (tests: the robots' MuJoCo models and data). substeps:
+    MuJoCo steps (RK4 at DT / substeps, the drive held) per control period (docs/MODEL.md: one
+    leaves an integration error that Table 2's RDCAL-AG on S1 grows to 1.5 % of RMSE_Tc; two 0.25 %).
     Inputs are checked by the caller (`simulate_mujoco`, `mujoco_batch`)."""
     if knots_of(schedule):
         raise ValueError(f"schedule {schedule!r}: time schedules do not run on the MuJoCo robot yet")
@@ -243,7 +253,9 @@ def run_mujoco(
         robot, controller, g, scenarios, _keys(key, n), n=N, exact_sign=exact_sign, schedule=schedule
     )
     rows = np.ascontiguousarray(np.swapaxes(np.asarray(rows), 0, 1))  # (N, B, W): a period's rows together
-    robots = _Robots(robot, scenarios, n, masses, DT, threads or os.cpu_count() or 1)
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+    robots = _Robots(robot, scenarios, n, masses, DT / substeps, threads or os.cpu_count() or 1, substeps)
     kw = dict(exact_sign=exact_sign, record=record, schedule=schedule)
     recs, obs_all = [], []
     try:
@@ -311,18 +323,20 @@ def simulate_mujoco(
     record: bool = True,
     exact_sign: bool = False,
     schedule: str | None = None,
+    substeps: int = 1,
 ) -> Rollout:
     """One closed-loop P&T run on the MuJoCo robot, as `dj.simulate` on the library's plant: the
     same law, reference, sensor, delay and current loop, MuJoCo's rigid-body and elastic-joint
     dynamics (`masses`: "paper", eq. 9 exactly, or "full", docs/MODEL.md). A Rollout (record: the
-    trajectories too). ValueError for bad names, gains, scenario fields or mass model."""
+    trajectories too); substeps: MuJoCo steps per control period (`run_mujoco`). ValueError for bad
+    names, gains, scenario fields, mass model or substeps."""
     check_masses(masses)
     robot, gains, scenario, _, _ = checked(robot, controller, gains, scenario, None, record=False, schedule=schedule)
     scs = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], scenario)
     keys = jnp.asarray(key)[None] if jnp.ndim(key) == 0 else key
     end, recs, obs = run_mujoco(
         robot, controller, gains, scs, keys, 1, masses=masses, n_steps=n_steps, schedule=schedule,
-        exact_sign=exact_sign, record=record, threads=1,
+        exact_sign=exact_sign, record=record, threads=1, substeps=substeps,
     )  # fmt: skip
     c = jax.tree_util.tree_map(lambda a: a[0], end)
     task = pick_and_throw(scenario.a_max, robot, n_steps=int(n_steps or default_horizon()))
