@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import sys
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -43,18 +44,13 @@ def _checkpointed_chunks(body, carry, xs, n, unroll=1, chunk=simulation.CHUNK):
     return _ORIGINAL(body, carry, xs, n, unroll, chunk, wrap=jax.checkpoint)
 
 
-def _fixed(chunk):
-    """`chunked_scan` with this chunk, whatever chunk the simulator asks for (`chunk_for`)."""
-    return lambda body, carry, xs, n, unroll=1, **_: _ORIGINAL(body, carry, xs, n, unroll, chunk)
-
-
 def _use(loop):
     simulation.chunked_scan = loop
     jax.clear_caches()
 
 
 def rollout_rate(chunk, n_steps, repeats):
-    _use(_one_scan if chunk == 0 else _fixed(chunk))
+    _use(_one_scan if chunk == 0 else partial(_ORIGINAL, chunk=chunk))
     robot, sc, task = s1_task(n_steps=n_steps)
     f = jax.jit(lambda g, k: dj.simulate(robot, "dcal", g, sc, k, task, record=False).summary.se_cart)
     ts = timed(f, dj.paper_gains("dcal"), jax.random.key(0), repeats=repeats)

@@ -25,7 +25,7 @@ import dcaljax as dj
 from dcaljax import cli
 from dcaljax.model.dynamics import cartesian_regressor
 from dcaljax.sim.plant import rk4 as _rk4
-from dcaljax.sim.simulation import CHUNK, chunk_for
+from dcaljax.sim.simulation import CHUNK
 
 from . import output
 from .timing import machine, s1_task, stats, timed
@@ -38,12 +38,12 @@ def _rollout_fn(law):
 
 
 def kernels_per_step(law, n_steps):
-    """Opcode counts of the compiled inner loop body (the loop whose trip count is `chunk_for`)."""
+    """Opcode counts of the compiled inner loop body (the loop whose trip count is CHUNK)."""
     robot, sc, task = s1_task(n_steps=n_steps)
     txt = _rollout_fn(law).lower(robot, dj.paper_gains(law), sc, jax.random.key(0), task).compile().as_text()
-    m = re.search(r"body=(%[\w.\-]+)[^\n]*\"known_trip_count\":\{\"n\":\"" + str(chunk_for(n_steps)) + r"\"\}", txt)
+    m = re.search(r"body=(%[\w.\-]+)[^\n]*\"known_trip_count\":\{\"n\":\"" + str(CHUNK) + r"\"\}", txt)
     if m is None:
-        raise RuntimeError(f"no loop of trip count {chunk_for(n_steps)} in the compiled rollout")
+        raise RuntimeError(f"no loop of trip count {CHUNK} in the compiled rollout")
     body = re.search(r"^" + re.escape(m.group(1)) + r" .*?\{\n(.*?)^\}", txt, re.M | re.S).group(1)
     ops = collections.Counter()
     for line in body.splitlines():

@@ -300,20 +300,17 @@ def test_unknown_scenario():
 @pytest.mark.slow
 def test_chunked_scan_equals_scan():
     """The simulator's two-level time loop gives lax.scan's carry and outputs, for n below,
-    at and off a multiple of the chunk, with the chunk the simulator picks (`chunk_for`: a
-    divisor of n where there is one) and with CHUNK."""
-    from dcaljax.sim.simulation import CHUNK, chunk_for, chunked_scan
+    at and off a multiple of the chunk."""
+    from dcaljax.sim.simulation import CHUNK, chunked_scan
 
-    assert (chunk_for(11586), chunk_for(800), chunk_for(42), chunk_for(87)) == (6, 16, 14, CHUNK)
     body = lambda c, x: (0.9 * c + jnp.sin(x[0]) * x[1], c * x[1])
-    for n in (CHUNK - 3, 2 * CHUNK, 5 * CHUNK + 7, 42):
+    for n in (CHUNK - 3, 2 * CHUNK, 5 * CHUNK + 7):
         xs = (jnp.linspace(0.0, 3.0, n), jnp.cos(jnp.arange(n) * 0.1))
         for unroll in (1, 3):
-            for chunk in {CHUNK, chunk_for(n)}:
-                c1, y1 = chunked_scan(body, jnp.ones(2), xs, n, unroll, chunk)
-                c2, y2 = jax.lax.scan(body, jnp.ones(2), xs)
-                np.testing.assert_array_equal(np.asarray(c1), np.asarray(c2))
-                np.testing.assert_array_equal(np.asarray(y1), np.asarray(y2))
+            c1, y1 = chunked_scan(body, jnp.ones(2), xs, n, unroll)
+            c2, y2 = jax.lax.scan(body, jnp.ones(2), xs)
+            np.testing.assert_array_equal(np.asarray(c1), np.asarray(c2))
+            np.testing.assert_array_equal(np.asarray(y1), np.asarray(y2))
 
 
 @pytest.mark.slow

@@ -30,8 +30,7 @@ from .scenarios import Scenario, validate
 from .step import MAX_KNOTS, init, knots_of, make_law, step
 
 
-CHUNK = 16  # time steps per inner loop at most, see `chunked_scan` and `chunk_for`
-MIN_CHUNK = 4  # the shortest inner loop that divides a horizon before a tail scan is used instead
+CHUNK = 16  # time steps per inner loop, see `chunked_scan`
 SCHEDULES = {"carry": 2}  # gain schedules of `simulate`: name -> number of phases (and "time:K")
 
 
@@ -45,14 +44,6 @@ def schedule_phases(schedule: str | None) -> int:
             f"unknown gain schedule {schedule!r}; choose None, time:K (2 <= K <= {MAX_KNOTS}) or one of {', '.join(SCHEDULES)}"
         )
     return SCHEDULES.get(schedule, 1)
-
-
-def chunk_for(n: int) -> int:
-    """The inner loop's length for n steps: the largest divisor of n from MIN_CHUNK to CHUNK (the
-    full task's 11,586 steps: 6), else CHUNK. A chunk that divides n leaves no tail for a second
-    scan, whose copy of the step made the compiled program 1.6x as large; every chunk gives the
-    same numbers bit for bit (benchmarks/compile_time.py, RESULTS.md *Compile time*)."""
-    return max((d for d in range(MIN_CHUNK, CHUNK + 1) if n % d == 0), default=CHUNK)
 
 
 def chunked_scan(body, carry, xs, n, unroll=1, chunk=CHUNK, wrap=None):
@@ -201,11 +192,6 @@ def simulate_jit(
     law = make_law(robot, controller, gains, sc, noise, task, P, exact_sign, record, schedule)
     body = lambda c, x: step(P, law, c, x)
     end, ys = chunked_scan(
-        jax.checkpoint(body) if checkpoint else body,
-        init(P, law, robot, sc, gains),
-        law.reference.xs,
-        n,
-        unroll,
-        chunk=chunk_for(n),
+        jax.checkpoint(body) if checkpoint else body, init(P, law, robot, sc, gains), law.reference.xs, n, unroll
     )
     return rollout(robot, task, law.reference, P.lim, end.summary, ys if record else None)
