@@ -150,7 +150,10 @@ def model_of(robot, sc, masses: str, dt: float):
 class _Robots:
     """B MuJoCo robots: their models, data, layouts and payload bodies, stepped in threads."""
 
-    def __init__(self, robot, scs, B: int, masses: str, dt: float, threads: int, substeps: int = 1):
+    def __init__(self, robot, scs, B: int, masses: str, threads: int, substeps: int = 1):
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+        dt = DT / substeps  # MuJoCo's step: `substeps` of them per control period, the drive held
         host = jax.tree_util.tree_map(lambda a: np.asarray(a) if a is not None else None, scs)
         one = lambda i: jax.tree_util.tree_map(lambda a: a[i], host)
         self.m = [model_of(robot, one(i), masses, dt) for i in range(B)]
@@ -242,9 +245,7 @@ def run_mujoco(
     (final carries (batched), the recorded steps (N, n, 21) or None, the observations (N, n, OBS)
     or None). progress(k, N) every 256 periods; should_stop() polled there too (None back then);
     inspect(k, robots) after every period (tests: the robots' MuJoCo models and data). substeps:
-    MuJoCo steps (RK4 at DT / substeps, the drive held) per control period (docs/MODEL.md: one
-    leaves an integration error that Table 2's RDCAL-AG on S1 grows to 1.5 % of RMSE_Tc; two 0.25 %).
-    Inputs are checked by the caller (`simulate_mujoco`, `mujoco_batch`)."""
+    MuJoCo steps (RK4 at DT / substeps) per period (docs/MODEL.md). Inputs are checked by the caller."""
     if knots_of(schedule):
         raise ValueError(f"schedule {schedule!r}: time schedules do not run on the MuJoCo robot yet")
     N = int(n_steps or default_horizon())
@@ -253,9 +254,7 @@ def run_mujoco(
         robot, controller, g, scenarios, _keys(key, n), n=N, exact_sign=exact_sign, schedule=schedule
     )
     rows = np.ascontiguousarray(np.swapaxes(np.asarray(rows), 0, 1))  # (N, B, W): a period's rows together
-    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
-    robots = _Robots(robot, scenarios, n, masses, DT / substeps, threads or os.cpu_count() or 1, substeps)
+    robots = _Robots(robot, scenarios, n, masses, threads or os.cpu_count() or 1, substeps)
     kw = dict(exact_sign=exact_sign, record=record, schedule=schedule)
     recs, obs_all = [], []
     try:
