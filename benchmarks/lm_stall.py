@@ -206,23 +206,10 @@ def main(argv=None) -> int:
 
 def loop_loss_hard(pb, u):
     """The default's own loss (hard CVaR, +inf barrier) at u: variants compared on one scale."""
-    from dcaljax.tuning import Objective
+    import dataclasses
 
-    L = pb.loss
-    hard = Objective(
-        pb.space,
-        list(pb.train),
-        robot=pb.robot,
-        n_steps=pb.n_steps,
-        seed=pb.seed,
-        w_tau=L.w_tau,
-        w_tv=L.w_tv,
-        tau_margin=L.tau_margin,
-        names=pb.train_names,
-        risk="cvar:0.25",
-        constrain_torque=True,
-    )
-    return hard.loss(u)[0]
+    hard = pb.loss._replace(risk="cvar:0.25", constrain_torque=True, torque_residual=0.0)
+    return dataclasses.replace(pb, loss=hard).objective().loss(u)[0]
 
 
 if __name__ == "__main__":

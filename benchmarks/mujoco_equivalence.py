@@ -70,21 +70,18 @@ def _main(argv) -> int:
     p.add_argument("--scenarios", default="S1,S2,S1-hw,S2-hw", help="comma list of named scenarios")
     p.add_argument("--n-steps", type=int, default=None, metavar="N", help="task horizon (default: the whole task)")
     a = p.parse_args(argv)
-    from dcaljax import cli
-
-    json_path = output.check_json(a, PROG)
-    cli.use_float64()
     import os
 
-    import dcaljax as dj
+    from dcaljax import cli
     from dcaljax.sim import controllers as ctl
+    from dcaljax.sim.scenarios import NAMES
 
-    laws, scs = a.laws.split(","), a.scenarios.split(",")
-    for law in laws:
-        ctl.check_name(law)
-    bad = [s for s in scs if s not in dj.sim.scenarios.NAMES]
-    if bad or (a.n_steps is not None and a.n_steps < 2):
-        raise cli.UsageError(f"--scenarios: unknown {bad}" if bad else "--n-steps must be >= 2")
+    laws = cli.names(a.laws, ctl.NAMES, "--laws", "law")
+    scs = cli.names(a.scenarios, NAMES, "--scenarios", "scenario")
+    if a.n_steps is not None and a.n_steps < 2:
+        raise cli.UsageError("--n-steps must be >= 2")
+    json_path = output.check_json(a, PROG)
+    cli.use_float64()
     print(f"{PROG}: load {os.getloadavg()[0]:.1f}")
     print(
         "| law | gains | scenario | dcaljax RMSE_Tc mm | MuJoCo paper | MuJoCo full | full, measured joints "
